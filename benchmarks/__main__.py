@@ -23,6 +23,7 @@ SCRIPTS = [
     ("benchmarks.render", ["--quick"], []),
     ("benchmarks.tradeoff", ["--quick"], []),
     ("benchmarks.versus_mitsuba", ["--quick"], []),
+    ("benchmarks.single_table", ["--quick"], []),
     ("benchmarks.fit", ["--quick"], []),
 ]
 

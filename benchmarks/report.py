@@ -221,6 +221,28 @@ def write_report(quick: bool = False) -> Path:
                       json.dumps({k: v for k, v in fit.items() if k != "machine"}, indent=1)[:3000], "```", ""]
             break
 
+    for name in ("single_table.json", "single_table_quick.json"):
+        table, _ = _load(name)
+        if table:
+            lines += [f"## Single scattering tabulated over path length (`{name}`)", "", _machine_line(table, name), "",
+                      "`single_intervals` (fits with g fixed; default 64) against the direct segment integrals, side "
+                      "by side: one batched render of 16 walkers (half an emcee step), errors of the single-scattering "
+                      "term (pixels above 1% of the brightest) and of the whole image, and the least-squares fit.", ""]
+            for case in table["cases"]:
+                lines += [f"{case['material']}, {case['size']} px ({case['pixels']} pixels):", "",
+                          "| intervals | tabulate s | 16-walker render ms | speed-up | single total err | single p99 err "
+                          "| single max err | image max err | fit s | fit vs direct |",
+                          "|---|---|---|---|---|---|---|---|---|---|"]
+                for r in case["rows"]:
+                    lines.append(
+                        f"| {r['single_intervals'] or 'direct'} | {r['tabulate_s']:.2f} | {r['batched_render_ms']:.2f} | "
+                        f"{r['batched_speedup_vs_direct']:.1f}x | {_pct(r.get('single_total_rel_error'))} | "
+                        f"{_pct(r.get('single_pixel_rel_error_p99'))} | {_pct(r.get('single_pixel_rel_error_max'))} | "
+                        f"{_pct(r.get('image_pixel_rel_error_max'))} | {r['fit_s']:.2f} | "
+                        f"{_pct(r['fit_rel_difference_vs_direct'])} |")
+                lines.append("")
+            break
+
     profiles, _ = _load("profiles.json")
     if profiles:
         lines += ["## Profile models", "", "Accuracy against exact transport, and cost per evaluation: "

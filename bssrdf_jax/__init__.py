@@ -8,6 +8,7 @@ from ._material import Material
 from ._prepare import Prepared, prepare
 from ._render import covered, render, render_lambertian, render_pixels
 from ._scene import Camera, DirectionalLight, EnvironmentLight, PointLight, Scene
+from ._single_table import SingleScatteringTable, tabulate_single_scattering
 
 __all__ = [
     "Camera",
@@ -17,6 +18,7 @@ __all__ = [
     "PointLight",
     "Prepared",
     "Scene",
+    "SingleScatteringTable",
     "io",
     "materials",
     "optics",
@@ -27,5 +29,6 @@ __all__ = [
     "render_lambertian",
     "render_pixels",
     "single",
+    "tabulate_single_scattering",
 ]
 __version__ = "0.1.0"

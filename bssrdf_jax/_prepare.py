@@ -35,8 +35,8 @@ class Prepared(eqx.Module):
 
     Per pixel: ``pixel_index`` (P,) into the flattened image (``height * width`` for padding),
     ``position`` (P, 3) mm, ``diffuse_exit`` (P,) = F_t(cos_o)/pi.
-    Diffusion: ``bin_edges`` (B + 1,) mm, ``histogram`` (P, B, 3) = sum over samples in each
-    radial bin of E_i dA_i (irradiance x area, mm^2 x radiance units); ``sample_position`` (N, 3),
+    Diffusion: ``bin_edges`` (B + 1,) mm, ``histogram`` (3, P, B) = per channel, the sum over
+    samples in each radial bin of E_i dA_i (channel-first: one matrix product per channel) (irradiance x area, mm^2 x radiance units); ``sample_position`` (N, 3),
     ``sample_power`` (N, 3) for the exact sum; ``near_radius`` (mm): samples closer than this to
     the pixel are replaced by the exact disk integral of the profile times ``pixel_irradiance``
     (P, 3), the Fresnel-transmitted irradiance ray cast at the pixel's own surface point (the
@@ -352,7 +352,7 @@ def prepare(
         position=as_j(hit_pos_p),
         diffuse_exit=as_j(padp(diffuse_exit)),
         bin_edges=edges_j,
-        histogram=jnp.asarray(hist, dtype),
+        histogram=jnp.asarray(np.moveaxis(hist, -1, 0), dtype),
         sample_position=sp,
         sample_power=spow,
         pixel_irradiance=as_j(padp(pixel_e)),
@@ -405,11 +405,12 @@ def shard_pixels(prepared: Prepared) -> Prepared:
     spec = jax.sharding.PartitionSpec("pixels")
     sharded = jax.sharding.NamedSharding(mesh, spec)
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    channel_first = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "pixels"))
     updates = {}
     for field in _PIXEL_FIELDS:
         value = getattr(prepared, field)
         if value is not None:
-            updates[field] = jax.device_put(value, sharded)
+            updates[field] = jax.device_put(value, channel_first if field == "histogram" else sharded)
     for field in ("bin_edges", "sample_position", "sample_power"):
         updates[field] = jax.device_put(getattr(prepared, field), replicated)
     return eqx.tree_at(lambda p: [getattr(p, f) for f in updates], prepared, list(updates.values()))

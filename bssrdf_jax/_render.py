@@ -20,6 +20,7 @@ import numpy as np
 from . import optics, profiles, single
 from ._material import Material
 from ._prepare import Prepared, pixel_mesh
+from ._single_table import check_table, evaluate_table
 
 __all__ = ["MODES", "TERMS", "covered", "render", "render_lambertian", "render_pixels"]
 
@@ -57,9 +58,11 @@ def _bin_profile(material: Material, edges, model: str, n_depth: int):
 
 
 def _diffusion_binned(prepared: Prepared, material: Material, model: str, n_depth: int):
-    # bin 0 holds the samples inside the near-field disk: replaced by the exact integral
+    # bin 0 holds the samples inside the near-field disk: weighted 0, replaced by the exact
+    # integral (a zero weight rather than a slice, which would copy the histogram)
     profile = _bin_profile(material, prepared.bin_edges[1:], model, n_depth)
-    far = jnp.einsum("pbc,bc->pc", prepared.histogram[:, 1:], profile)
+    profile = jnp.concatenate([jnp.zeros((1, 3), profile.dtype), profile]).T  # (3, B)
+    far = jnp.einsum("cpb,cb->pc", prepared.histogram, profile)
     return prepared.diffuse_exit[:, None] * (far + _near_field(prepared, material, model, n_depth))
 
 
@@ -139,7 +142,7 @@ def _single_scattering(prepared: Prepared, material: Material):
     return prepared.ss_exit[:, None] * jnp.sum(seg, axis=(1, 2))
 
 
-def _check(prepared, material, terms, mode, model, n_depth):
+def _check(prepared, material, terms, mode, model, n_depth, single_table=None):
     if not isinstance(prepared, Prepared):
         raise TypeError(f"prepared must come from bssrdf_jax.prepare, got {type(prepared).__name__}")
     if not isinstance(material, Material):
@@ -166,11 +169,13 @@ def _check(prepared, material, terms, mode, model, n_depth):
             f"material.eta = {float(material.eta)} differs from the eta the scene was prepared with "
             f"({prepared.eta}); call prepare(scene, eta={float(material.eta)})"
         )
+    if single_table is not None:
+        check_table(single_table, prepared, material)
     return terms
 
 
 @functools.partial(eqx.filter_jit)
-def _pixels(prepared, material, terms, mode, chunk, model, n_depth):
+def _pixels(prepared, material, terms, mode, chunk, model, n_depth, single_table=None):
     out = prepared.constant
     if "diffusion" in terms:
         if mode == "binned":
@@ -179,7 +184,10 @@ def _pixels(prepared, material, terms, mode, chunk, model, n_depth):
             diffusion = _diffusion_exact(prepared, material, chunk, model, n_depth)
         out = out + _exit_scale(material, model) * diffusion
     if "single" in terms and prepared.has_single:
-        out = out + _single_scattering(prepared, material)
+        if single_table is None:
+            out = out + _single_scattering(prepared, material)
+        else:
+            out = out + evaluate_table(single_table, material)
     return out
 
 
@@ -191,15 +199,16 @@ def render_pixels(
     chunk: int = 64,
     model: str = profiles.DEFAULT_MODEL,
     n_depth: int = 32,
+    single_table=None,
 ):
     """Radiance of the covered pixels only, (P, 3) (padded rows are zero): what fits compare.
 
     Arguments as for :func:`render`.
     """
-    terms = _check(prepared, material, terms, mode, model, n_depth)
-    if prepared.position.shape[0] % chunk:
+    terms = _check(prepared, material, terms, mode, model, n_depth, single_table)
+    if mode == "exact" and prepared.position.shape[0] % chunk:
         raise ValueError(f"chunk must divide the padded pixel count {prepared.position.shape[0]}")
-    return _pixels(prepared, material, terms, mode, chunk, model, int(n_depth))
+    return _pixels(prepared, material, terms, mode, chunk, model, int(n_depth), single_table)
 
 
 def render(
@@ -210,6 +219,7 @@ def render(
     chunk: int = 64,
     model: str = profiles.DEFAULT_MODEL,
     n_depth: int = 32,
+    single_table=None,
 ):
     """Render the prepared scene with ``material``: linear radiance, (H, W, 3).
 
@@ -228,10 +238,13 @@ def render(
             ``"pbd"``, photon beam diffusion; ``"jensen2001"`` is the seed's model).
         n_depth: depth quadrature of ``"pbd"`` (accuracy/speed knob; 32 keeps the profile within
             0.5% of a 1,024-node quadrature, see docs/benchmarks.md).
+        single_table: a :class:`SingleScatteringTable` of this scene for the material's g
+            (:func:`tabulate_single_scattering`): single scattering as one matrix product per
+            channel instead of the per-node segment integrals (what fits with g fixed use).
     Returns:
         (H, W, 3) image in the lights' radiance units; zero where the object is not seen.
     """
-    values = render_pixels(prepared, material, terms, mode, chunk, model, n_depth)
+    values = render_pixels(prepared, material, terms, mode, chunk, model, n_depth, single_table)
     flat = jnp.zeros((prepared.height * prepared.width + 1, 3), values.dtype)
     flat = flat.at[prepared.pixel_index].set(values)
     return flat[:-1].reshape(prepared.height, prepared.width, 3)

@@ -342,7 +342,9 @@ def bin_reflectance(edges, material: Material, model: str = DEFAULT_MODEL, n_dep
     return jnp.sum(profile * (span * w * 2.0 * jnp.pi * r)[..., None], axis=1)
 
 
-def model_disk_reflectance(radius, material: Material, model: str = DEFAULT_MODEL, inner=0.0, n_depth: int = 64):
+def model_disk_reflectance(
+    radius, material: Material, model: str = DEFAULT_MODEL, inner=0.0, n_depth: int = 64
+):
     """Multiple-scattering (all orders for ``better_dipole``) reflectance of an annulus, ``int R 2 pi r dr``.
 
     Closed form for ``"jensen2001"`` (classical dipole) and ``"better_dipole"``; 16-point
@@ -359,7 +361,9 @@ def model_disk_reflectance(radius, material: Material, model: str = DEFAULT_MODE
     _check_model(model)
     radius = jnp.asarray(radius)
     if model == "jensen2001":
-        return disk_reflectance(radius, material) - disk_reflectance(jnp.broadcast_to(inner, radius.shape), material)
+        return disk_reflectance(radius, material) - disk_reflectance(
+            jnp.broadcast_to(inner, radius.shape), material
+        )
     if model == "better_dipole":
         terms = _better_dipole_terms(material)
 
@@ -367,7 +371,9 @@ def model_disk_reflectance(radius, material: Material, model: str = DEFAULT_MODE
             return material.albedo_reduced * _point_source_disk(rad[..., None], material.z_r, *terms)
 
         return disk(radius) - disk(jnp.broadcast_to(jnp.asarray(inner, radius.dtype), radius.shape))
-    return _quadrature_disk(lambda r: photon_beam_diffusion(r, material, n_depth), inner, radius, material.sigma_a.dtype)
+    return _quadrature_disk(
+        lambda r: photon_beam_diffusion(r, material, n_depth), inner, radius, material.sigma_a.dtype
+    )
 
 
 def reflectance(material: Material, model: str = DEFAULT_MODEL, orders: str = "all", n_depth: int = 64):
@@ -407,5 +413,7 @@ def _pbd_total(material: Material, n_depth: int):
     n_panels = 48
     frac = jnp.asarray(np.concatenate([[0.0], np.geomspace(1e-6, 1.0, n_panels)]), dtype)
     edges = frac[None, :] * far[:, None]  # (3, n_panels + 1), one radial range per channel
-    part = _quadrature_disk(lambda r: photon_beam_diffusion(r, material, n_depth), edges[:, :-1], edges[:, 1:], dtype)
+    part = _quadrature_disk(
+        lambda r: photon_beam_diffusion(r, material, n_depth), edges[:, :-1], edges[:, 1:], dtype
+    )
     return jnp.sum(jnp.diagonal(part, axis1=0, axis2=2), axis=0)  # (3 ranges, panels, 3 channels)

@@ -13,13 +13,19 @@ import optimistix as optx
 import bssrdf_jax as bj
 
 from ._least_squares import _solver
-from ._problem import build_problem, default_initial_material
+from ._problem import (
+    DEFAULT_SINGLE_INTERVALS,
+    build_problem,
+    check_single_intervals,
+    default_initial_material,
+)
 
 
 @dataclasses.dataclass(frozen=True)
 class BatchFitResult:
     """``params`` (N, p) in the fit's parameters (``names``), ``sigma_a``/``sigma_s`` (N, 3) mm^-1,
-    ``converged`` (N,), ``iterations`` (N,), ``residual_norm`` (N,)."""
+    ``converged`` (N,), ``iterations`` (N,), ``residual_norm`` (N,), ``devices``: how many
+    devices the batch was sharded over (1: not sharded)."""
 
     params: np.ndarray
     names: list
@@ -28,6 +34,7 @@ class BatchFitResult:
     converged: np.ndarray
     iterations: np.ndarray
     residual_norm: np.ndarray
+    devices: int
 
 
 @eqx.filter_jit
@@ -56,12 +63,14 @@ def fit_batch(
     max_steps: int = 200,
     rtol: float | None = None,
     atol: float | None = None,
+    single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
 ) -> BatchFitResult:
     """Fit N images (N, H, W, 3) of one prepared scene, each to its own material, in one solve.
 
     The batch is vmapped through optimistix and, with several devices, sharded over
     ``jax.devices()`` along N.  ``noise_std``: None, or (N, H, W, 3) per-pixel std.  ``init``:
     one starting material for all (default: the brightness guess of the batch mean image).
+    ``single_intervals``: as for :func:`fitting.fit`.
     """
     images = np.asarray(images, np.float64)
     if images.ndim != 4 or images.shape[-1] != 3:
@@ -69,9 +78,10 @@ def fit_batch(
     if noise_std is not None and np.shape(noise_std) != images.shape:
         raise ValueError(f"noise_std must have the images' shape {images.shape}, got {np.shape(noise_std)}")
     build_problem(images[0], prepared, free, bj.Material(1.0, 1.0, 0.0, prepared.eta), mode, terms, model)
+    check_single_intervals(single_intervals)
     if init is None:
         init = default_initial_material([images.mean(0)], [prepared], eta=prepared.eta, model=model)
-    problem = build_problem(images[0], prepared, free, init, mode, terms, model)
+    problem = build_problem(images[0], prepared, free, init, mode, terms, model, single_intervals)
     rows = np.asarray(prepared.pixel_index)[: prepared.n_pixels][np.asarray(problem.select[0])]
     dtype = jnp.result_type(float)
     data = jnp.asarray(images.reshape(len(images), -1, 3)[:, rows], dtype)
@@ -86,7 +96,8 @@ def fit_batch(
         weight = jnp.asarray(1.0 / std, dtype)
     theta0 = jnp.tile(jnp.asarray(problem.theta_of(init), dtype), (len(images), 1))
     devices = jax.devices()
-    if len(devices) > 1 and len(images) % len(devices) == 0:
+    sharded = len(devices) > 1 and len(images) % len(devices) == 0
+    if sharded:
         mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
         spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
         theta0, data, weight = (jax.device_put(x, spec) for x in (theta0, data, weight))
@@ -103,4 +114,5 @@ def fit_batch(
         converged=np.asarray(ok),
         iterations=np.asarray(steps),
         residual_norm=np.asarray(norm),
+        devices=len(devices) if sharded else 1,
     )

@@ -14,7 +14,13 @@ import optimistix as optx
 
 import bssrdf_jax as bj
 
-from ._problem import Problem, build_problem, default_initial_material
+from ._problem import (
+    DEFAULT_SINGLE_INTERVALS,
+    Problem,
+    build_problem,
+    check_single_intervals,
+    default_initial_material,
+)
 
 SOLVERS = ("lm", "gauss_newton", "bfgs")
 
@@ -164,6 +170,7 @@ def fit(
     atol: float | None = None,
     g: float = 0.0,
     condition_threshold: float = 50.0,
+    single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
 ) -> FitResult:
     """Fit a material's coefficients to one or several images of known geometry and lighting.
 
@@ -186,6 +193,10 @@ def fit(
         condition_threshold: a parameter combination whose singular value is this many times
             smaller than the best-constrained one is reported (its error is that many times
             larger); the marble cube with an unlit side measures about 8.
+        single_intervals: with g fixed and ``mode="binned"``, single scattering is tabulated
+            once over this many path-length intervals (one matrix product per evaluation; 64
+            keeps it within ~1e-4 of the direct evaluation, benchmarks/tradeoff.py); None
+            evaluates it directly.
     Returns:
         a :class:`FitResult`.
     """
@@ -197,11 +208,12 @@ def fit(
     # validate everything (shapes, masks, NaN, noise) before any rendering
     build_problem(targets, prepared, free, bj.Material(1.0, 1.0, g, eta), mode, terms, model)
     _solver(solver, rtol, atol)
+    check_single_intervals(single_intervals)
     if init is None:
         if len(prepared_list) == 1 and len(target_list) > 1:
             prepared_list = prepared_list * len(target_list)
         init = default_initial_material(target_list, prepared_list, g=g, eta=eta, model=model)
-    problem = build_problem(targets, prepared, free, init, mode, terms, model)
+    problem = build_problem(targets, prepared, free, init, mode, terms, model, single_intervals)
     theta0 = jnp.asarray(problem.theta_of(init), jnp.result_type(float))
     if not np.all(np.isfinite(np.asarray(theta0))):
         raise ValueError(

@@ -19,7 +19,7 @@ import numpy as np
 import bssrdf_jax as bj
 
 from ._least_squares import FitResult, fit
-from ._problem import Problem, build_problem
+from ._problem import DEFAULT_SINGLE_INTERVALS, Problem, build_problem
 
 DEFAULT_PRIOR_BOUNDS = (1e-6, 1e3)  # mm^-1, log-uniform for sigma_a and sigma_s
 
@@ -141,6 +141,7 @@ def mcmc(
     terms=None,
     model: str = bj.profiles.DEFAULT_MODEL,
     init_scale: float = 0.1,
+    single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
 ) -> MCMCResult:
     """Sample the posterior of the coefficients with emcee's ensemble sampler.
 
@@ -157,12 +158,23 @@ def mcmc(
             parameters; default log-uniform over ``prior_bounds`` (mm^-1) for sigma_a, sigma_s.
         seed: seeds the walkers' start and emcee's moves.
         init_scale: walkers start in a Gaussian ball of this fraction of the Laplace std.
+        single_intervals: as for :func:`fitting.fit`.
     Returns:
         an :class:`MCMCResult`.
     """
     if fit_result is None:
-        fit_result = fit(targets, prepared, free=free, mode=mode, terms=terms, model=model)
-    problem = build_problem(targets, prepared, free, fit_result.material, mode, terms, model)
+        fit_result = fit(
+            targets,
+            prepared,
+            free=free,
+            mode=mode,
+            terms=terms,
+            model=model,
+            single_intervals=single_intervals,
+        )
+    problem = build_problem(
+        targets, prepared, free, fit_result.material, mode, terms, model, single_intervals
+    )
     ndim = len(problem.names)
     if n_walkers < 2 * ndim:
         raise ValueError(f"n_walkers must be >= 2 x the {ndim} parameters, got {n_walkers}")
@@ -177,7 +189,8 @@ def mcmc(
         out = np.full(len(thetas), -np.inf)
         ok = np.isfinite(lp)
         if np.any(ok):
-            values = np.asarray(_log_likelihood_batch(jnp.asarray(thetas, dtype), problem, scale), np.float64)
+            values = _log_likelihood_batch(np.asarray(thetas, dtype), problem, scale)  # numpy in: no dispatch
+            values = np.asarray(values, np.float64)
             out = np.where(ok, lp + values, -np.inf)
         return np.where(np.isfinite(out), out, -np.inf)
 

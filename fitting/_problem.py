@@ -49,6 +49,7 @@ class Problem(eqx.Module):
     data: tuple  # per pair: (n, 3) observed radiance
     weight: tuple  # per pair: (n, 3) 1 / noise std (ones when the noise is unknown)
     base: bj.Material
+    tables: tuple  # per pair: a SingleScatteringTable for base.g, or None (direct evaluation)
     noise_known: bool = eqx.field(static=True)
     free: tuple = eqx.field(static=True)
     mode: str = eqx.field(static=True)
@@ -98,8 +99,10 @@ class Problem(eqx.Module):
         """Rendered values at the selected pixels, one (n, 3) array per pair."""
         material = self.material(theta)
         return [
-            bj.render_pixels(p, material, terms=self.terms, mode=self.mode, model=self.model)[s]
-            for p, s in zip(self.prepared, self.select, strict=True)
+            bj.render_pixels(p, material, terms=self.terms, mode=self.mode, model=self.model, single_table=t)[
+                s
+            ]
+            for p, s, t in zip(self.prepared, self.select, self.tables, strict=True)
         ]
 
     def residuals(self, theta):
@@ -130,8 +133,23 @@ class Problem(eqx.Module):
         return values, errors
 
 
-def build_problem(targets, prepared, free, base, mode, terms, model=bj.profiles.DEFAULT_MODEL) -> Problem:
-    """Validate and assemble the fixed data (before any tracing)."""
+# path-length intervals of the tabulated single scattering fits use by default (benchmarks/tradeoff.py)
+DEFAULT_SINGLE_INTERVALS = 64
+
+
+def check_single_intervals(single_intervals):
+    if single_intervals is not None and (int(single_intervals) != single_intervals or single_intervals < 2):
+        raise ValueError(f"single_intervals must be None or an integer >= 2, got {single_intervals}")
+
+
+def build_problem(
+    targets, prepared, free, base, mode, terms, model=bj.profiles.DEFAULT_MODEL, single_intervals=None
+) -> Problem:
+    """Validate and assemble the fixed data (before any tracing).
+
+    ``single_intervals``: with g fixed and ``mode="binned"``, tabulate each scene's single
+    scattering for ``base.g`` over this many path-length intervals (None: evaluate it directly).
+    """
     targets = list(targets) if isinstance(targets, list | tuple) else [targets]
     prepared = list(prepared) if isinstance(prepared, list | tuple) else [prepared]
     if len(prepared) == 1 and len(targets) > 1:
@@ -149,7 +167,9 @@ def build_problem(targets, prepared, free, base, mode, terms, model=bj.profiles.
     if terms is not None:
         terms = (terms,) if isinstance(terms, str) else tuple(terms)
         if "single" in terms and not bj.profiles.separates_single(model):
-            raise ValueError(f"model {model!r} has no separate single-scattering term; use terms=('diffusion',)")
+            raise ValueError(
+                f"model {model!r} has no separate single-scattering term; use terms=('diffusion',)"
+            )
     selects, data, weights, known = [], [], [], []
     for k, (target, prep) in enumerate(zip(targets, prepared, strict=True)):
         if not isinstance(prep, bj.Prepared):
@@ -182,12 +202,21 @@ def build_problem(targets, prepared, free, base, mode, terms, model=bj.profiles.
         weights.append(jnp.asarray(w, dtype))
     if any(known) and not all(known):
         raise ValueError("either every target carries a positive noise std or none does")
+    check_single_intervals(single_intervals)
+    wants_single = "single" in (terms or ("single",)) and bj.profiles.separates_single(model)
+    tabulate = single_intervals is not None and mode == "binned" and "g" not in free and wants_single
+    cache = {}  # one table per distinct scene (a list may repeat one)
+    for prep in prepared:
+        if tabulate and prep.has_single and id(prep) not in cache:
+            cache[id(prep)] = bj.tabulate_single_scattering(prep, base.g, int(single_intervals))
+    tables = [cache.get(id(prep)) for prep in prepared]
     return Problem(
         tuple(prepared),
         tuple(selects),
         tuple(data),
         tuple(weights),
         base,
+        tuple(tables),
         all(known),
         free,
         mode,

@@ -1,5 +1,9 @@
 """fitting: recovery, calibration of the uncertainties, stability, diagnostics, bad inputs."""
 
+import os
+import subprocess
+import sys
+import textwrap
 import warnings
 
 import numpy as np
@@ -171,6 +175,53 @@ def test_batch_fit(cube):
     for k, truth in enumerate(truths):
         np.testing.assert_allclose(result.sigma_a[k], np.asarray(truth.sigma_a), rtol=0.005)
         np.testing.assert_allclose(result.sigma_s[k], np.asarray(truth.sigma_s), rtol=0.005)
+
+
+def test_batch_fit_sharded_over_two_devices(tmp_path):
+    script = textwrap.dedent(
+        """
+        import numpy as np, bssrdf_jax as bj, data_synth, fitting
+        prep = bj.prepare(data_synth.scenes.cube(size=24), eta=1.3, n_samples=1024, n_single_nodes=4,
+                          progress=False)
+        base = bj.Material((0.02, 0.08, 0.3), (1.2, 1.5, 2.0), 0.0, 1.3)
+        truths = [bj.Material(np.asarray(base.sigma_a) * k, np.asarray(base.sigma_s) * (2 - k), 0.0, 1.3)
+                  for k in (0.7, 1.0, 1.3, 1.6)]
+        images = np.stack([np.asarray(bj.render(prep, m)) for m in truths])
+        r = fitting.fit_batch(images, prep)
+        truth = np.stack([np.concatenate([m.sigma_a, m.sigma_s]) for m in truths])
+        np.savez(OUT, fitted=np.concatenate([r.sigma_a, r.sigma_s], 1), truth=truth, converged=r.converged)
+        print(r.devices)
+        """
+    )
+    results = {}
+    for devices in (1, 2):
+        out = tmp_path / f"{devices}.npz"
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+        proc = subprocess.run(
+            [sys.executable, "-c", script.replace("OUT", repr(str(out)))],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert proc.stdout.split()[-1] == str(devices)  # the batch was sharded over both devices
+        results[devices] = np.load(out)
+    for run in results.values():
+        assert np.all(run["converged"])
+        np.testing.assert_allclose(run["fitted"], run["truth"], rtol=0.005)
+    np.testing.assert_allclose(results[2]["fitted"], results[1]["fitted"], rtol=1e-4)
+
+
+def test_direct_and_tabulated_single_scattering_fit_alike(cube):
+    _, prepared, clean = cube
+    tabulated = fitting.fit(clean, prepared)
+    direct = fitting.fit(clean, prepared, single_intervals=None)
+    # the table's error (~1e-4 of the single-scattered light, test_single_table.py) moves the
+    # optimum far less than the fit's 0.5% tolerance
+    np.testing.assert_allclose(_rel(tabulated.material, TRUTH), _rel(direct.material, TRUTH), atol=1e-3)
+    with pytest.raises(ValueError, match="single_intervals"):
+        fitting.fit(clean, prepared, single_intervals=1)
 
 
 def test_bad_inputs(cube):

@@ -59,9 +59,7 @@ def profile_errors(mc, index, model, orders, r_range):
 
 
 def configs(mc, min_albedo=0.0, g=0.0, etas=(1.0, 1.3, 1.5)):
-    return [
-        i for i, (a, gg, e) in enumerate(mc["configs"]) if a >= min_albedo and gg == g and e in etas
-    ]
+    return [i for i, (a, gg, e) in enumerate(mc["configs"]) if a >= min_albedo and gg == g and e in etas]
 
 
 # --- the references agree with each other (and the tracer still reproduces its table) ----------
@@ -168,7 +166,9 @@ def test_pbd_depth_quadrature_converges():
     m = medium(0.99, 0.0, 1.3)
     r = jnp.geomspace(0.05, 20.0, 40)
     ref = np.asarray(profiles.photon_beam_diffusion(r, m, 1024))
-    errors = [np.max(np.abs(np.asarray(profiles.photon_beam_diffusion(r, m, n)) / ref - 1)) for n in (8, 32, 64)]
+    errors = [
+        np.max(np.abs(np.asarray(profiles.photon_beam_diffusion(r, m, n)) / ref - 1)) for n in (8, 32, 64)
+    ]
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 2e-3
 
@@ -182,7 +182,9 @@ def test_better_dipole_disk_closed_form_matches_quadrature():
     r = np.linspace(0.0, radius, 400001)[1:]
     values = np.asarray(profiles.better_dipole(jnp.asarray(r), m), np.float64)
     numeric = np.trapezoid(values * 2 * np.pi * r[:, None], r, axis=0)
-    np.testing.assert_allclose(np.asarray(profiles.model_disk_reflectance(radius, m, "better_dipole")), numeric, rtol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(profiles.model_disk_reflectance(radius, m, "better_dipole")), numeric, rtol=1e-4
+    )
     total = np.asarray(profiles.reflectance(m, "better_dipole"))
     far = np.asarray(profiles.model_disk_reflectance(1e4, m, "better_dipole"))
     np.testing.assert_allclose(far, total, rtol=1e-6)
@@ -193,7 +195,9 @@ def test_pbd_bins_and_disk_agree_with_total():
     edges = jnp.concatenate([jnp.zeros(1), jnp.geomspace(0.01, 400.0, 256)])
     bins = np.asarray(profiles.bin_reflectance(edges, m, "pbd"))
     disk = np.asarray(profiles.model_disk_reflectance(edges[1], m, "pbd"))
-    np.testing.assert_allclose(disk + bins[1:].sum(0), np.asarray(profiles.reflectance(m, "pbd", "multiple")), rtol=2e-3)
+    np.testing.assert_allclose(
+        disk + bins[1:].sum(0), np.asarray(profiles.reflectance(m, "pbd", "multiple")), rtol=2e-3
+    )
 
 
 @pytest.mark.parametrize("model", ["better_dipole", "pbd"])
@@ -229,8 +233,13 @@ def test_models_finite_at_the_extremes(model):
         bj.Material(1.0, 0.0, 0.0, 1.5),  # sigma_s = 0
         bj.Material(1e4, 1e5, 0.0, 1.3),  # huge sigma_t
     ]
-    evaluate = jax.jit(lambda m: (profiles.radial_profile(r, m, model), profiles.reflectance(m, model),
-                                  profiles.model_disk_reflectance(jnp.asarray([1e-6, 0.5]), m, model)))
+    evaluate = jax.jit(
+        lambda m: (
+            profiles.radial_profile(r, m, model),
+            profiles.reflectance(m, model),
+            profiles.model_disk_reflectance(jnp.asarray([1e-6, 0.5]), m, model),
+        )
+    )
     for m in cases:
         values, total, disk = (np.asarray(v) for v in evaluate(m))
         assert np.all(np.isfinite(values)) and np.all(values >= 0), (m, values)
@@ -240,7 +249,9 @@ def test_models_finite_at_the_extremes(model):
         assert np.all(np.isfinite(total)) and np.all(total >= 0) and np.all(total <= limit), (m, total)
         assert np.all(np.isfinite(disk)) and np.all(disk >= 0)
     # gradients just inside the domain stay finite
-    g = jax.grad(lambda a: jnp.sum(profiles.model_disk_reflectance(0.5, bj.Material(a, 1.0, 0.0, 1.3), model)))(1e-6)
+    g = jax.grad(
+        lambda a: jnp.sum(profiles.model_disk_reflectance(0.5, bj.Material(a, 1.0, 0.0, 1.3), model))
+    )(1e-6)
     assert np.isfinite(float(g))
 
 
@@ -262,5 +273,7 @@ def test_fresnel_moments_against_brute_force():
             expected = np.trapezoid(reflect * mu**order, mu)
             np.testing.assert_allclose(float(optics.fresnel_moment(eta, order)), expected, atol=2e-6)
     np.testing.assert_allclose(
-        2 * float(optics.fresnel_moment(1.3, 1)), float(optics.diffuse_fresnel_reflectance(1.3, "exact")), rtol=1e-5
+        2 * float(optics.fresnel_moment(1.3, 1)),
+        float(optics.diffuse_fresnel_reflectance(1.3, "exact")),
+        rtol=1e-5,
     )

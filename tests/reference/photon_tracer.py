@@ -106,9 +106,7 @@ def trace(albedo, g, eta, n_photons, rng, edges=EDGES):
 
 
 CONFIGS = [
-    (albedo, 0.0, eta)
-    for eta in (1.0, 1.3, 1.5)
-    for albedo in (0.3, 0.5, 0.7, 0.9, 0.95, 0.99, 0.999)
+    (albedo, 0.0, eta) for eta in (1.0, 1.3, 1.5) for albedo in (0.3, 0.5, 0.7, 0.9, 0.95, 0.99, 0.999)
 ] + [(0.99, 0.7, 1.0), (0.9, 0.7, 1.3)]
 
 
@@ -131,11 +129,19 @@ def main(argv=None) -> int:
         errors.append(per_batch.std(0, ddof=1) / np.sqrt(n_batches))
         totals.append(tot_batch.mean(0))
         total_errors.append(tot_batch.std(0, ddof=1) / np.sqrt(n_batches))
-        print(f"albedo={albedo} g={g} eta={eta}: R1={totals[-1][0]:.4f} R2+={totals[-1][1]:.4f} "
-              f"({time.perf_counter() - t0:.1f} s)", flush=True)
+        print(
+            f"albedo={albedo} g={g} eta={eta}: R1={totals[-1][0]:.4f} R2+={totals[-1][1]:.4f} "
+            f"({time.perf_counter() - t0:.1f} s)",
+            flush=True,
+        )
     np.savez_compressed(
-        TABLE, configs=np.array(CONFIGS), edges=EDGES, profile=np.array(profiles),
-        stderr=np.array(errors), total=np.array(totals), total_stderr=np.array(total_errors),
+        TABLE,
+        configs=np.array(CONFIGS),
+        edges=EDGES,
+        profile=np.array(profiles),
+        stderr=np.array(errors),
+        total=np.array(totals),
+        total_stderr=np.array(total_errors),
         n_photons=n_photons,
     )
     print(f"wrote {TABLE}")
