@@ -3,7 +3,9 @@
     python -m benchmarks.fit [--size 128] [--steps 5000] [--walkers 32] [--quick]
 
 Least squares from the default initial guess (first call incl. compile, then steady state) and
-emcee sampling (compile excluded).  Writes benchmarks/results/fit.json.
+emcee sampling (compile excluded) with the default likelihood (QR-compressed linear form), then,
+side by side, a shorter chain with the direct likelihood (every pixel rendered per walker).
+Writes benchmarks/results/fit.json.
 """
 
 from __future__ import annotations
@@ -59,6 +61,10 @@ def main(argv=None):
         chain = fitting.mcmc(
             target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, progress=False
         )
+        direct_steps = min(args.steps, 300)
+        direct = fitting.mcmc(
+            target, prepared, result, n_walkers=args.walkers, n_steps=direct_steps, progress=False, compress=False
+        )
     covered = {
         k: [
             bool(
@@ -86,6 +92,10 @@ def main(argv=None):
         "mcmc_steps": args.steps,
         "mcmc_s": chain.seconds,
         "mcmc_ms_per_step": 1e3 * chain.seconds / args.steps,
+        "mcmc_likelihood": chain.likelihood,
+        "mcmc_direct_steps": direct_steps,
+        "mcmc_direct_ms_per_step": 1e3 * direct.seconds / direct_steps,
+        "mcmc_compressed_speedup": (direct.seconds / direct_steps) / (chain.seconds / args.steps),
         "mcmc_acceptance": chain.acceptance_fraction,
         "mcmc_autocorr_time": chain.autocorr_time.tolist(),
         "mcmc_68_covers_truth": covered,

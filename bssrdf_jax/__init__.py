@@ -4,6 +4,7 @@ Units are mm and mm^-1 throughout.
 """
 
 from . import io, materials, optics, profiles, single
+from ._linear import LinearForm, evaluate_linear, linear_form, linear_weights
 from ._material import Material
 from ._prepare import Prepared, prepare
 from ._render import covered, render, render_lambertian, render_pixels
@@ -14,6 +15,7 @@ __all__ = [
     "Camera",
     "DirectionalLight",
     "EnvironmentLight",
+    "LinearForm",
     "Material",
     "PointLight",
     "Prepared",
@@ -25,6 +27,9 @@ __all__ = [
     "prepare",
     "profiles",
     "covered",
+    "evaluate_linear",
+    "linear_form",
+    "linear_weights",
     "render",
     "render_lambertian",
     "render_pixels",

@@ -149,19 +149,22 @@ def tabulate_single_scattering(prepared: Prepared, g, n_intervals: int = 64) -> 
     return SingleScatteringTable(jnp.asarray(grid, dtype), coefficients, tuple(float(x) for x in g))
 
 
-def evaluate_table(table: SingleScatteringTable, material: Material):
-    """(P, 3): the single-scattered radiance of ``material`` from its table (traceable)."""
+def table_weights(path_nodes, material: Material):
+    """(3, 2 J): what multiplies the table's coefficients, sigma_s k_j E_j and sigma_s k_j E_{j+1}."""
     sigma_t = material.sigma_t[:, None]  # (3, 1)
-    nodes = table.path_nodes
-    e = jnp.exp(-sigma_t * nodes[None, :])  # (3, J+1)
-    half = 0.5 * sigma_t * (nodes[1:] - nodes[:-1])[None, :]
+    e = jnp.exp(-sigma_t * path_nodes[None, :])  # (3, J+1)
+    half = 0.5 * sigma_t * (path_nodes[1:] - path_nodes[:-1])[None, :]
     small = half < 1e-2
     safe = jnp.where(small, 1.0, half)
     # tanh(x)/x, with its series where the quotient loses precision
     chord = jnp.where(small, 1.0 - half**2 / 3.0 + 2.0 * half**4 / 15.0, jnp.tanh(safe) / safe)
-    weights = jnp.concatenate([chord * e[:, :-1], chord * e[:, 1:]], axis=1)  # (3, 2J)
-    radiance = jnp.einsum("cpj,cj->cp", table.coefficients, weights)
-    return (material.sigma_s[:, None] * radiance).T
+    return material.sigma_s[:, None] * jnp.concatenate([chord * e[:, :-1], chord * e[:, 1:]], axis=1)
+
+
+def evaluate_table(table: SingleScatteringTable, material: Material):
+    """(P, 3): the single-scattered radiance of ``material`` from its table (traceable)."""
+    weights = table_weights(table.path_nodes, material)
+    return jnp.einsum("cpj,cj->cp", table.coefficients, weights).T
 
 
 def check_table(table, prepared: Prepared, material: Material):

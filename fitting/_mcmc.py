@@ -18,6 +18,7 @@ import numpy as np
 
 import bssrdf_jax as bj
 
+from ._compressed import CompressedChiSquare, compressible
 from ._least_squares import FitResult, fit
 from ._problem import DEFAULT_SINGLE_INTERVALS, Problem, build_problem
 
@@ -44,6 +45,7 @@ class MCMCResult:
         burn_in, thin: chosen from the autocorrelation time.
         seconds: sampling wall time (excluding compilation).
         warnings: human-readable warnings.
+        likelihood: ``"compressed"`` (QR-reduced linear form) or ``"direct"`` (every pixel rendered).
     """
 
     chain: np.ndarray
@@ -57,6 +59,7 @@ class MCMCResult:
     thin: int
     seconds: float
     warnings: list
+    likelihood: str
 
     def save(self, path) -> Path:
         """Write the chain and diagnostics to ``path`` (.npz), atomically."""
@@ -142,6 +145,7 @@ def mcmc(
     model: str = bj.profiles.DEFAULT_MODEL,
     init_scale: float = 0.1,
     single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
+    compress: bool | None = None,
 ) -> MCMCResult:
     """Sample the posterior of the coefficients with emcee's ensemble sampler.
 
@@ -159,9 +163,15 @@ def mcmc(
         seed: seeds the walkers' start and emcee's moves.
         init_scale: walkers start in a Gaussian ball of this fraction of the Laplace std.
         single_intervals: as for :func:`fitting.fit`.
+        compress: evaluate the likelihood through the QR-compressed linear form of the binned
+            render (exact algebra in float64; K x K numbers per channel instead of every pixel;
+            needs ``mode="binned"`` and g fixed).  None: whenever possible; False: render every
+            pixel per walker.
     Returns:
         an :class:`MCMCResult`.
     """
+    if compress and (mode != "binned" or "g" in free or single_intervals is None):
+        raise ValueError("compress=True needs mode='binned', g fixed (not in free) and single_intervals set")
     if fit_result is None:
         fit_result = fit(
             targets,
@@ -184,14 +194,21 @@ def mcmc(
     scale = jnp.asarray(fit_result.residual_scale if not problem.noise_known else 1.0, jnp.result_type(float))
     dtype = jnp.result_type(float)
 
+    chi2 = CompressedChiSquare(problem) if compress is not False and compressible(problem) else None
+    scale64 = float(scale)
+
+    def log_likelihood(thetas):
+        thetas = np.asarray(thetas, dtype)  # numpy in: no extra dispatch
+        if chi2 is not None:
+            return -0.5 * chi2(thetas) / scale64
+        return np.asarray(_log_likelihood_batch(thetas, problem, scale), np.float64)
+
     def log_prob(thetas):
         lp = prior(thetas)
         out = np.full(len(thetas), -np.inf)
         ok = np.isfinite(lp)
         if np.any(ok):
-            values = _log_likelihood_batch(np.asarray(thetas, dtype), problem, scale)  # numpy in: no dispatch
-            values = np.asarray(values, np.float64)
-            out = np.where(ok, lp + values, -np.inf)
+            out = np.where(ok, lp + log_likelihood(thetas), -np.inf)
         return np.where(np.isfinite(out), out, -np.inf)
 
     rng = np.random.default_rng(seed)
@@ -251,4 +268,5 @@ def mcmc(
         thin=thin,
         seconds=seconds,
         warnings=notes,
+        likelihood="direct" if chi2 is None else "compressed",
     )

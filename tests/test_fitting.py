@@ -123,10 +123,38 @@ def test_calibration_over_noise_seeds(cube):
     assert np.all(np.isfinite(chain.autocorr_time)) and chain.burn_in > 0 and chain.thin >= 1
 
 
+def test_compressed_likelihood_equals_direct_chi_square(x64):
+    """The QR-reduced chi^2 of MCMC against the sum over every pixel, two views (float64)."""
+    import jax.numpy as jnp
+
+    from fitting._compressed import CompressedChiSquare
+    from fitting._problem import build_problem
+
+    targets, preps = [], []
+    for direction in ((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3)):
+        scene = data_synth.scenes.sphere(size=20, light_direction=direction)
+        preps.append(bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False))
+        targets.append(
+            data_synth.make_target(
+                scene, TRUTH, noise="shot:1e3", seed=len(preps), n_samples=2048, progress=False
+            )
+        )
+    problem = build_problem(targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
+    rng = np.random.default_rng(0)
+    thetas = problem.theta_of(TRUTH) + 0.05 * rng.standard_normal((5, 6))
+    compressed = CompressedChiSquare(problem)(thetas)
+    direct = [float(np.sum(np.asarray(problem.residuals(jnp.asarray(t))) ** 2)) for t in thetas]
+    np.testing.assert_allclose(compressed, direct, rtol=1e-9)
+    assert np.ptp(direct) > 10  # the points differ: the test compares a varying function
+
+
 def test_mcmc_outputs(cube, tmp_path):
     _, prepared, clean = cube
     with pytest.warns(fitting.ChainTooShortWarning):
         chain = fitting.mcmc(clean * 1.0, prepared, n_walkers=16, n_steps=40, progress=False)
+    assert chain.likelihood == "compressed"
+    with pytest.raises(ValueError, match="compress=True needs"):
+        fitting.mcmc(clean, prepared, free=("sigma_a", "sigma_s", "g"), compress=True, progress=False)
     assert chain.chain.shape == (40, 16, 6)
     assert chain.samples["sigma_a"].shape[1] == 3
     path = chain.save(tmp_path / "chain.npz")

@@ -105,3 +105,20 @@ def test_table_refuses_what_it_was_not_made_for(scenes):
     no_single = bj.prepare(scene, eta=1.3, n_samples=256, single=False, progress=False)
     with pytest.raises(ValueError, match="no single-scattering term"):
         bj.tabulate_single_scattering(no_single, 0.0)
+
+
+@pytest.mark.parametrize("model", bj.profiles.MODELS)
+def test_linear_form_reproduces_the_binned_render(scenes, model):
+    prep = scenes["environment"]  # its mirror reflection is the constant term
+    material = bj.Material(0.02, (1.0, 1.5, 2.0), 0.3, prep.eta)
+    separate = bj.profiles.separates_single(model)
+    table = bj.tabulate_single_scattering(prep, 0.3) if separate else None
+    terms = None if separate else ("diffusion",)
+    form = bj.linear_form(prep, model, terms=terms, single_table=table)
+    rendered = np.asarray(bj.render_pixels(prep, material, model=model, terms=terms, single_table=table))
+    linear = np.asarray(bj.evaluate_linear(form, material))
+    np.testing.assert_allclose(linear, rendered, rtol=2e-5, atol=1e-6 * rendered.max())
+    assert bj.linear_weights(form, material).shape == (3, form.n_weights)
+    if separate:
+        with pytest.raises(ValueError, match="fixed g"):
+            bj.linear_form(prep, model)

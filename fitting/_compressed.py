@@ -1,0 +1,83 @@
+"""The MCMC likelihood reduced to K x K numbers per channel (QR of the weighted linear form).
+
+In binned mode with g fixed each scene renders as ``pixels = A w(theta) + c`` per channel
+(:func:`bssrdf_jax.linear_form`), so with noise weights ``W`` and data ``d``
+
+    chi^2(theta) = |W (A w + c - d)|^2 = |R w - y|^2 + (|b|^2 - |y|^2),
+    W A = Q R (reduced QR),  b = W (d - c),  y = Q^T b,
+
+exactly (Q's columns are orthonormal; the second term is the part of the data no weights can
+reach).  R is K x K (K ~ 200) instead of n x K (n ~ pixels): the per-walker cost no longer grows
+with the image.  The reduction and the final products run in float64 numpy; only the weights
+w(theta) come from JAX (in the working precision, as in the direct evaluation).
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+import bssrdf_jax as bj
+
+from ._problem import Problem
+
+
+def compressible(problem: Problem) -> bool:
+    """Whether ``problem``'s renders are linear in fixed-size weights (binned, g fixed, tables)."""
+    if problem.mode != "binned" or "g" in problem.free:
+        return False
+    wants_single = "single" in (problem.terms or ("single",)) and bj.profiles.separates_single(problem.model)
+    return all(
+        not (wants_single and prep.has_single) or table is not None
+        for prep, table in zip(problem.prepared, problem.tables, strict=True)
+    )
+
+
+class CompressedChiSquare:
+    """``chi2(thetas)``: (n_walkers,) float64 chi^2 of ``problem`` for (n_walkers, p) parameters."""
+
+    def __init__(self, problem: Problem):
+        if not compressible(problem):
+            raise ValueError(
+                "the likelihood compresses only in binned mode with g fixed (and single scattering tabulated)"
+            )
+        self.problem = problem
+        self.forms = []
+        self.r_factors, self.projected = [], []
+        self.unreachable = 0.0
+        for prep, table, select, data, weight in zip(
+            problem.prepared, problem.tables, problem.select, problem.data, problem.weight, strict=True
+        ):
+            form = bj.linear_form(prep, problem.model, problem.terms, single_table=table)
+            self.forms.append(form)
+            rows = np.asarray(select)
+            operator = np.asarray(form.operator, np.float64)[:, rows, :]  # (3, n, K)
+            constant = np.asarray(form.constant, np.float64)[rows].T  # (3, n)
+            w = np.asarray(weight, np.float64).T
+            b = w * (np.asarray(data, np.float64).T - constant)
+            r_channels, y_channels = [], []
+            for c in range(3):
+                q, r = np.linalg.qr(w[c][:, None] * operator[c])
+                y = q.T @ b[c]
+                r_channels.append(r)
+                y_channels.append(y)
+                self.unreachable += float(b[c] @ b[c] - y @ y)
+            self.r_factors.append(np.stack(r_channels))  # (3, K, K)
+            self.projected.append(np.stack(y_channels))  # (3, K)
+        forms = tuple(self.forms)
+
+        def one(theta):
+            material = problem.material(theta)
+            return [bj.linear_weights(form, material) for form in forms]
+
+        # a closure: only the small arrays the weights use (bin edges, path nodes, the base
+        # material) enter the compiled function, so a call flattens no large pytree
+        self._weights = jax.jit(jax.vmap(one))
+
+    def __call__(self, thetas) -> np.ndarray:
+        weights = self._weights(thetas)
+        chi2 = np.full(len(thetas), self.unreachable)
+        for w, r, y in zip(weights, self.r_factors, self.projected, strict=True):
+            residual = np.matmul(r[None], np.asarray(w, np.float64)[..., None])[..., 0] - y
+            chi2 += np.sum(residual**2, axis=(1, 2))
+        return chi2
