@@ -25,6 +25,7 @@ SCRIPTS = [
     ("benchmarks.versus_mitsuba", ["--quick"], []),
     ("benchmarks.single_table", ["--quick"], []),
     ("benchmarks.fit", ["--quick"], []),
+    ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),
 ]
 
 

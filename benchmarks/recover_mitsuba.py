@@ -1,11 +1,13 @@
 """Recovery of sigma_a, sigma_s from Mitsuba 3 targets (the full radiative transfer), by this model.
 
-    python -m benchmarks.recover_mitsuba [--size 64] [--spp 1024] [--passes 4] [--steps 1000]
+    python -m benchmarks.recover_mitsuba [--size 64] [--spp 1024] [--passes 4] [--steps 3000]
+                                         [--models pbd,better_dipole,jensen2001]
 
 The cube of data_synth under its directional light, index-matched (eta = 1: Mitsuba cannot render
 a delta light through a smooth dielectric), for marble and skin1.  The target's noise std is the
 Mitsuba Monte Carlo error (plus shot noise at 1e5 photons per unit radiance).  Reports, per
-coefficient, the least-squares bias vs the truth and whether the MCMC 68% interval covers it.
+profile model and coefficient, the least-squares bias vs the truth and whether the MCMC 68%
+interval covers it.
 Writes benchmarks/results/recover_mitsuba.json.
 """
 
@@ -26,7 +28,8 @@ def main(argv=None):
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--spp", type=int, default=1024)
     parser.add_argument("--passes", type=int, default=4)
-    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--models", default="pbd,better_dipole,jensen2001")
     parser.add_argument("--samples", type=int, default=65536)
     parser.add_argument("--materials", default="marble,skin1")
     args = parser.parse_args(argv)
@@ -45,32 +48,36 @@ def main(argv=None):
                                         passes=args.passes, seed=11, progress=False)
         synth_s = time.perf_counter() - t0
         prepared = bj.prepare(scene, eta=1.0, n_samples=args.samples, n_single_nodes=16, progress=False)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            result = fitting.fit(target, prepared)
-            chain = fitting.mcmc(target, prepared, result, n_steps=args.steps, progress=False)
-        rows = {}
-        for key in ("sigma_a", "sigma_s"):
-            true = np.asarray(getattr(truth, key), np.float64)
-            fitted = np.asarray(getattr(result.material, key), np.float64)
-            rows[key] = {
-                "true": true.tolist(),
-                "least_squares": fitted.tolist(),
-                "relative_bias": (fitted / true - 1).tolist(),
-                "laplace_stderr": result.stderr[key].tolist(),
-                "mcmc_q16": chain.summary[key]["q16"],
-                "mcmc_q84": chain.summary[key]["q84"],
-                "mcmc_68_covers_truth": [bool(lo <= t <= hi) for lo, t, hi in
-                                         zip(chain.summary[key]["q16"], true, chain.summary[key]["q84"], strict=True)],
+        per_model = {}
+        for model in args.models.split(","):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                result = fitting.fit(target, prepared, model=model)
+                chain = fitting.mcmc(target, prepared, result, n_steps=args.steps, progress=False, model=model)
+            rows = {}
+            for key in ("sigma_a", "sigma_s"):
+                true = np.asarray(getattr(truth, key), np.float64)
+                fitted = np.asarray(getattr(result.material, key), np.float64)
+                q16, q84 = chain.summary[key]["q16"], chain.summary[key]["q84"]
+                rows[key] = {
+                    "true": true.tolist(),
+                    "least_squares": fitted.tolist(),
+                    "relative_bias": (fitted / true - 1).tolist(),
+                    "laplace_stderr": result.stderr[key].tolist(),
+                    "mcmc_q16": q16,
+                    "mcmc_q84": q84,
+                    "mcmc_68_covers_truth": [bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)],
+                }
+            chi2 = float(result.residual_norm**2 / max(result.jacobian.shape[0] - result.jacobian.shape[1], 1))
+            per_model[model] = {
+                **rows,
+                "reduced_chi2": chi2,
+                "mcmc_s": chain.seconds,
+                "mcmc_likelihood": chain.likelihood,
+                "warnings": sorted({str(w.message) for w in caught}),
             }
-        chi2 = float(result.residual_norm**2 / max(result.jacobian.shape[0] - result.jacobian.shape[1], 1))
-        report["materials"][name] = {
-            **rows,
-            "reduced_chi2": chi2,
-            "synth_s": synth_s,
-            "warnings": sorted({str(w.message) for w in caught}),
-        }
-        print(name, report["materials"][name], flush=True)
+            print(name, model, per_model[model], flush=True)
+        report["materials"][name] = {"synth_s": synth_s, "models": per_model}
     print(f"wrote {write_json('recover_mitsuba.json', report)}")
     return 0
 

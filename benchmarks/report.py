@@ -221,25 +221,44 @@ def write_report(quick: bool = False) -> Path:
                       json.dumps({k: v for k, v in fit.items() if k != "machine"}, indent=1)[:3000], "```", ""]
             break
 
+    recover, _ = _load("recover_mitsuba.json")
+    if recover and all("models" in v for v in recover["materials"].values()):
+        lines += ["## Recovery from Mitsuba 3 targets", "", _machine_line(recover, "recover_mitsuba.json"), "",
+                  f"Cube {recover['settings']['size']} px, index-matched, directional light; the target is Mitsuba's "
+                  "volumetric path tracing (full transport), its noise std the Monte Carlo error plus shot noise. "
+                  "Least-squares bias of each coefficient (R, G, B) and whether the MCMC 68% interval covers the truth "
+                  "(✓/✗). The bias is the profile model's error against full transport, not noise.", "",
+                  "| material | model | σ_a bias | σ_s bias | σ_a covered | σ_s covered | reduced χ² |",
+                  "|---|---|---|---|---|---|---|"]
+        for material, data in recover["materials"].items():
+            for model, row in data["models"].items():
+                bias = {k: " / ".join(f"{100 * b:+.0f}%" for b in row[k]["relative_bias"]) for k in ("sigma_a", "sigma_s")}
+                cover = {k: "".join("✓" if c else "✗" for c in row[k]["mcmc_68_covers_truth"]) for k in ("sigma_a", "sigma_s")}
+                lines.append(f"| {material} | `{model}` | {bias['sigma_a']} | {bias['sigma_s']} | {cover['sigma_a']} | "
+                             f"{cover['sigma_s']} | {row['reduced_chi2']:.2g} |")
+        lines.append("")
+
     for name in ("single_table.json", "single_table_quick.json"):
         table, _ = _load(name)
         if table:
             lines += [f"## Single scattering tabulated over path length (`{name}`)", "", _machine_line(table, name), "",
                       "`single_intervals` (fits with g fixed; default 64) against the direct segment integrals, side "
                       "by side: one batched render of 16 walkers (half an emcee step), errors of the single-scattering "
-                      "term (pixels above 1% of the brightest) and of the whole image, and the least-squares fit.", ""]
+                      "term (pixels above 1% of its brightest) and of the whole image (pixels above 0.1% of the "
+                      "brightest), the least-squares fit, and 1,000 emcee steps of 32 walkers.", ""]
             for case in table["cases"]:
                 lines += [f"{case['material']}, {case['size']} px ({case['pixels']} pixels):", "",
                           "| intervals | tabulate s | 16-walker render ms | speed-up | single total err | single p99 err "
-                          "| single max err | image max err | fit s | fit vs direct |",
-                          "|---|---|---|---|---|---|---|---|---|---|"]
+                          "| single max err | image max err | fit s | fit vs direct | MCMC ms/step |",
+                          "|---|---|---|---|---|---|---|---|---|---|---|"]
                 for r in case["rows"]:
                     lines.append(
                         f"| {r['single_intervals'] or 'direct'} | {r['tabulate_s']:.2f} | {r['batched_render_ms']:.2f} | "
                         f"{r['batched_speedup_vs_direct']:.1f}x | {_pct(r.get('single_total_rel_error'))} | "
                         f"{_pct(r.get('single_pixel_rel_error_p99'))} | {_pct(r.get('single_pixel_rel_error_max'))} | "
                         f"{_pct(r.get('image_pixel_rel_error_max'))} | {r['fit_s']:.2f} | "
-                        f"{_pct(r['fit_rel_difference_vs_direct'])} |")
+                        f"{_pct(r['fit_rel_difference_vs_direct'])} | "
+                        + (f"{r['mcmc_ms_per_step']:.1f} ({r['mcmc_likelihood']}) |" if "mcmc_ms_per_step" in r else "- |"))
                 lines.append("")
             break
 

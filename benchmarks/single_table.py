@@ -7,8 +7,11 @@ view ray (the fit benchmark's setting): for the direct segment integrals and for
 256 path-length intervals, side by side in one run: tabulation time, the time of one batched
 likelihood render of 16 walkers (what each half-step of emcee's stretch move costs; compile
 excluded, median of 30), and the error of the single-scattering term and of the whole image
-against the direct evaluation.  Then the least-squares fit of each setting on one noisy target:
-wall time after compile and the recovered coefficients' difference from the direct fit's.
+against the direct evaluation (pixels above 1% of the brightest single-scattered value for the
+term, above 0.1% of the brightest pixel for the image).  Then the least-squares fit of each setting on one noisy target:
+wall time after compile and the recovered coefficients' difference from the direct fit's; and
+1,000 emcee steps of 32 walkers (the QR-compressed likelihood where the table makes the render
+linear; the direct render per walker without one).
 Writes benchmarks/results/single_table.json.
 """
 
@@ -51,7 +54,9 @@ def run(name, size, walkers=16):
     prepared = bj.prepare(scene, eta=float(truth.eta), n_samples=16384, n_single_nodes=8, progress=False)
     n = prepared.n_pixels
     scales = jnp.asarray(np.linspace(0.9, 1.1, walkers), prepared.position.dtype)
-    materials = jax.vmap(lambda s: bj.Material(truth.sigma_a * s, truth.sigma_s / s, truth.g, truth.eta))(scales)
+    materials = jax.vmap(lambda s: bj.Material(truth.sigma_a * s, truth.sigma_s / s, truth.g, truth.eta))(
+        scales
+    )
 
     direct_single = np.asarray(bj.render_pixels(prepared, truth, terms=("single",)) - prepared.constant)[:n]
     direct_full = np.asarray(bj.render_pixels(prepared, truth))[:n]
@@ -77,19 +82,30 @@ def run(name, size, walkers=16):
             rel = np.abs(single - direct_single)[bright] / direct_single[bright]
             row["single_pixel_rel_error_p99"] = float(np.percentile(rel, 99))
             row["single_pixel_rel_error_max"] = float(rel.max())
-            row["image_pixel_rel_error_max"] = float(np.max(np.abs(full - direct_full) / np.maximum(direct_full, 1e-30)))
+            # over pixels above 1e-3 of the brightest (the unlit face's are down to 1e-11 of it)
+            lit = direct_full > 1e-3 * direct_full.max(0)
+            row["image_pixel_rel_error_max"] = float(
+                np.max(np.abs(full - direct_full)[lit] / direct_full[lit])
+            )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fitting.fit(target, prepared, single_intervals=intervals)  # compile
             t0 = time.perf_counter()
             result = fitting.fit(target, prepared, single_intervals=intervals)
             row["fit_s"] = time.perf_counter() - t0
+            chain = fitting.mcmc(
+                target, prepared, result, n_steps=1000, progress=False, single_intervals=intervals
+            )
+            row["mcmc_ms_per_step"] = 1e3 * chain.seconds / 1000
+            row["mcmc_likelihood"] = chain.likelihood
         row["fit_sigma"] = np.concatenate([result.material.sigma_a, result.material.sigma_s]).tolist()
         rows.append(row)
         print(name, {k: v for k, v in row.items() if k != "fit_sigma"}, flush=True)
     reference = np.asarray(rows[0]["fit_sigma"])
     for row in rows:
-        row["fit_rel_difference_vs_direct"] = float(np.max(np.abs(np.asarray(row["fit_sigma"]) / reference - 1)))
+        row["fit_rel_difference_vs_direct"] = float(
+            np.max(np.abs(np.asarray(row["fit_sigma"]) / reference - 1))
+        )
         row["batched_speedup_vs_direct"] = rows[0]["batched_render_ms"] / row["batched_render_ms"]
     return {"material": name, "size": size, "pixels": n, "walkers": walkers, "rows": rows}
 

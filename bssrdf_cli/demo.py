@@ -18,7 +18,12 @@ def _png(path, image, mask, exposure=None):
 
 
 def run_demo(
-    out: Path, size: int = 96, steps: int = 1500, walkers: int = 32, fit_samples: int = 65536, model: str = "pbd"
+    out: Path,
+    size: int = 96,
+    steps: int = 4000,
+    walkers: int = 32,
+    fit_samples: int = 65536,
+    model: str = "pbd",
 ) -> dict:
     import bssrdf_jax as bj
     import data_synth
@@ -125,6 +130,9 @@ def run_demo(
         "",
         f"MCMC acceptance {chain.acceptance_fraction:.2f}, autocorrelation time "
         f"{np.max(chain.autocorr_time):.0f} steps, burn-in {chain.burn_in}, thin {chain.thin}.",
+        f"{sum(r['covered_68'] for r in rows)} of {len(rows)} 68% intervals contain the truth. The intervals carry "
+        "the target's shot noise only: the fit renderer's own surface-sampling error (its samples differ from the "
+        "target's) is not in the likelihood, and where it exceeds the posterior width the truth falls outside.",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],
         "",
         "Images: target.png, fitted.png, residual.png (|residual| / noise std, white = 3), corner.png.",

@@ -368,7 +368,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", required=True, help="output path (without extension), or a folder with --suite"
     )
     synth.add_argument("--png", help="also write an sRGB PNG of the target")
-    synth.add_argument("--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model of the bssrdf backend")
+    synth.add_argument(
+        "--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model of the bssrdf backend"
+    )
     synth.set_defaults(run=_synth)
 
     for name, runner, help_text in (
@@ -396,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", default="demo_out")
     demo.add_argument("--size", type=int, default=96)
-    demo.add_argument("--steps", type=int, default=1500)
+    demo.add_argument("--steps", type=int, default=4000)
     demo.add_argument("--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model (target and fit)")
     demo.set_defaults(run=_demo)
 

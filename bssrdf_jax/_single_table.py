@@ -90,7 +90,7 @@ def _segment_pieces(grid, t0, t1, l0, l1, eps):
     )
 
 
-def tabulate_single_scattering(prepared: Prepared, g, n_intervals: int = 64) -> SingleScatteringTable:
+def tabulate_single_scattering(prepared: Prepared, g, n_intervals: int = 128) -> SingleScatteringTable:
     """Tabulate the single scattering of ``prepared`` for the HG mean cosine ``g`` (numpy, once).
 
     Args:

@@ -7,7 +7,8 @@ In binned mode with g fixed each scene renders as ``pixels = A w(theta) + c`` pe
     W A = Q R (reduced QR),  b = W (d - c),  y = Q^T b,
 
 exactly (Q's columns are orthonormal; the second term is the part of the data no weights can
-reach).  R is K x K (K ~ 200) instead of n x K (n ~ pixels): the per-walker cost no longer grows
+reach).  R is K x K (K ~ 320) instead of n x K (n ~ pixels), and its numerically null directions
+(singular values below 1e-12 of the largest) are dropped: the per-walker cost no longer grows
 with the image.  The reduction and the final products run in float64 numpy; only the weights
 w(theta) come from JAX (in the working precision, as in the direct evaluation).
 """
@@ -20,6 +21,8 @@ import numpy as np
 import bssrdf_jax as bj
 
 from ._problem import Problem
+
+_RANK_TOLERANCE = 1e-12
 
 
 def compressible(problem: Problem) -> bool:
@@ -58,12 +61,17 @@ class CompressedChiSquare:
             r_channels, y_channels = [], []
             for c in range(3):
                 q, r = np.linalg.qr(w[c][:, None] * operator[c])
-                y = q.T @ b[c]
-                r_channels.append(r)
+                # R = U S V^T: directions of w with S < 1e-12 S_max change the residual by less
+                # than 1e-12 of the signal; they are dropped (bins and path intervals are
+                # nearly collinear: about 200 of 320 directions remain), their data kept as constant
+                u, sv, vt = np.linalg.svd(r, full_matrices=False)
+                keep = sv > _RANK_TOLERANCE * sv[0] if sv[0] > 0 else np.zeros_like(sv, bool)
+                y = u[:, keep].T @ (q.T @ b[c])
+                r_channels.append((sv[keep, None] * vt[keep]).T)  # (K, k)
                 y_channels.append(y)
                 self.unreachable += float(b[c] @ b[c] - y @ y)
-            self.r_factors.append(np.stack(r_channels))  # (3, K, K)
-            self.projected.append(np.stack(y_channels))  # (3, K)
+            self.r_factors.append(r_channels)  # per channel (K, k)
+            self.projected.append(y_channels)  # per channel (k,)
         forms = tuple(self.forms)
 
         def one(theta):
@@ -77,7 +85,10 @@ class CompressedChiSquare:
     def __call__(self, thetas) -> np.ndarray:
         weights = self._weights(thetas)
         chi2 = np.full(len(thetas), self.unreachable)
-        for w, r, y in zip(weights, self.r_factors, self.projected, strict=True):
-            residual = np.matmul(r[None], np.asarray(w, np.float64)[..., None])[..., 0] - y
-            chi2 += np.sum(residual**2, axis=(1, 2))
+        for w, factors, projected in zip(weights, self.r_factors, self.projected, strict=True):
+            w = np.asarray(w, np.float64)  # (n_walkers, 3, K)
+            for c in range(3):
+                # einsum's own loop, not BLAS: BLAS threads would contend with XLA's on few cores
+                residual = np.einsum("nk,kj->nj", w[:, c], factors[c], optimize=False) - projected[c]
+                chi2 += np.sum(residual**2, axis=1)
         return chi2

@@ -194,9 +194,10 @@ def fit(
             smaller than the best-constrained one is reported (its error is that many times
             larger); the marble cube with an unlit side measures about 8.
         single_intervals: with g fixed and ``mode="binned"``, single scattering is tabulated
-            once over this many path-length intervals (one matrix product per evaluation; 64
-            keeps it within ~1e-4 of the direct evaluation, benchmarks/tradeoff.py); None
-            evaluates it directly.
+            once over this many path-length intervals (one matrix product per evaluation; at the
+            default 64 the fitted coefficients match the direct evaluation's within 0.03% on the
+            128 px marble and skin cubes, 128 halves the table's per-pixel error at ~1.5x the
+            MCMC cost; benchmarks/single_table.py); None evaluates it directly.
     Returns:
         a :class:`FitResult`.
     """

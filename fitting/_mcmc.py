@@ -195,7 +195,7 @@ def mcmc(
     dtype = jnp.result_type(float)
 
     chi2 = CompressedChiSquare(problem) if compress is not False and compressible(problem) else None
-    scale64 = float(scale)
+    scale64 = float(fit_result.residual_scale) if not problem.noise_known else 1.0
 
     def log_likelihood(thetas):
         thetas = np.asarray(thetas, dtype)  # numpy in: no extra dispatch

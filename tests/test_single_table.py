@@ -46,20 +46,20 @@ def test_table_matches_direct_segment_integrals(scenes, scene_name, material_nam
     direct = _single(prep, material)
     bright = direct > 1e-2 * direct.max(0)
     errors = {}
-    for n in (16, 64, 256):
+    for n in (32, 128, 512):
         tabled = _single(prep, material, bj.tabulate_single_scattering(prep, g, n))
         total = np.max(np.abs(tabled.sum(0) / direct.sum(0) - 1))
         worst = np.max(np.abs(tabled - direct)[bright] / direct[bright])
         errors[n] = (total, worst)
-    # the default of the fits (64 intervals): image totals within 3e-4 (measured worst 1.5e-4,
-    # g = 0.8 under the environment), every pixel above 1% of the brightest within 2% (measured
-    # worst 1.4e-2, on the cube's unlit face where the light crosses the whole cube)
-    assert errors[64][0] < 3e-4
-    assert errors[64][1] < 0.02
+    # the default of the fits (128 intervals): image totals within 3e-5 (measured worst 1.1e-5,
+    # g = 0.8 under the environment), every pixel above 1% of the brightest within 3e-3 (measured
+    # worst 1.4e-3, on the cube's unlit face where the light crosses the whole cube)
+    assert errors[128][0] < 3e-5
+    assert errors[128][1] < 3e-3
     # third order in the interval width: 4x finer intervals, the worst pixel >= 8x better or at
     # float32 rounding
-    assert errors[256][1] < max(errors[64][1] / 8, 2e-6)
-    assert errors[256][0] <= max(errors[16][0], 1e-6)
+    assert errors[512][1] < max(errors[128][1] / 8, 3e-6)
+    assert errors[512][0] <= max(errors[32][0], 1e-6)
 
 
 def test_table_gradients_match_finite_differences(x64):
