@@ -1,3 +1,7 @@
+import os
+import subprocess
+import sys
+
 import jax
 import numpy as np
 import pytest
@@ -35,3 +39,29 @@ def well_conditioned_fd(f, x, rel_step=1e-5):
     # the change of f over the step must stand well above float64 rounding of f itself
     resolved = abs(fine) * h >= 1e-8 * abs(f(x))
     return fine, bool(np.isfinite(fine) and resolved and abs(coarse - fine) <= 1e-7 * scale)
+
+
+def assert_coefficient_gradients(f, sigma_a, sigma_s, rtol=1e-6):
+    """``jax.grad`` of a scalar ``f(sigma_a, sigma_s)`` (each (3,)) against central differences
+    of relative step 1e-6, per coefficient and channel (run under ``x64``)."""
+    grads = jax.grad(f, argnums=(0, 1))(sigma_a, sigma_s)
+    f = jax.jit(f)
+    for which, grad in enumerate(grads):
+        for c in range(3):
+            x = [np.array(sigma_a, np.float64), np.array(sigma_s, np.float64)]
+            h = 1e-6 * x[which][c]
+            x[which][c] += h
+            up = float(f(*x))
+            x[which][c] -= 2 * h
+            fd = (up - float(f(*x))) / (2 * h)
+            np.testing.assert_allclose(float(grad[c]), fd, rtol=rtol)
+
+
+def run_with_host_devices(script: str, devices: int, timeout: int = 600) -> str:
+    """Run ``python -c script`` in a fresh process with ``devices`` forced CPU devices; its stdout."""
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    proc = subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=timeout
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout

@@ -1,13 +1,11 @@
 """fitting: recovery, calibration of the uncertainties, stability, diagnostics, bad inputs."""
 
-import os
-import subprocess
-import sys
 import textwrap
 import warnings
 
 import numpy as np
 import pytest
+from conftest import run_with_host_devices
 
 import bssrdf_jax as bj
 import data_synth
@@ -224,16 +222,8 @@ def test_batch_fit_sharded_over_two_devices(tmp_path):
     results = {}
     for devices in (1, 2):
         out = tmp_path / f"{devices}.npz"
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-        proc = subprocess.run(
-            [sys.executable, "-c", script.replace("OUT", repr(str(out)))],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        assert proc.stdout.split()[-1] == str(devices)  # the batch was sharded over both devices
+        stdout = run_with_host_devices(script.replace("OUT", repr(str(out))), devices)
+        assert stdout.split()[-1] == str(devices)  # the batch was sharded over both devices
         results[devices] = np.load(out)
     for run in results.values():
         assert np.all(run["converged"])

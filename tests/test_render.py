@@ -1,8 +1,5 @@
 """Renderer: gradients, convergence, accelerated vs exact, planar closed form, edges, bad scenes."""
 
-import os
-import subprocess
-import sys
 import textwrap
 
 import jax
@@ -10,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from conftest import assert_coefficient_gradients, run_with_host_devices
 
 import bssrdf_jax as bj
 from bssrdf_jax import optics
@@ -185,18 +183,7 @@ def test_pixel_gradients_match_finite_differences(mode, x64):
         weights = jnp.linspace(0.5, 1.5, img.size).reshape(img.shape)
         return jnp.sum(weights * img)
 
-    ga, gs = jax.grad(pixel_sum, argnums=(0, 1))(sigma_a, sigma_s)
-    f = jax.jit(pixel_sum)
-    for grad, which in ((ga, 0), (gs, 1)):
-        for c in range(3):
-            x = [sigma_a.copy(), sigma_s.copy()]
-            h = 1e-6 * x[which][c]
-            x[which][c] += h
-            up = float(f(*x))
-            x[which][c] -= 2 * h
-            down = float(f(*x))
-            fd = (up - down) / (2 * h)
-            np.testing.assert_allclose(float(grad[c]), fd, rtol=1e-6)
+    assert_coefficient_gradients(pixel_sum, sigma_a, sigma_s)
 
 
 def test_jacfwd_and_vmap_over_materials(marble_cube):
@@ -260,15 +247,7 @@ def test_two_devices_match_one(tmp_path):
     results = {}
     for devices in (1, 2):
         out = tmp_path / f"{devices}.npy"
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-        proc = subprocess.run(
-            [sys.executable, "-c", script.replace("OUT", repr(str(out)))],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        assert proc.stdout.split()[0] == str(devices)
+        stdout = run_with_host_devices(script.replace("OUT", repr(str(out))), devices, timeout=300)
+        assert stdout.split()[0] == str(devices)
         results[devices] = np.load(out)
     np.testing.assert_allclose(results[2], results[1], rtol=1e-5, atol=1e-8)

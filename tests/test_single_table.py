@@ -1,10 +1,10 @@
 """Single scattering tabulated over path length (fits with g fixed) against the direct evaluation."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from conftest import assert_coefficient_gradients
 from test_render import _small_sphere_prepared, cube_scene
 
 import bssrdf_jax as bj
@@ -73,17 +73,7 @@ def test_table_gradients_match_finite_differences(x64):
         weights = jnp.linspace(0.5, 1.5, img.size).reshape(img.shape)
         return jnp.sum(weights * img)
 
-    grads = jax.grad(pixel_sum, argnums=(0, 1))(sigma_a, sigma_s)
-    f = jax.jit(pixel_sum)
-    for which, grad in enumerate(grads):
-        for c in range(3):
-            x = [sigma_a.copy(), sigma_s.copy()]
-            h = 1e-6 * x[which][c]
-            x[which][c] += h
-            up = float(f(*x))
-            x[which][c] -= 2 * h
-            fd = (up - float(f(*x))) / (2 * h)
-            np.testing.assert_allclose(float(grad[c]), fd, rtol=1e-6)
+    assert_coefficient_gradients(pixel_sum, sigma_a, sigma_s)
 
 
 def test_table_refuses_what_it_was_not_made_for(scenes):
