@@ -7,7 +7,7 @@ In binned mode with g fixed each scene renders as ``pixels = A w(theta) + c`` pe
     W A = Q R (reduced QR),  b = W (d - c),  y = Q^T b,
 
 exactly (Q's columns are orthonormal; the second term is the part of the data no weights can
-reach).  R is K x K (K ~ 320) instead of n x K (n ~ pixels), and its numerically null directions
+reach).  R is K x K (K ~ 190) instead of n x K (n ~ pixels), and its numerically null directions
 (singular values below 1e-12 of the largest) are dropped: the per-walker cost no longer grows
 with the image.  The reduction and the final products run in float64 numpy; only the weights
 w(theta) come from JAX (in the working precision, as in the direct evaluation).
@@ -63,7 +63,8 @@ class CompressedChiSquare:
                 q, r = np.linalg.qr(w[c][:, None] * operator[c])
                 # R = U S V^T: directions of w with S < 1e-12 S_max change the residual by less
                 # than 1e-12 of the signal; they are dropped (bins and path intervals are
-                # nearly collinear: about 200 of 320 directions remain), their data kept as constant
+                # nearly collinear: ~140 of 192 directions remain on the 128 px cube at 64
+                # intervals, ~205 of 320 at 128), their data kept as a constant
                 u, sv, vt = np.linalg.svd(r, full_matrices=False)
                 keep = sv > _RANK_TOLERANCE * sv[0] if sv[0] > 0 else np.zeros_like(sv, bool)
                 y = u[:, keep].T @ (q.T @ b[c])
