@@ -50,6 +50,7 @@ class SingleScatteringTable(eqx.Module):
 
 
 def _hg(cos_theta, g):
+    # single.hg_phase in numpy: the table is built in float64 whatever JAX's working precision
     denom = 1.0 + g * g - 2.0 * g * cos_theta
     return (1.0 - g * g) / (4.0 * np.pi * denom * np.sqrt(denom))
 

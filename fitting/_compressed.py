@@ -20,7 +20,7 @@ import numpy as np
 
 import bssrdf_jax as bj
 
-from ._problem import Problem
+from ._problem import Problem, renders_single
 
 _RANK_TOLERANCE = 1e-12
 
@@ -29,7 +29,7 @@ def compressible(problem: Problem) -> bool:
     """Whether ``problem``'s renders are linear in fixed-size weights (binned, g fixed, tables)."""
     if problem.mode != "binned" or "g" in problem.free:
         return False
-    wants_single = "single" in (problem.terms or ("single",)) and bj.profiles.separates_single(problem.model)
+    wants_single = renders_single(problem.terms, problem.model)
     return all(
         not (wants_single and prep.has_single) or table is not None
         for prep, table in zip(problem.prepared, problem.tables, strict=True)

@@ -137,6 +137,11 @@ class Problem(eqx.Module):
 DEFAULT_SINGLE_INTERVALS = 64
 
 
+def renders_single(terms, model) -> bool:
+    """Whether a fit's renders include a separate single-scattering term (``terms=None``: all)."""
+    return "single" in (terms or ("single",)) and bj.profiles.separates_single(model)
+
+
 def check_single_intervals(single_intervals):
     if single_intervals is not None and (int(single_intervals) != single_intervals or single_intervals < 2):
         raise ValueError(f"single_intervals must be None or an integer >= 2, got {single_intervals}")
@@ -203,8 +208,9 @@ def build_problem(
     if any(known) and not all(known):
         raise ValueError("either every target carries a positive noise std or none does")
     check_single_intervals(single_intervals)
-    wants_single = "single" in (terms or ("single",)) and bj.profiles.separates_single(model)
-    tabulate = single_intervals is not None and mode == "binned" and "g" not in free and wants_single
+    tabulate = (
+        single_intervals is not None and mode == "binned" and "g" not in free and renders_single(terms, model)
+    )
     cache = {}  # one table per distinct scene (a list may repeat one)
     for prep in prepared:
         if tabulate and prep.has_single and id(prep) not in cache:
