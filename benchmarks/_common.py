@@ -71,9 +71,7 @@ def run_child(module: str, args: list[str]) -> dict:
 
 
 def write_json(name: str, payload: dict) -> Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / name
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
-    return path
+    """Write ``results/name`` atomically."""
+    from bssrdf_jax.io import write_json as write
+
+    return write(RESULTS / name, payload)

@@ -53,7 +53,7 @@ def main(argv=None):
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 result = fitting.fit(target, prepared, model=model)
-                chain = fitting.mcmc(target, prepared, result, n_steps=args.steps, progress=False, model=model)
+                chain = fitting.mcmc(target, prepared, result, n_steps=args.steps, progress=False)
             rows = {}
             for key in ("sigma_a", "sigma_s"):
                 true = np.asarray(getattr(truth, key), np.float64)

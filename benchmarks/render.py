@@ -25,11 +25,13 @@ HERE = Path(__file__).parent
 
 
 def _scene(size: int):
+    """The `bssrdf render` default scene: the 20 mm cube lit from straight above."""
     import bssrdf_jax as bj
-    from bssrdf_cli.main import builtin_mesh, default_camera
+    import data_synth
 
-    mesh = builtin_mesh("cube")
-    return bj.Scene(mesh, default_camera(mesh, size), [bj.DirectionalLight((0, -1, 0), (1, 1, 1))])
+    mesh = data_synth.scenes.mesh("cube")
+    camera = data_synth.scenes.framing_camera(mesh, size)
+    return bj.Scene(mesh, camera, [bj.DirectionalLight((0, -1, 0), (1, 1, 1))])
 
 
 def _params_to_material(theta, base):
@@ -147,8 +149,10 @@ def case(
             out[f"{mode}_error_vs_converged"] = _relative_error(images[mode], ref, mask)
     if exact:
         out["binned_error_vs_exact"] = _relative_error(images["binned"], images["exact"], mask)
-        diffusion_exact = np.asarray(bj.render(prepared, marble, terms=("diffusion",), mode="exact"))
         if c_loop:
+            # the C loop sums the classical dipole: compare it with the same model's exact sum
+            dipole = {"terms": ("diffusion",), "mode": "exact", "model": "jensen2001"}
+            diffusion_exact = np.asarray(bj.render(prepared, marble, **dipole))
             seconds, summed, flags = _c_loop(prepared, marble)
             n = prepared.n_pixels
             exit_ = np.asarray(prepared.diffuse_exit)[:n, None]
@@ -157,7 +161,7 @@ def case(
             )
             c_image = exit_ * (summed + near)
             jax_pixels = diffusion_exact.reshape(-1, 3)[np.asarray(prepared.pixel_index)[:n]]
-            run = jax.jit(lambda: bj.render(prepared, marble, terms=("diffusion",), mode="exact"))
+            run = jax.jit(lambda: bj.render(prepared, marble, **dipole))
             _, jax_seconds, _ = timed(run, repeat=2)
             pairs = n * samples
             out["c_loop_s"] = seconds
@@ -208,6 +212,13 @@ def converged(size: int, samples: int, path: str):
     return {"size": size, "samples": samples, "path": path}
 
 
+_CHILDREN = {"case": case, "grad_memory": grad_memory, "converged": converged}
+
+
+def _child(fn: str, *args) -> list[str]:
+    return ["--child", json.dumps({"fn": fn, "args": list(args)})]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=256)
@@ -216,8 +227,9 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="128 px, fewer samples")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.child:
-        print(json.dumps(eval(args.child)))  # noqa: S307 - internal: a call built by the parent
+    if args.child:  # internal: one case in a fresh process, {"fn": name, "args": [...]} as JSON
+        call = json.loads(args.child)
+        print(json.dumps(_CHILDREN[call["fn"]](*call["args"])))
         return 0
     size = 128 if args.quick else args.size
     samples = [int(s) for s in ("2048,8192" if args.quick else args.samples).split(",")]
@@ -225,21 +237,14 @@ def main(argv=None):
     ref_path = str(RESULTS / f"render_converged_{size}.npy")
     RESULTS.mkdir(parents=True, exist_ok=True)
     report = {"machine": machine(), "scene": "marble cube, 20 mm, light from the top", "cases": []}
-    report["converged"] = run_child(
-        "benchmarks.render", ["--child", f"converged({size}, {ref_samples}, {ref_path!r})"]
-    )
+    report["converged"] = run_child("benchmarks.render", _child("converged", size, ref_samples, ref_path))
     for n in samples:
         exact_jac = n <= 2048  # jacfwd through the rematerialised exact sum is slow: see the notes
         c_loop = n == max(samples)
-        result = run_child(
-            "benchmarks.render",
-            ["--child", f"case({size}, {n}, 0, True, {exact_jac}, {c_loop}, {ref_path!r})"],
-        )
+        result = run_child("benchmarks.render", _child("case", size, n, 0, True, exact_jac, c_loop, ref_path))
         report["cases"].append(result)
         print(json.dumps(result))
-    report["grad_memory"] = run_child(
-        "benchmarks.render", ["--child", f"grad_memory({size}, {max(samples)})"]
-    )
+    report["grad_memory"] = run_child("benchmarks.render", _child("grad_memory", size, max(samples)))
     print(json.dumps(report["grad_memory"]))
     path = write_json("render.json" if not args.quick else "render_quick.json", report)
     print(f"wrote {path}")

@@ -93,9 +93,7 @@ def run(name, size, walkers=16):
             t0 = time.perf_counter()
             result = fitting.fit(target, prepared, single_intervals=intervals)
             row["fit_s"] = time.perf_counter() - t0
-            chain = fitting.mcmc(
-                target, prepared, result, n_steps=1000, progress=False, single_intervals=intervals
-            )
+            chain = fitting.mcmc(target, prepared, result, n_steps=1000, progress=False)
             row["mcmc_ms_per_step"] = 1e3 * chain.seconds / 1000
             row["mcmc_likelihood"] = chain.likelihood
         row["fit_sigma"] = np.concatenate([result.material.sigma_a, result.material.sigma_s]).tolist()

@@ -45,6 +45,15 @@ def _errors(image, reference, mask):
     }
 
 
+def _model(settings):
+    """The profile model of a case; ``n_depth`` is photon beam diffusion's own setting."""
+    import bssrdf_jax as bj
+
+    if settings["model"] == "pbd":
+        return bj.models.PhotonBeamDiffusion(n_depth=settings["n_depth"])
+    return bj.models.resolve_model(settings["model"])
+
+
 def run_case(scene, material, settings, reference=None, mitsuba=None, jacobian=True):
     import jax
     import jax.numpy as jnp
@@ -58,7 +67,7 @@ def run_case(scene, material, settings, reference=None, mitsuba=None, jacobian=T
         prepared = bj.prepare(scene, eta=float(material.eta), n_samples=settings["n_samples"], n_bins=settings["n_bins"],
                               n_single_nodes=settings["n_single_nodes"], seed=0, progress=False)
         prepare_s = time.perf_counter() - t0
-        kw = {"model": settings["model"], "n_depth": settings["n_depth"], "mode": settings["mode"]}
+        kw = {"model": _model(settings), "mode": settings["mode"]}
         fn = jax.jit(lambda mat: bj.render(prepared, mat, **kw))
         t0 = time.perf_counter()
         image = np.asarray(jax.block_until_ready(fn(m)), np.float64)
@@ -96,7 +105,8 @@ def converged(scene, material, settings, size_small):
     prepared = bj.prepare(scene, eta=float(material.eta), n_samples=4 * settings["n_samples"], n_bins=128,
                           n_single_nodes=64, seed=12345, progress=False)
     mode = "exact" if size_small else "binned"
-    return np.asarray(bj.render(prepared, material, model=settings["model"], n_depth=256, mode=mode), np.float64)
+    model = _model({**settings, "n_depth": 256})
+    return np.asarray(bj.render(prepared, material, model=model, mode=mode), np.float64)
 
 
 def forward_trade(args, report):

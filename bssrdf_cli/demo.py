@@ -10,25 +10,20 @@ import numpy as np
 TRUTH = "marble"
 
 
-def _png(path, image, mask, exposure=None):
-    from bssrdf_cli.main import auto_exposure
-    from bssrdf_jax import io
-
-    return io.write_image(path, image, exposure=auto_exposure(image, mask) if exposure is None else exposure)
-
-
 def run_demo(
     out: Path,
     size: int = 96,
     steps: int = 4000,
     walkers: int = 32,
     fit_samples: int = 65536,
-    model: str = "pbd",
+    model="pbd",
 ) -> dict:
     import bssrdf_jax as bj
     import data_synth
     import fitting
-    from bssrdf_cli.main import _write_json, auto_exposure
+    from bssrdf_jax import io
+
+    model = bj.models.resolve_model(model)
 
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -57,18 +52,16 @@ def run_demo(
     fit_seconds = time.perf_counter() - t0
     print(f"      {result.iterations} iterations, {fit_seconds:.1f} s (incl. compile)", flush=True)
     print(f"[4/4] MCMC: {walkers} walkers x {steps} steps", flush=True)
-    chain = fitting.mcmc(target, prepared, result, n_walkers=walkers, n_steps=steps, seed=1, model=model)
+    chain = fitting.mcmc(target, prepared, result, n_walkers=walkers, n_steps=steps, seed=1)
     chain.save(out / "chain.npz")
     chain.corner_plot(out / "corner.png", truth=truth)
 
     fitted = np.asarray(bj.render(prepared, result.material, model=model))
-    exposure = auto_exposure(target.image, target.mask)
-    _png(out / "target.png", target.image, target.mask, exposure)
-    _png(out / "fitted.png", fitted, target.mask, exposure)
+    exposure = io.auto_exposure(target.image, target.mask)
+    io.write_image(out / "target.png", target.image, exposure=exposure)
+    io.write_image(out / "fitted.png", fitted, exposure=exposure)
     std = np.where(target.noise_std > 0, target.noise_std, 1.0)
     residual = np.where(target.mask[..., None], np.abs(fitted - target.image) / std, 0.0)
-    from bssrdf_jax import io
-
     io.write_image(out / "residual.png", residual / 3.0)  # white = 3 sigma
 
     rows = []
@@ -110,7 +103,7 @@ def run_demo(
         "table": rows,
         "total_seconds": time.perf_counter() - t_start,
     }
-    _write_json(out / "report.json", report)
+    io.write_json(out / "report.json", report)
     lines = [
         f"# bssrdf demo: {TRUTH} cube, {size}x{size}",
         "",

@@ -4,96 +4,59 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-# bssrdf_jax.profiles.MODELS / DEFAULT_MODEL, repeated so that --help does not import JAX
-# (tests/test_io_cli.py checks they agree)
-MODELS = ("jensen2001", "better_dipole", "pbd")
-DEFAULT_MODEL = "pbd"
 
-MESHES = ("cube", "sphere", "cylinder")
+class UsageError(Exception):
+    """Bad usage: reported in one line, exit status 2, no traceback."""
 
 
-def builtin_mesh(name: str):
-    """The built-in meshes, in mm: a 20 mm cube, a 10 mm radius sphere, a 16 x 24 mm cylinder."""
-    import trimesh
+def _positive_int(low: int = 1, high: int | None = None):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
+            raise argparse.ArgumentTypeError(f"must be an integer {allowed}, got {value}")
+        return value
 
-    if name == "cube":
-        return trimesh.creation.box(extents=(20.0, 20.0, 20.0))
-    if name == "sphere":
-        return trimesh.creation.icosphere(subdivisions=4, radius=10.0)
-    if name == "cylinder":
-        return trimesh.creation.cylinder(radius=8.0, height=24.0, sections=96).apply_transform(
-            trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0))
-        )
-    raise ValueError(f"unknown mesh {name!r}")
-
-
-def load_mesh(spec: str):
-    import trimesh
-
-    if spec in MESHES:
-        return builtin_mesh(spec)
-    path = Path(spec)
-    if not path.is_file():
-        raise SystemExit(f"--mesh: {spec!r} is neither one of {MESHES} nor a mesh file")
-    mesh = trimesh.load(path, force="mesh")
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise SystemExit(f"--mesh: {spec} holds no triangle mesh")
-    return mesh
+    return parse
 
 
-def parse_light(spec: str):
-    """``dir:DX,DY,DZ[:E]``, ``point:X,Y,Z[:I]`` or ``env[:L]``; E, I, L scalar or R,G,B."""
+def _finite_float(low: float | None = None):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not np.isfinite(value) or (low is not None and value < low):
+            raise argparse.ArgumentTypeError(
+                f"must be a finite number{'' if low is None else f' >= {low}'}, got {text}"
+            )
+        return value
+
+    return parse
+
+
+def _check_suffix(path: str | None, suffixes: tuple, flag: str) -> None:
+    if path is not None and Path(path).suffix.lower() not in suffixes:
+        raise UsageError(f"{flag} must end in {' or '.join(suffixes)}, got {path!r}")
+
+
+def _model(name: str):
     import bssrdf_jax as bj
-
-    parts = spec.split(":")
-    kind = parts[0]
-
-    def triple(text, name):
-        values = [float(v) for v in text.split(",")]
-        if len(values) == 1:
-            values *= 3
-        if len(values) != 3:
-            raise SystemExit(f"--light {spec!r}: {name} needs 1 or 3 numbers")
-        return values
 
     try:
-        if kind == "dir" and len(parts) in (2, 3):
-            return bj.DirectionalLight(
-                triple(parts[1], "direction"), triple(parts[2], "irradiance") if len(parts) == 3 else 1.0
-            )
-        if kind == "point" and len(parts) in (2, 3):
-            return bj.PointLight(
-                triple(parts[1], "position"), triple(parts[2], "intensity") if len(parts) == 3 else 1000.0
-            )
-        if kind == "env" and len(parts) in (1, 2):
-            return bj.EnvironmentLight(triple(parts[1], "radiance") if len(parts) == 2 else 1.0)
-    except ValueError as error:
-        raise SystemExit(f"--light {spec!r}: {error}") from None
-    raise SystemExit(f"--light {spec!r}: expected dir:DX,DY,DZ[:E], point:X,Y,Z[:I] or env[:L]")
-
-
-def default_camera(mesh, size: int, fov_deg: float = 40.0, direction=(1.0, 0.9, 1.3)):
-    """A camera looking at the mesh's centre from ``direction``, framing its bounding sphere."""
-    import bssrdf_jax as bj
-
-    center = mesh.bounds.mean(axis=0)
-    radius = 0.5 * float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-    direction = np.asarray(direction, float) / np.linalg.norm(direction)
-    distance = 1.15 * radius / np.sin(np.radians(fov_deg) / 2)
-    return bj.Camera(center + distance * direction, center, (0, 1, 0), fov_deg, size, size)
-
-
-def auto_exposure(image: np.ndarray, mask=None) -> float:
-    """Stops that bring the 99th percentile of the covered pixels to 0.9."""
-    values = image[mask] if mask is not None else image.reshape(-1, image.shape[-1])
-    level = float(np.percentile(values.max(axis=-1), 99)) if values.size else 0.0
-    return float(np.log2(0.9 / level)) if level > 0 else 0.0
+        return bj.models.resolve_model(name)
+    except ValueError:
+        raise UsageError(f"--model must be one of {', '.join(bj.models.MODELS)}, got {name!r}") from None
 
 
 def _material(name: str):
@@ -102,27 +65,58 @@ def _material(name: str):
     try:
         return materials.get(name)
     except KeyError as error:
-        raise SystemExit(f"--material: {error.args[0]}") from None
+        raise UsageError(f"--material: {error.args[0]}") from None
+
+
+def _scene(name: str, **kwargs):
+    import data_synth
+
+    try:
+        return data_synth.scenes.get(name, **kwargs)
+    except KeyError as error:
+        raise UsageError(f"--scene: {error.args[0]}") from None
+
+
+def load_mesh(spec: str):
+    """A built-in mesh by name (``data_synth.scenes.MESHES``) or a mesh file, in mm."""
+    import trimesh
+
+    import data_synth
+
+    if spec in data_synth.scenes.MESHES:
+        return data_synth.scenes.mesh(spec)
+    path = Path(spec)
+    if not path.is_file():
+        raise UsageError(f"--mesh: {spec!r} is neither one of {sorted(data_synth.scenes.MESHES)} nor a mesh file")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as error:  # trimesh raises many kinds for unreadable files
+        raise UsageError(f"--mesh: cannot read {spec}: {error}") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise UsageError(f"--mesh: {spec} holds no triangle mesh")
+    return mesh
 
 
 def _render(args) -> int:
+    _check_suffix(args.out, (".exr",), "--out")
+    _check_suffix(args.png, (".png",), "--png")
     import bssrdf_jax as bj
+    import data_synth
     from bssrdf_jax import io
 
     material = _material(args.material)
+    model = _model(args.model)
+    terms = None if args.terms is None else tuple(args.terms.split(","))
+    lights = [bj.parse_light(s) for s in (args.light or ["dir:0,-1,0:1"])]
     mesh = load_mesh(args.mesh)
-    lights = [parse_light(s) for s in (args.light or ["dir:0,-1,0:1"])]
-    scene = bj.Scene(mesh, default_camera(mesh, args.size), lights)
+    scene = bj.Scene(mesh, data_synth.scenes.framing_camera(mesh, args.size), lights)
+    terms = bj.rendering.resolve_terms(terms, model)  # before the expensive prepare
     t0 = time.perf_counter()
     prepared = bj.prepare(
         scene, eta=float(material.eta), n_samples=args.samples, seed=args.seed, n_bins=args.bins
     )
     t1 = time.perf_counter()
-    terms = None if args.terms is None else tuple(args.terms.split(","))
-    try:
-        image = np.asarray(bj.render(prepared, material, terms=terms, mode=args.mode, model=args.model))
-    except ValueError as error:
-        raise SystemExit(f"bssrdf render: {error}") from None
+    image = np.asarray(bj.render(prepared, material, terms=terms, mode=args.mode, model=model))
     t2 = time.perf_counter()
     settings = {
         "material": args.material,
@@ -134,12 +128,12 @@ def _render(args) -> int:
         "lights": args.light or ["dir:0,-1,0:1"],
         "terms": args.terms,
         "mode": args.mode,
-        "model": args.model,
+        "model": model.name,
         **prepared.settings_dict(),
     }
     io.write_image(args.out, image, attributes={"bssrdf_settings": json.dumps(settings)})
     if args.png:
-        exposure = args.exposure if args.exposure is not None else auto_exposure(image, prepared.mask)
+        exposure = args.exposure if args.exposure is not None else io.auto_exposure(image, prepared.mask)
         io.write_image(args.png, image, exposure=exposure)
     print(
         f"prepare {t1 - t0:.1f} s, render (incl. compile) {t2 - t1:.2f} s -> {args.out}"
@@ -160,6 +154,15 @@ def _materials(args) -> int:
     return 0
 
 
+def _models(args) -> int:
+    import bssrdf_jax as bj
+
+    for name, text in bj.models.describe_models():
+        default = " (default)" if name == bj.models.DEFAULT_MODEL else ""
+        print(f"{name:14s} {text}{default}")
+    return 0
+
+
 # ---------------- synthetic targets ----------------
 
 
@@ -171,7 +174,7 @@ def _synth_one(scene_name, material_name, backend, out, args, eta=None, progress
     if eta is not None:
         material = bj.Material(material.sigma_a, material.sigma_s, material.g, eta)
     spec = {"name": scene_name, "kwargs": {"size": args.size}}
-    scene = data_synth.scenes.get(scene_name, size=args.size)
+    scene = _scene(scene_name, size=args.size)
     if args.environment:
         scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
         spec["environment"] = True
@@ -186,7 +189,7 @@ def _synth_one(scene_name, material_name, backend, out, args, eta=None, progress
         n_samples=args.samples,
         progress=progress,
         scene_spec=spec,
-        model=args.model,
+        model=_model(args.model),
     )
     target.metadata["material_name"] = material_name
     return data_synth.save_target(target, out), target
@@ -197,35 +200,29 @@ SUITE_SMALL = [("cube", "marble"), ("cube", "skin1"), ("sphere", "ketchup"), ("c
 
 
 def _synth(args) -> int:
+    _check_suffix(args.png, (".png",), "--png")
+    import data_synth
     from bssrdf_jax import io
 
-    try:
-        if args.suite:
-            if args.suite != "small":
-                raise SystemExit("--suite: only 'small' is defined")
-            root = Path(args.out)
-            manifest = []
-            for scene_name, material_name in SUITE_SMALL:
-                for backend in ("bssrdf", "mitsuba"):
-                    out = root / f"{material_name}_{scene_name}_{backend}"
-                    path, _ = _synth_one(scene_name, material_name, backend, out, args, eta=1.0)
-                    manifest.append(
-                        {
-                            "scene": scene_name,
-                            "material": material_name,
-                            "eta": 1.0,
-                            "backend": backend,
-                            "path": str(path),
-                        }
-                    )
-                    print(path)
-            (root / "manifest.json").write_text(json.dumps(manifest, indent=2))
-            return 0
-        path, target = _synth_one(args.scene, args.material, args.backend, Path(args.out), args, eta=args.eta)
-    except (ValueError, ImportError) as error:
-        raise SystemExit(f"bssrdf synth: {error}") from None
+    data_synth.parse_noise(args.noise)  # a bad --noise fails here, before any rendering
+    if args.suite:
+        if args.suite != "small":
+            raise UsageError("--suite: only 'small' is defined")
+        root = Path(args.out)
+        manifest = []
+        for scene_name, material_name in SUITE_SMALL:
+            for backend in ("bssrdf", "mitsuba"):
+                out = root / f"{material_name}_{scene_name}_{backend}"
+                path, _ = _synth_one(scene_name, material_name, backend, out, args, eta=1.0)
+                manifest.append(
+                    {"scene": scene_name, "material": material_name, "eta": 1.0, "backend": backend, "path": str(path)}
+                )
+                print(path)
+        io.write_json(root / "manifest.json", manifest)
+        return 0
+    path, target = _synth_one(args.scene, args.material, args.backend, Path(args.out), args, eta=args.eta)
     if args.png:
-        io.write_image(args.png, target.image, exposure=auto_exposure(target.image, target.mask))
+        io.write_image(args.png, target.image, exposure=io.auto_exposure(target.image, target.mask))
     print(path)
     return 0
 
@@ -234,7 +231,7 @@ def _synth(args) -> int:
 
 
 def _load_for_fit(args):
-    """(target, prepared, scene name) from a saved target or a plain image plus --scene."""
+    """(target, prepared) from a saved target or a plain image plus --scene."""
     import bssrdf_jax as bj
     import data_synth
 
@@ -249,16 +246,18 @@ def _load_for_fit(args):
     else:
         from bssrdf_jax import io
 
+        if not path.is_file():
+            raise UsageError(f"target: no saved target ({sidecar.name}) and no image at {path}")
         image = io.read_image(path)[..., :3]
         target = image
         name = args.scene
         kwargs = {"size": image.shape[1]}
         eta = args.eta
     if not name:
-        raise SystemExit("the scene is unknown: pass --scene (cube, cylinder, sphere, torus, slab)")
+        raise UsageError("the scene is unknown: pass --scene (cube, cylinder, sphere, torus, slab)")
     if eta is None:
-        raise SystemExit("eta is unknown: pass --eta")
-    scene = data_synth.scenes.get(name, **kwargs)
+        raise UsageError("eta is unknown: pass --eta")
+    scene = _scene(name, **kwargs)
     if sidecar.exists() and (target.metadata.get("scene_spec") or {}).get("environment"):
         scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
     prepared = bj.prepare(
@@ -269,11 +268,13 @@ def _load_for_fit(args):
 
 def _fit(args) -> int:
     import fitting
+    from bssrdf_jax import io
 
+    model = _model(args.model)
     target, prepared = _load_for_fit(args)
-    result = fitting.fit(target, prepared, solver=args.solver, model=args.model)
+    result = fitting.fit(target, prepared, solver=args.solver, model=model)
     summary = result.summary()
-    _write_json(args.out, summary)
+    io.write_json(args.out, summary)
     print(json.dumps(summary["material_per_mm"]))
     print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
     return 0
@@ -281,16 +282,16 @@ def _fit(args) -> int:
 
 def _mcmc(args) -> int:
     import fitting
+    from bssrdf_jax import io
 
+    model = _model(args.model)
     target, prepared = _load_for_fit(args)
-    result = fitting.fit(target, prepared, model=args.model)
-    chain = fitting.mcmc(
-        target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed, model=args.model
-    )
+    result = fitting.fit(target, prepared, model=model)
+    chain = fitting.mcmc(target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
     out = Path(args.out)
     chain.save(out / "chain.npz")
     chain.corner_plot(out / "corner.png")
-    _write_json(
+    io.write_json(
         out / "summary.json",
         {
             "summary": chain.summary,
@@ -306,36 +307,25 @@ def _mcmc(args) -> int:
     return 0
 
 
-def _write_json(path, payload):
-    import os
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
-
-
 def _demo(args) -> int:
     from bssrdf_cli.demo import run_demo
 
-    run_demo(Path(args.out), size=args.size, steps=args.steps, model=args.model)
+    run_demo(Path(args.out), size=args.size, steps=args.steps, model=_model(args.model))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bssrdf", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+    model_help = "profile model (see `bssrdf models`; default pbd)"
 
     render = sub.add_parser("render", help="render a translucent mesh to EXR (and PNG)")
-    render.add_argument("--mesh", default="cube", help=f"one of {', '.join(MESHES)} or a mesh file in mm")
+    render.add_argument("--mesh", default="cube", help="cube, cylinder, sphere, torus, or a mesh file in mm")
     render.add_argument("--material", default="marble", help="a preset name (see `bssrdf materials`)")
-    render.add_argument("--size", type=int, default=256, help="image width and height, pixels")
-    render.add_argument("--samples", type=int, default=65536, help="surface samples of the diffusion sum")
-    render.add_argument("--bins", type=int, default=64, help="radial bins of the accelerated evaluation")
-    render.add_argument("--seed", type=int, default=0)
+    render.add_argument("--size", type=_positive_int(1, 8192), default=256, help="image width and height, pixels")
+    render.add_argument("--samples", type=_positive_int(16), default=65536, help="surface samples of the diffusion sum")
+    render.add_argument("--bins", type=_positive_int(2), default=64, help="radial bins of the accelerated evaluation")
+    render.add_argument("--seed", type=_positive_int(0), default=0)
     render.add_argument(
         "--light",
         action="append",
@@ -346,31 +336,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.add_argument("--mode", default="binned", choices=("binned", "exact"))
     render.add_argument("--out", required=True, help="output EXR (linear radiance)")
-    render.add_argument("--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model")
+    render.add_argument("--model", default="pbd", help=model_help)
     render.add_argument("--png", help="also write an sRGB PNG")
-    render.add_argument("--exposure", type=float, help="PNG exposure in stops (default: automatic)")
+    render.add_argument("--exposure", type=_finite_float(), help="PNG exposure in stops (default: automatic)")
     render.set_defaults(run=_render)
 
     synth = sub.add_parser("synth", help="make a synthetic target (image + mask + noise + JSON sidecar)")
     synth.add_argument("--scene", default="cube", help="cube, cylinder, sphere, torus or slab")
     synth.add_argument("--material", default="marble")
     synth.add_argument("--backend", default="bssrdf", choices=("bssrdf", "mitsuba"))
-    synth.add_argument("--size", type=int, default=128)
+    synth.add_argument("--size", type=_positive_int(1, 8192), default=128)
     synth.add_argument("--noise", default="none", help="none | gaussian:STD | shot:PHOTONS[:READ_STD]")
-    synth.add_argument("--spp", type=int, default=1024, help="mitsuba samples per pixel per pass")
-    synth.add_argument("--passes", type=int, default=4, help="mitsuba passes (their spread is the MC error)")
-    synth.add_argument("--samples", type=int, default=131072, help="bssrdf backend surface samples")
-    synth.add_argument("--seed", type=int, default=0)
-    synth.add_argument("--eta", type=float, help="override the preset's relative index (1: index-matched)")
+    synth.add_argument("--spp", type=_positive_int(1), default=1024, help="mitsuba samples per pixel per pass")
+    synth.add_argument(
+        "--passes", type=_positive_int(2), default=4, help="mitsuba passes (their spread is the MC error)"
+    )
+    synth.add_argument("--samples", type=_positive_int(16), default=131072, help="bssrdf backend surface samples")
+    synth.add_argument("--seed", type=_positive_int(0), default=0)
+    synth.add_argument("--eta", type=_finite_float(1.0), help="override the preset's relative index (1: index-matched)")
     synth.add_argument("--environment", action="store_true", help="light with a constant environment instead")
     synth.add_argument("--suite", help="'small': several materials x scenes, both backends, with a manifest")
     synth.add_argument(
         "--out", required=True, help="output path (without extension), or a folder with --suite"
     )
     synth.add_argument("--png", help="also write an sRGB PNG of the target")
-    synth.add_argument(
-        "--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model of the bssrdf backend"
-    )
+    synth.add_argument("--model", default="pbd", help="profile model of the bssrdf backend")
     synth.set_defaults(run=_synth)
 
     for name, runner, help_text in (
@@ -380,36 +370,49 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text)
         p.add_argument("target", help="a saved target (path of its .exr/.json) or a plain EXR with --scene")
         p.add_argument("--scene", help="scene of a plain image (cube, cylinder, sphere, torus, slab)")
-        p.add_argument("--eta", type=float, help="relative index (default: the target's)")
-        p.add_argument("--samples", type=int, default=16384, help="surface samples of the fit's renderer")
-        p.add_argument("--single-nodes", type=int, default=16, help="single-scattering nodes per view ray")
-        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--eta", type=_finite_float(1.0), help="relative index (default: the target's)")
+        p.add_argument("--samples", type=_positive_int(16), default=16384, help="surface samples of the fit's renderer")
+        p.add_argument(
+            "--single-nodes", type=_positive_int(1), default=16, help="single-scattering nodes per view ray"
+        )
+        p.add_argument("--seed", type=_positive_int(0), default=0)
         p.add_argument("--out", required=True)
-        p.add_argument("--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model of the fit")
+        p.add_argument("--model", default="pbd", help=model_help)
         if name == "fit":
             p.add_argument("--solver", default="lm", choices=("lm", "gauss_newton", "bfgs"))
         else:
-            p.add_argument("--walkers", type=int, default=32)
-            p.add_argument("--steps", type=int, default=2000)
+            p.add_argument("--walkers", type=_positive_int(2), default=32)
+            p.add_argument("--steps", type=_positive_int(10), default=2000)
         p.set_defaults(run=runner)
 
     demo = sub.add_parser(
         "demo", help="the main job: synthesise a noisy marble cube, fit it, run MCMC, report"
     )
     demo.add_argument("--out", default="demo_out")
-    demo.add_argument("--size", type=int, default=96)
-    demo.add_argument("--steps", type=int, default=4000)
-    demo.add_argument("--model", default=DEFAULT_MODEL, choices=MODELS, help="profile model (target and fit)")
+    demo.add_argument("--size", type=_positive_int(16, 1024), default=96)
+    demo.add_argument("--steps", type=_positive_int(10), default=4000)
+    demo.add_argument("--model", default="pbd", help=model_help)
     demo.set_defaults(run=_demo)
 
     materials = sub.add_parser("materials", help="list the measured material presets (mm^-1)")
     materials.set_defaults(run=_materials)
+    models = sub.add_parser("models", help="list the profile models")
+    models.set_defaults(run=_models)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; bad usage prints one line to stderr and returns 2 (no traceback;
+    ``BSSRDF_DEBUG=1`` re-raises instead)."""
     args = build_parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except (UsageError, ValueError, KeyError, TypeError, FileNotFoundError, ImportError) as error:
+        if os.environ.get("BSSRDF_DEBUG"):
+            raise
+        message = error.args[0] if isinstance(error, KeyError) and error.args else str(error)
+        print(f"bssrdf {args.command}: error: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,15 +1,40 @@
 """bssrdf-jax: differentiable rendering and inversion of translucent materials (Jensen et al. 2001).
 
-Units are mm and mm^-1 throughout.
+Units are mm and mm^-1 throughout.  Layout (each group a subpackage, its public names here):
+
+- ``physics``: :class:`Material`, ``materials`` (measured presets), ``optics`` (Fresnel),
+  ``single`` (single scattering);
+- ``models``: the profile-model interface :class:`models.ProfileModel` and the named models;
+  ``profiles``: the same quantities as functions;
+- ``scene``: :class:`Scene`, :class:`Camera`, the lights, and :func:`prepare` (all geometry, once);
+- ``rendering``: :func:`render` and its linear form, tabulated single scattering;
+- ``io``: images.
 """
 
-from . import io, materials, optics, profiles, single
-from ._linear import LinearForm, evaluate_linear, linear_form, linear_weights
-from ._material import Material
-from ._prepare import Prepared, prepare
-from ._render import covered, render, render_lambertian, render_pixels
-from ._scene import Camera, DirectionalLight, EnvironmentLight, PointLight, Scene
-from ._single_table import SingleScatteringTable, tabulate_single_scattering
+from . import io, models
+from .models import profiles
+from .physics import Material, materials, optics, single
+from .rendering import (
+    LinearForm,
+    SingleScatteringTable,
+    evaluate_linear,
+    linear_form,
+    linear_weights,
+    render,
+    render_lambertian,
+    render_pixels,
+    tabulate_single_scattering,
+)
+from .scene import (
+    Camera,
+    DirectionalLight,
+    EnvironmentLight,
+    PointLight,
+    Prepared,
+    Scene,
+    parse_light,
+    prepare,
+)
 
 __all__ = [
     "Camera",
@@ -21,15 +46,16 @@ __all__ = [
     "Prepared",
     "Scene",
     "SingleScatteringTable",
-    "io",
-    "materials",
-    "optics",
-    "prepare",
-    "profiles",
-    "covered",
     "evaluate_linear",
+    "io",
     "linear_form",
     "linear_weights",
+    "materials",
+    "models",
+    "optics",
+    "parse_light",
+    "prepare",
+    "profiles",
     "render",
     "render_lambertian",
     "render_pixels",

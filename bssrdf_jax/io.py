@@ -1,11 +1,12 @@
-"""Image I/O through OpenImageIO: EXR (float32, linear) and PNG (sRGB-encoded).
+"""Image I/O through OpenImageIO: EXR (float32, linear) and PNG (sRGB-encoded); atomic files.
 
-Files are written atomically: to a temporary file in the same folder, then renamed, so a
-failure never leaves a half-written image behind.
+Every file the package writes goes through :func:`atomic_path`: to a temporary file in the same
+folder, then renamed, so a failure never leaves a half-written file behind.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -14,7 +15,49 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-__all__ = ["read_image", "read_attributes", "write_image", "srgb_encode"]
+__all__ = [
+    "atomic_path",
+    "auto_exposure",
+    "read_attributes",
+    "read_image",
+    "srgb_encode",
+    "write_image",
+    "write_json",
+]
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path`` (same suffix) to write; on success it replaces
+    ``path`` in one rename, on an exception it is removed.  Parent folders are created."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_json(path, payload, indent: int = 2) -> Path:
+    """Write ``payload`` as JSON to ``path``, atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w") as handle:
+            json.dump(payload, handle, indent=indent)
+            handle.write("\n")
+    return Path(path)
+
+
+def auto_exposure(image: np.ndarray, mask=None) -> float:
+    """Stops (for :func:`write_image`'s PNG ``exposure``) that bring the 99th percentile of the
+    brightest channel over ``mask`` (H, W) (default: every pixel) to 0.9."""
+    image = np.asarray(image)
+    values = image[mask] if mask is not None else image.reshape(-1, image.shape[-1])
+    level = float(np.percentile(values.max(axis=-1), 99)) if values.size else 0.0
+    return float(np.log2(0.9 / level)) if level > 0 else 0.0
 
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
@@ -62,10 +105,7 @@ def write_image(path, image, exposure: float = 0.0, attributes: dict | None = No
     else:
         spec = oiio.ImageSpec(w, h, c, "uint8")
         pixels = np.round(srgb_encode(array * 2.0**exposure) * 255.0).astype(np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None or not out.open(tmp, spec):
             raise OSError(f"cannot open {path} for writing: {oiio.geterror()}")
@@ -73,10 +113,6 @@ def write_image(path, image, exposure: float = 0.0, attributes: dict | None = No
         out.close()
         if not ok:
             raise OSError(f"cannot write {path}: {oiio.geterror()}")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

@@ -10,8 +10,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -152,7 +150,7 @@ def make_target(
     variant: str | None = None,
     progress: bool = True,
     scene_spec: dict | None = None,
-    model: str = bj.profiles.DEFAULT_MODEL,
+    model=bj.models.DEFAULT_MODEL,
 ) -> Target:
     """Render a synthetic target of ``material`` in ``scene``.
 
@@ -162,7 +160,8 @@ def make_target(
             (volpath, ``spp`` per pass x ``passes``; ``max_depth=2`` gives single scattering only).
         noise: a :class:`NoiseModel` or its text form (``"shot:1e4"``, ``"gaussian:0.01"``).
         seed: seeds the renderer's samples and the noise draw.
-        model: the profile model of the ``"bssrdf"`` backend (:data:`bssrdf_jax.profiles.MODELS`).
+        model: the profile model of the ``"bssrdf"`` backend (a name from
+            :data:`bssrdf_jax.models.MODELS` or a :class:`bssrdf_jax.models.ProfileModel`).
         scene_spec: how to rebuild the scene (``{"name": "cube", "kwargs": {...}}`` for
             :func:`data_synth.scenes.get`), stored in the metadata so a fit can re-create it.
     Returns:
@@ -173,15 +172,14 @@ def make_target(
     mask = None
     mc_std = None
     if backend == "bssrdf":
-        if model not in bj.profiles.MODELS:
-            raise ValueError(f"model must be one of {bj.profiles.MODELS}, got {model!r}")
+        model = bj.models.resolve_model(model)
         sample_seed = 1_000_003 + seed
         prepared = bj.prepare(
             scene, eta=float(material.eta), n_samples=n_samples, seed=sample_seed, progress=progress
         )
         clean = np.asarray(bj.render(prepared, material, model=model), dtype=np.float64)
         mask = prepared.mask
-        settings = {"n_samples": n_samples, "sample_seed": sample_seed, "model": model, **prepared.settings_dict()}
+        settings = {"n_samples": n_samples, "sample_seed": sample_seed, "model": model.name, **prepared.settings_dict()}
     elif backend == "mitsuba":
         from ._mitsuba import render_mitsuba
 
@@ -253,11 +251,7 @@ def save_target(target: Target, path) -> Path:
         "checksum": float(np.sum(stack, dtype=np.float64)),
         "metadata": target.metadata,
     }
-    json_path = path.with_suffix(".json")
-    fd, tmp = tempfile.mkstemp(dir=json_path.parent, prefix=f".{json_path.stem}.", suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        json.dump(sidecar, f, indent=2)
-    os.replace(tmp, json_path)
+    io.write_json(path.with_suffix(".json"), sidecar)
     return exr
 
 

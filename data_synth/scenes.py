@@ -10,10 +10,12 @@ import trimesh
 
 import bssrdf_jax as bj
 
-__all__ = ["SCENES", "cube", "cylinder", "get", "slab", "sphere", "torus"]
+__all__ = ["MESHES", "SCENES", "cube", "cylinder", "framing_camera", "get", "mesh", "slab", "sphere", "torus"]
 
 
-def _camera(mesh, size, direction, fov_deg=40.0, margin=1.15):
+def framing_camera(mesh, size: int, direction=(1.0, 0.9, 1.3), fov_deg: float = 40.0, margin: float = 1.15):
+    """A square ``size`` px camera looking at the mesh's centre from ``direction``, framing its
+    bounding sphere (times ``margin``) in a horizontal field of view of ``fov_deg``."""
     center = mesh.bounds.mean(axis=0)
     radius = 0.5 * float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
     direction = np.asarray(direction, float) / np.linalg.norm(direction)
@@ -23,6 +25,40 @@ def _camera(mesh, size, direction, fov_deg=40.0, margin=1.15):
 
 def _light(direction, strength):
     return bj.DirectionalLight(direction, strength)
+
+
+def _box(edge_mm: float = 20.0):
+    return trimesh.creation.box(extents=(edge_mm,) * 3)
+
+
+def _upright_cylinder(radius_mm: float = 8.0, height_mm: float = 24.0):
+    mesh = trimesh.creation.cylinder(radius=radius_mm, height=height_mm, sections=96)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))
+    return mesh
+
+
+def _sphere(radius_mm: float = 10.0):
+    return trimesh.creation.icosphere(subdivisions=4, radius=radius_mm)
+
+
+def _torus(major_mm: float = 10.0, minor_mm: float = 4.0):
+    mesh = trimesh.creation.torus(
+        major_radius=major_mm, minor_radius=minor_mm, major_sections=64, minor_sections=32
+    )
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))
+    return mesh
+
+
+# the built-in meshes (mm): a 20 mm cube, a 16 x 24 mm upright cylinder, a 10 mm radius
+# sphere, a 10/4 mm torus
+MESHES = {"cube": _box, "cylinder": _upright_cylinder, "sphere": _sphere, "torus": _torus}
+
+
+def mesh(name: str) -> trimesh.Trimesh:
+    """A built-in mesh by name (:data:`MESHES`), in mm."""
+    if name not in MESHES:
+        raise KeyError(f"unknown mesh {name!r}; choose from {sorted(MESHES)}")
+    return MESHES[name]()
 
 
 def cube(
@@ -35,8 +71,8 @@ def cube(
     """The seed's marble cube lit from the top.  With the default light the top face is lit and
     both visible side faces are not: the light bleeding across their edges constrains the mean
     free path."""
-    mesh = trimesh.creation.box(extents=(edge_mm,) * 3)
-    return bj.Scene(mesh, _camera(mesh, size, camera_direction), [_light(light_direction, strength)])
+    mesh = _box(edge_mm)
+    return bj.Scene(mesh, framing_camera(mesh, size, camera_direction), [_light(light_direction, strength)])
 
 
 def cylinder(
@@ -48,9 +84,8 @@ def cylinder(
     camera_direction=(0.0, 0.6, 1.0),
 ) -> bj.Scene:
     """The seed's cylinder ("glass of milk"), upright along y."""
-    mesh = trimesh.creation.cylinder(radius=radius_mm, height=height_mm, sections=96)
-    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))
-    return bj.Scene(mesh, _camera(mesh, size, camera_direction), [_light(light_direction, strength)])
+    mesh = _upright_cylinder(radius_mm, height_mm)
+    return bj.Scene(mesh, framing_camera(mesh, size, camera_direction), [_light(light_direction, strength)])
 
 
 def sphere(
@@ -60,8 +95,8 @@ def sphere(
     strength: float = 1.0,
     camera_direction=(0.0, 0.3, 1.0),
 ) -> bj.Scene:
-    mesh = trimesh.creation.icosphere(subdivisions=4, radius=radius_mm)
-    return bj.Scene(mesh, _camera(mesh, size, camera_direction), [_light(light_direction, strength)])
+    mesh = _sphere(radius_mm)
+    return bj.Scene(mesh, framing_camera(mesh, size, camera_direction), [_light(light_direction, strength)])
 
 
 def torus(
@@ -73,11 +108,8 @@ def torus(
     camera_direction=(0.0, 1.0, 1.2),
 ) -> bj.Scene:
     """A non-convex shape: concavities and self-shadowing."""
-    mesh = trimesh.creation.torus(
-        major_radius=major_mm, minor_radius=minor_mm, major_sections=64, minor_sections=32
-    )
-    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))
-    return bj.Scene(mesh, _camera(mesh, size, camera_direction), [_light(light_direction, strength)])
+    mesh = _torus(major_mm, minor_mm)
+    return bj.Scene(mesh, framing_camera(mesh, size, camera_direction), [_light(light_direction, strength)])
 
 
 def slab(
@@ -90,7 +122,7 @@ def slab(
     """A thin slab lit from behind (translucency): the camera sees the unlit front face."""
     mesh = trimesh.creation.box(extents=(width_mm, width_mm, thickness_mm))
     return bj.Scene(
-        mesh, _camera(mesh, size, camera_direction, margin=0.8), [_light((0.0, 0.0, 1.0), strength)]
+        mesh, framing_camera(mesh, size, camera_direction, margin=0.8), [_light((0.0, 0.0, 1.0), strength)]
     )
 
 

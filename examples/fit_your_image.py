@@ -13,10 +13,10 @@ import argparse
 import json
 
 import numpy as np
+import trimesh
 
 import bssrdf_jax as bj
 import fitting
-from bssrdf_cli.main import load_mesh, parse_light
 from bssrdf_jax import io
 
 
@@ -45,7 +45,8 @@ def main():
         image.shape[1],
         image.shape[0],
     )
-    scene = bj.Scene(load_mesh(args.mesh), camera, [parse_light(s) for s in args.light])
+    mesh = trimesh.load(args.mesh, force="mesh")
+    scene = bj.Scene(mesh, camera, [bj.parse_light(s) for s in args.light])
     prepared = bj.prepare(scene, eta=args.eta, n_samples=args.samples)
     data = image
     if args.noise_std:

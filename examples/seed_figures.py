@@ -15,19 +15,18 @@ from pathlib import Path
 import numpy as np
 
 import bssrdf_jax as bj
-from bssrdf_cli.main import auto_exposure, builtin_mesh, default_camera
+import data_synth
 from bssrdf_jax import io
 
 
 def figures(mesh_name: str, material_name: str, out: Path, size: int, samples: int):
     material = bj.materials.get(material_name)
-    mesh = builtin_mesh(mesh_name)
-    scene = bj.Scene(
-        mesh, default_camera(mesh, size), [bj.DirectionalLight((0.0, -1.0, 0.0), (1.0, 1.0, 1.0))]
-    )
+    mesh = data_synth.scenes.mesh(mesh_name)
+    camera = data_synth.scenes.framing_camera(mesh, size)
+    scene = bj.Scene(mesh, camera, [bj.DirectionalLight((0.0, -1.0, 0.0), (1.0, 1.0, 1.0))])
     prepared = bj.prepare(scene, eta=float(material.eta), n_samples=samples)
     full = np.asarray(bj.render(prepared, material))
-    exposure = auto_exposure(full, prepared.mask)  # one exposure for all four images
+    exposure = io.auto_exposure(full, prepared.mask)  # one exposure for all four images
     images = {
         "bssrdf": full,
         # the same total reflectance as the default profile model (multiple + single scattering)

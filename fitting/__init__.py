@@ -1,23 +1,37 @@
 """fitting: recover sigma_a and sigma_s (mm^-1) from images, by least squares and by MCMC.
 
 ``fit(targets, prepared, ...)`` returns a :class:`FitResult` (optimistix Levenberg-Marquardt by
-default, Laplace covariance, identifiability diagnostics); ``mcmc(targets, prepared, ...)`` an
-:class:`MCMCResult` (emcee, with acceptance and autocorrelation diagnostics).
+default, Laplace covariance, identifiability diagnostics); ``mcmc(targets, prepared, fit_result)``
+an :class:`MCMCResult` (emcee, with acceptance and autocorrelation diagnostics), made of
+``log_posterior`` (the fitted problem's flat, vectorised log-probability) and ``sample`` (emcee
+over any log-probability).
 """
 
 from ._batch import fit_batch
 from ._least_squares import SOLVERS, FitResult, IdentifiabilityWarning, fit
-from ._mcmc import ChainTooShortWarning, MCMCResult, mcmc
+from ._mcmc import (
+    DEFAULT_PRIOR_BOUNDS,
+    ChainTooShortWarning,
+    LogPosterior,
+    MCMCResult,
+    log_posterior,
+    mcmc,
+    sample,
+)
 from ._problem import default_initial_material
 
 __all__ = [
+    "DEFAULT_PRIOR_BOUNDS",
     "SOLVERS",
     "ChainTooShortWarning",
     "FitResult",
     "IdentifiabilityWarning",
+    "LogPosterior",
     "MCMCResult",
     "default_initial_material",
     "fit",
     "fit_batch",
+    "log_posterior",
     "mcmc",
+    "sample",
 ]

@@ -59,7 +59,7 @@ def fit_batch(
     free=("sigma_a", "sigma_s"),
     mode: str = "binned",
     terms=None,
-    model: str = bj.profiles.DEFAULT_MODEL,
+    model=bj.models.DEFAULT_MODEL,
     max_steps: int = 200,
     rtol: float | None = None,
     atol: float | None = None,
@@ -79,6 +79,8 @@ def fit_batch(
         raise ValueError(f"noise_std must have the images' shape {images.shape}, got {np.shape(noise_std)}")
     build_problem(images[0], prepared, free, bj.Material(1.0, 1.0, 0.0, prepared.eta), mode, terms, model)
     check_single_intervals(single_intervals)
+    if init is not None and abs(float(init.eta) - prepared.eta) > 1e-6:
+        raise ValueError(f"init.eta = {float(init.eta)} differs from the prepared eta ({prepared.eta})")
     if init is None:
         init = default_initial_material([images.mean(0)], [prepared], eta=prepared.eta, model=model)
     problem = build_problem(images[0], prepared, free, init, mode, terms, model, single_intervals)
@@ -91,16 +93,24 @@ def fit_batch(
         weight = jnp.ones_like(data)
     else:
         std = np.asarray(noise_std, np.float64).reshape(len(images), -1, 3)[:, rows]
-        if np.any(std <= 0):
-            raise ValueError("noise_std must be > 0 inside the object")
+        if not np.all(np.isfinite(std) & (std > 0)):
+            raise ValueError("noise_std must be finite and > 0 at every pixel inside the object")
         weight = jnp.asarray(1.0 / std, dtype)
-    theta0 = jnp.tile(jnp.asarray(problem.theta_of(init), dtype), (len(images), 1))
+    theta_init = problem.theta_of(init)
+    if not np.all(np.isfinite(theta_init)):
+        raise ValueError("init must have sigma_a > 0 and sigma_s > 0 in every channel (the fit works in logs)")
+    theta0 = jnp.tile(jnp.asarray(theta_init, dtype), (len(images), 1))
     devices = jax.devices()
     sharded = len(devices) > 1 and len(images) % len(devices) == 0
     if sharded:
         mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
         spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
         theta0, data, weight = (jax.device_put(x, spec) for x in (theta0, data, weight))
+        # each device solves its share of the batch over the whole image: the scene's arrays
+        # (sharded over pixels by prepare) are replicated on the batch's mesh
+        replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+        arrays, static = eqx.partition(problem, eqx.is_array)
+        problem = eqx.combine(jax.device_put(arrays, replicated), static)
     theta, ok, steps, norm = _solve_batch(
         theta0, data, weight, problem, _solver(solver, rtol, atol), max_steps
     )

@@ -38,8 +38,8 @@ class FitResult:
         params: the fitted parameter vector (see ``names``; logs of mm^-1).
         names: parameter names, e.g. ``log_sigma_a[R]``.
         residual_norm: ||weighted residuals||_2 at the optimum.
-        iterations, converged, seconds: solver statistics (seconds exclude compilation of the
-            residual function's first call only when ``warm`` was used).
+        iterations, converged, seconds: solver statistics (seconds include compilation on the
+            first fit of a problem's shape).
         jacobian: (n_residuals, n_params) weighted Jacobian at the optimum.
         covariance: Gauss-Newton (Laplace) covariance of ``params``; scaled by the residual
             variance RSS / (n - p) when the targets carry no noise model.
@@ -47,6 +47,11 @@ class FitResult:
             and ``stderr["g"]``.
         singular_values, condition_number: of the weighted Jacobian.
         warnings: human-readable warnings (also issued as Python warnings).
+        noise_known: whether the targets carried a noise model (else ``residual_scale`` stands
+            in for the noise variance).
+        residual_scale: the variance scale of the likelihood (1 with a noise model).
+        model, free, mode, terms, single_intervals: the problem that was fitted
+            (:func:`fitting.mcmc` samples that same problem).
     """
 
     material: bj.Material
@@ -64,6 +69,11 @@ class FitResult:
     warnings: list
     noise_known: bool
     residual_scale: float
+    model: bj.models.ProfileModel
+    free: tuple
+    mode: str
+    terms: tuple | None
+    single_intervals: int | None
 
     def summary(self) -> dict:
         values = {
@@ -80,6 +90,8 @@ class FitResult:
             "converged": self.converged,
             "seconds": self.seconds,
             "condition_number": self.condition_number,
+            "model": self.model.name,
+            "free": list(self.free),
             "warnings": self.warnings,
         }
 
@@ -164,7 +176,7 @@ def fit(
     free=("sigma_a", "sigma_s"),
     mode: str = "binned",
     terms=None,
-    model: str = bj.profiles.DEFAULT_MODEL,
+    model=bj.models.DEFAULT_MODEL,
     max_steps: int = 200,
     rtol: float | None = None,
     atol: float | None = None,
@@ -185,8 +197,9 @@ def fit(
             (undamped: for refining a good start) or ``"bfgs"`` (optimistix).  A solver that steps
             to non-finite residuals raises ``FloatingPointError``.
         free: which of ``"sigma_a"``, ``"sigma_s"``, ``"g"`` to fit.
-        mode, terms, model: passed to :func:`bssrdf_jax.render_pixels` (``model``: the profile
-            model, default ``"pbd"``; ``terms=None``: every term of the model).
+        mode, terms, model: passed to :func:`bssrdf_jax.render_pixels` (``model``: a profile
+            model name or :class:`bssrdf_jax.models.ProfileModel`, default ``"pbd"``;
+            ``terms=None``: every term of the model).
         g: HG g of the default initial material.
         rtol, atol: the solver's convergence tolerances (None: :func:`default_tolerances`, by
             the working precision).
@@ -196,8 +209,8 @@ def fit(
         single_intervals: with g fixed and ``mode="binned"``, single scattering is tabulated
             once over this many path-length intervals (one matrix product per evaluation; at the
             default 64 the fitted coefficients match the direct evaluation's within 0.03% on the
-            128 px marble and skin cubes, 128 halves the table's per-pixel error at ~1.5x the
-            MCMC cost; benchmarks/single_table.py); None evaluates it directly.
+            128 px marble and skin cubes; benchmarks/single_table.py measures the table's error
+            and cost per interval count); None evaluates it directly.
     Returns:
         a :class:`FitResult`.
     """
@@ -207,10 +220,18 @@ def fit(
     if any(p.eta != eta for p in prepared_list):
         raise ValueError("all prepared scenes of one fit must share one eta")
     # validate everything (shapes, masks, NaN, noise) before any rendering
+    model = bj.models.resolve_model(model)
     build_problem(targets, prepared, free, bj.Material(1.0, 1.0, g, eta), mode, terms, model)
     _solver(solver, rtol, atol)
     check_single_intervals(single_intervals)
-    if init is None:
+    if init is not None:
+        if not isinstance(init, bj.Material):
+            raise TypeError(f"init must be a bssrdf_jax.Material, got {type(init).__name__}")
+        if abs(float(init.eta) - eta) > 1e-6:
+            raise ValueError(
+                f"init.eta = {float(init.eta)} differs from the eta the scenes were prepared with ({eta})"
+            )
+    else:
         if len(prepared_list) == 1 and len(target_list) > 1:
             prepared_list = prepared_list * len(target_list)
         init = default_initial_material(target_list, prepared_list, g=g, eta=eta, model=model)
@@ -230,8 +251,6 @@ def fit(
     notes, cond = _identifiability(problem.names, s, vt, condition_threshold)
     if not bool(converged):
         notes.append(f"the solver did not converge in {int(steps)} steps")
-    if not np.all(np.isfinite(theta)):
-        raise FloatingPointError("the fit produced non-finite parameters")
     values, errors = problem.sigma_units(theta, cov)
     if "sigma_a" in free:
         for c, name in enumerate("RGB"):
@@ -258,4 +277,9 @@ def fit(
         warnings=notes,
         noise_known=problem.noise_known,
         residual_scale=scale,
+        model=problem.model,
+        free=problem.free,
+        mode=problem.mode,
+        terms=problem.terms,
+        single_intervals=single_intervals,
     )

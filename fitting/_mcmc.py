@@ -1,11 +1,15 @@
-"""Posterior sampling of the material coefficients with emcee, in the fit's parameterisation."""
+"""Posterior sampling of the material coefficients with emcee, in the fit's parameterisation.
+
+Two layers, as in emcee itself: :func:`log_posterior` turns a fitted problem into a flat,
+vectorised log-probability over parameter arrays; :func:`sample` runs emcee's ensemble sampler on
+any such log-probability and returns the chain with its diagnostics.  :func:`mcmc` is the two
+together, started around a least-squares fit.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -16,11 +20,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import bssrdf_jax as bj
+from bssrdf_jax.io import atomic_path
 
 from ._compressed import CompressedChiSquare, compressible
-from ._least_squares import FitResult, fit
-from ._problem import DEFAULT_SINGLE_INTERVALS, Problem, build_problem
+from ._least_squares import FitResult
+from ._problem import Problem, build_problem
+
+__all__ = ["DEFAULT_PRIOR_BOUNDS", "ChainTooShortWarning", "LogPosterior", "MCMCResult", "log_posterior", "mcmc", "sample"]
 
 DEFAULT_PRIOR_BOUNDS = (1e-6, 1e3)  # mm^-1, log-uniform for sigma_a and sigma_s
 
@@ -31,7 +37,7 @@ class ChainTooShortWarning(UserWarning):
 
 @dataclasses.dataclass(frozen=True)
 class MCMCResult:
-    """Posterior samples and diagnostics of :func:`mcmc`.
+    """Posterior samples and diagnostics of :func:`sample` / :func:`mcmc`.
 
     Attributes:
         chain: (n_steps, n_walkers, n_params) raw chain in the fit's parameters.
@@ -45,7 +51,8 @@ class MCMCResult:
         burn_in, thin: chosen from the autocorrelation time.
         seconds: sampling wall time (excluding compilation).
         warnings: human-readable warnings.
-        likelihood: ``"compressed"`` (QR-reduced linear form) or ``"direct"`` (every pixel rendered).
+        likelihood: ``"compressed"`` (QR-reduced linear form), ``"direct"`` (every pixel
+            rendered) or ``"custom"`` (a log-probability of the caller's).
     """
 
     chain: np.ndarray
@@ -63,22 +70,19 @@ class MCMCResult:
 
     def save(self, path) -> Path:
         """Write the chain and diagnostics to ``path`` (.npz), atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-        os.close(fd)
-        np.savez(
-            tmp,
-            chain=self.chain,
-            log_prob=self.log_prob,
-            names=np.array(self.names),
-            autocorr_time=self.autocorr_time,
-            burn_in=self.burn_in,
-            thin=self.thin,
-            summary=json.dumps(self.summary),
-        )
-        os.replace(tmp, path)
-        return path
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as handle:
+                np.savez(
+                    handle,
+                    chain=self.chain,
+                    log_prob=self.log_prob,
+                    names=np.array(self.names),
+                    autocorr_time=self.autocorr_time,
+                    burn_in=self.burn_in,
+                    thin=self.thin,
+                    summary=json.dumps(self.summary),
+                )
+        return Path(path)
 
     def corner_plot(self, path, truth=None) -> Path:
         """A corner plot of the posterior in sigma units (PNG); ``truth``: a Material to mark."""
@@ -99,14 +103,10 @@ class MCMCResult:
         fig = corner.corner(
             data, labels=labels, truths=truths if truth is not None else None, quantiles=[0.16, 0.5, 0.84]
         )
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-        os.close(fd)
-        fig.savefig(tmp, dpi=80)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=80, format="png")
         plt.close(fig)
-        os.replace(tmp, path)
-        return path
+        return Path(path)
 
 
 @eqx.filter_jit
@@ -129,93 +129,124 @@ def _log_uniform_prior(names, bounds):
     return prior
 
 
-def mcmc(
-    targets,
-    prepared,
-    fit_result: FitResult | None = None,
-    n_walkers: int = 32,
-    n_steps: int = 5000,
-    prior=None,
-    prior_bounds=DEFAULT_PRIOR_BOUNDS,
-    seed: int = 0,
-    progress: bool = True,
-    free=("sigma_a", "sigma_s"),
-    mode: str = "binned",
-    terms=None,
-    model: str = bj.profiles.DEFAULT_MODEL,
-    init_scale: float = 0.1,
-    single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
-    compress: bool | None = None,
-) -> MCMCResult:
-    """Sample the posterior of the coefficients with emcee's ensemble sampler.
+class LogPosterior:
+    """``log p(theta | images)`` up to a constant: (n, p) parameters -> (n,) float64.
 
     The likelihood is the targets' Gaussian noise model (``-chi^2 / 2`` of the weighted
-    residuals); when the targets carry no noise model, the residual variance of the least-squares
-    fit stands in for it.  All walkers' log-probabilities are evaluated in one jitted, vmapped JAX
-    call per step (``vectorize=True``).
+    residuals, divided by the fit's residual variance when the targets carry no noise model);
+    the prior is a callable of the same signature.  Made by :func:`log_posterior`.
 
-    Args:
-        targets, prepared: as for :func:`fitting.fit`.
-        fit_result: a least-squares fit to start from (computed when None).
-        n_walkers, n_steps: ensemble size and chain length.
-        prior: a callable ``(n_walkers, n_params) array -> (n_walkers,) log prior`` in the fit's
-            parameters; default log-uniform over ``prior_bounds`` (mm^-1) for sigma_a, sigma_s.
-        seed: seeds the walkers' start and emcee's moves.
-        init_scale: walkers start in a Gaussian ball of this fraction of the Laplace std.
-        single_intervals: as for :func:`fitting.fit`.
-        compress: evaluate the likelihood through the QR-compressed linear form of the binned
-            render (exact algebra in float64; K x K numbers per channel instead of every pixel;
-            needs ``mode="binned"`` and g fixed).  None: whenever possible; False: render every
-            pixel per walker.
-    Returns:
-        an :class:`MCMCResult`.
+    Attributes:
+        problem: the fit problem; names: its parameter names; likelihood: ``"compressed"`` or
+        ``"direct"``.
     """
-    if compress and (mode != "binned" or "g" in free or single_intervals is None):
-        raise ValueError("compress=True needs mode='binned', g fixed (not in free) and single_intervals set")
-    if fit_result is None:
-        fit_result = fit(
-            targets,
-            prepared,
-            free=free,
-            mode=mode,
-            terms=terms,
-            model=model,
-            single_intervals=single_intervals,
-        )
-    problem = build_problem(
-        targets, prepared, free, fit_result.material, mode, terms, model, single_intervals
-    )
-    ndim = len(problem.names)
-    if n_walkers < 2 * ndim:
-        raise ValueError(f"n_walkers must be >= 2 x the {ndim} parameters, got {n_walkers}")
-    if n_steps < 10:
-        raise ValueError(f"n_steps must be >= 10, got {n_steps}")
-    prior = prior or _log_uniform_prior(problem.names, prior_bounds)
-    scale = jnp.asarray(fit_result.residual_scale if not problem.noise_known else 1.0, jnp.result_type(float))
-    dtype = jnp.result_type(float)
 
-    chi2 = CompressedChiSquare(problem) if compress is not False and compressible(problem) else None
-    scale64 = float(fit_result.residual_scale) if not problem.noise_known else 1.0
+    def __init__(self, problem: Problem, scale: float, prior, compress: bool | None):
+        if compress and not compressible(problem):
+            raise ValueError(
+                "compress=True needs mode='binned', g fixed (not in free) and single_intervals set"
+            )
+        self.problem = problem
+        self.names = problem.names
+        self.prior = prior
+        self._scale = float(scale)
+        self._chi2 = CompressedChiSquare(problem) if compress is not False and compressible(problem) else None
+        self.likelihood = "direct" if self._chi2 is None else "compressed"
 
-    def log_likelihood(thetas):
-        thetas = np.asarray(thetas, dtype)  # numpy in: no extra dispatch
-        if chi2 is not None:
-            return -0.5 * chi2(thetas) / scale64
-        return np.asarray(_log_likelihood_batch(thetas, problem, scale), np.float64)
+    def log_likelihood(self, thetas) -> np.ndarray:
+        thetas = np.asarray(thetas, jnp.result_type(float))  # numpy in: no extra dispatch
+        if self._chi2 is not None:
+            return -0.5 * self._chi2(thetas) / self._scale
+        scale = jnp.asarray(self._scale, thetas.dtype)
+        return np.asarray(_log_likelihood_batch(thetas, self.problem, scale), np.float64)
 
-    def log_prob(thetas):
-        lp = prior(thetas)
+    def __call__(self, thetas) -> np.ndarray:
+        thetas = np.atleast_2d(thetas)
+        lp = self.prior(thetas)
         out = np.full(len(thetas), -np.inf)
         ok = np.isfinite(lp)
         if np.any(ok):
-            out = np.where(ok, lp + log_likelihood(thetas), -np.inf)
+            out = np.where(ok, lp + self.log_likelihood(thetas), -np.inf)
         return np.where(np.isfinite(out), out, -np.inf)
 
+
+def log_posterior(
+    targets,
+    prepared,
+    fit_result: FitResult,
+    prior=None,
+    prior_bounds=DEFAULT_PRIOR_BOUNDS,
+    compress: bool | None = None,
+) -> LogPosterior:
+    """The log-posterior of the problem ``fit_result`` solved (same model, free parameters, mode,
+    terms and tables), for the same ``targets`` and ``prepared`` scenes.
+
+    Args:
+        prior: a callable ``(n, n_params) array -> (n,) log prior`` in the fit's parameters;
+            default log-uniform over ``prior_bounds`` (mm^-1) for sigma_a, sigma_s.
+        compress: evaluate the likelihood through the QR-compressed linear form of the binned
+            render (exact algebra in float64; K x K numbers per channel instead of every pixel;
+            needs ``mode="binned"`` and g fixed).  None: whenever possible; False: render every
+            pixel per evaluation.
+    """
+    if not isinstance(fit_result, FitResult):
+        raise TypeError(f"fit_result must be a fitting.FitResult, got {type(fit_result).__name__}")
+    low, high = prior_bounds
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low < high):
+        raise ValueError(f"prior_bounds must satisfy 0 < low < high (mm^-1), got {prior_bounds}")
+    problem = build_problem(
+        targets,
+        prepared,
+        fit_result.free,
+        fit_result.material,
+        fit_result.mode,
+        fit_result.terms,
+        fit_result.model,
+        fit_result.single_intervals,
+    )
+    scale = 1.0 if problem.noise_known else fit_result.residual_scale
+    return LogPosterior(problem, scale, prior or _log_uniform_prior(problem.names, prior_bounds), compress)
+
+
+def _to_sigma_units(names, flat):
+    """Samples in sigma units from parameter samples: log_sigma_*[c] -> exp, atanh_g -> tanh."""
+    samples = {}
+    for key in ("sigma_a", "sigma_s"):
+        columns = [i for i, n in enumerate(names) if n.startswith(f"log_{key}[")]
+        if columns:
+            samples[key] = np.exp(flat[:, columns])
+    if "atanh_g" in names:
+        samples["g"] = np.tanh(flat[:, [names.index("atanh_g")]])
+    return samples
+
+
+def sample(
+    log_prob,
+    start,
+    n_steps: int,
+    names=None,
+    seed: int = 0,
+    progress: bool = True,
+    likelihood: str = "custom",
+) -> MCMCResult:
+    """Run emcee's ensemble sampler (``vectorize=True``) from ``start`` (n_walkers, p).
+
+    ``log_prob``: (n, p) -> (n,) (e.g. a :class:`LogPosterior`).  ``names``: parameter names
+    (``log_sigma_a[R]`` ... as in :class:`FitResult`), which decide the sigma-unit samples.
+    Burn-in is twice, thinning half the integrated autocorrelation time; a chain shorter than 50
+    of them warns (:class:`ChainTooShortWarning`).
+    """
+    start = np.asarray(start, np.float64)
+    if start.ndim != 2:
+        raise ValueError(f"start must have shape (n_walkers, n_params), got {start.shape}")
+    n_walkers, ndim = start.shape
+    names = list(names) if names is not None else [f"theta[{i}]" for i in range(ndim)]
+    if n_walkers < 2 * ndim:
+        raise ValueError(f"n_walkers must be >= 2 x the {ndim} parameters, got {n_walkers}")
+    if int(n_steps) != n_steps or n_steps < 10:
+        raise ValueError(f"n_steps must be an integer >= 10, got {n_steps}")
+    n_steps = int(n_steps)
     rng = np.random.default_rng(seed)
-    center = np.asarray(fit_result.params, np.float64)
-    cov = np.asarray(fit_result.covariance, np.float64)
-    std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
-    start = center + init_scale * std * rng.standard_normal((n_walkers, ndim))
     log_prob(start[:2])  # compile outside the timed run
     sampler = emcee.EnsembleSampler(n_walkers, ndim, log_prob, vectorize=True)
     # emcee draws its moves from a RandomState carried by the initial State: this seeds them
@@ -223,7 +254,6 @@ def mcmc(
     t0 = time.perf_counter()
     sampler.run_mcmc(emcee.State(start, random_state=moves_state), n_steps, progress=progress)
     seconds = time.perf_counter() - t0
-    chain = sampler.get_chain()
     tau = np.asarray(sampler.get_autocorr_time(tol=0, quiet=True), np.float64)
     notes = []
     tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(n_steps)
@@ -238,28 +268,23 @@ def mcmc(
     acceptance = float(np.mean(sampler.acceptance_fraction))
     if not 0.15 < acceptance < 0.7:
         notes.append(f"mean acceptance fraction {acceptance:.2f} is outside the healthy 0.15-0.7 range")
-    samples, summary = {}, {}
-    i = 0
-    for key in ("sigma_a", "sigma_s"):
-        if key in problem.free:
-            samples[key] = np.exp(flat[:, i : i + 3])
-            i += 3
-    if "g" in problem.free:
-        samples["g"] = np.tanh(flat[:, i : i + 1])
-    for key, values in samples.items():
-        summary[key] = {
+    samples = _to_sigma_units(names, flat)
+    summary = {
+        key: {
             "mean": values.mean(0).tolist(),
             "std": values.std(0, ddof=1).tolist(),
             "q16": np.quantile(values, 0.16, axis=0).tolist(),
             "q50": np.quantile(values, 0.50, axis=0).tolist(),
             "q84": np.quantile(values, 0.84, axis=0).tolist(),
         }
+        for key, values in samples.items()
+    }
     for message in notes:
         warnings.warn(message, ChainTooShortWarning, stacklevel=2)
     return MCMCResult(
-        chain=chain,
+        chain=sampler.get_chain(),
         log_prob=sampler.get_log_prob(),
-        names=problem.names,
+        names=names,
         samples=samples,
         summary=summary,
         acceptance_fraction=acceptance,
@@ -268,5 +293,43 @@ def mcmc(
         thin=thin,
         seconds=seconds,
         warnings=notes,
-        likelihood="direct" if chi2 is None else "compressed",
+        likelihood=likelihood,
+    )
+
+
+def mcmc(
+    targets,
+    prepared,
+    fit_result: FitResult,
+    n_walkers: int = 32,
+    n_steps: int = 5000,
+    seed: int = 0,
+    progress: bool = True,
+    init_scale: float = 0.1,
+    prior=None,
+    prior_bounds=DEFAULT_PRIOR_BOUNDS,
+    compress: bool | None = None,
+) -> MCMCResult:
+    """Sample the posterior of the coefficients fitted in ``fit_result`` (:func:`fitting.fit` of
+    the same targets and scenes), with emcee: :func:`log_posterior` then :func:`sample`.
+
+    Walkers start in a Gaussian ball of ``init_scale`` times the Laplace standard deviation
+    around the least-squares optimum; ``seed`` seeds that ball and emcee's moves.  ``prior``,
+    ``prior_bounds``, ``compress``: as for :func:`log_posterior`.
+    """
+    posterior = log_posterior(targets, prepared, fit_result, prior, prior_bounds, compress)
+    ndim = len(posterior.names)
+    rng = np.random.default_rng(seed)
+    center = np.asarray(fit_result.params, np.float64)
+    cov = np.asarray(fit_result.covariance, np.float64)
+    std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
+    start = center + init_scale * std * rng.standard_normal((n_walkers, ndim))
+    return sample(
+        posterior,
+        start,
+        n_steps,
+        names=posterior.names,
+        seed=int(rng.integers(2**31)),
+        progress=progress,
+        likelihood=posterior.likelihood,
     )

@@ -9,8 +9,6 @@ into the prepared geometry (refracted rays, Fresnel factors).
 
 from __future__ import annotations
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,15 +48,11 @@ class Problem(eqx.Module):
     weight: tuple  # per pair: (n, 3) 1 / noise std (ones when the noise is unknown)
     base: bj.Material
     tables: tuple  # per pair: a SingleScatteringTable for base.g, or None (direct evaluation)
+    model: bj.models.ProfileModel
     noise_known: bool = eqx.field(static=True)
     free: tuple = eqx.field(static=True)
     mode: str = eqx.field(static=True)
     terms: tuple | None = eqx.field(static=True)
-    model: str = eqx.field(static=True)
-
-    @property
-    def n_residuals(self) -> int:
-        return int(sum(d.size for d in self.data))
 
     @property
     def names(self) -> list[str]:
@@ -72,11 +66,13 @@ class Problem(eqx.Module):
         return names
 
     def theta_of(self, material: bj.Material) -> np.ndarray:
+        """The parameter vector of ``material`` (-inf where a free coefficient is 0)."""
         parts = []
-        if "sigma_a" in self.free:
-            parts.append(np.log(np.asarray(material.sigma_a, np.float64)))
-        if "sigma_s" in self.free:
-            parts.append(np.log(np.asarray(material.sigma_s, np.float64)))
+        with np.errstate(divide="ignore"):
+            if "sigma_a" in self.free:
+                parts.append(np.log(np.asarray(material.sigma_a, np.float64)))
+            if "sigma_s" in self.free:
+                parts.append(np.log(np.asarray(material.sigma_s, np.float64)))
         if "g" in self.free:
             parts.append([np.arctanh(float(np.mean(np.asarray(material.g))))])
         return np.concatenate(parts)
@@ -139,7 +135,7 @@ DEFAULT_SINGLE_INTERVALS = 64
 
 def renders_single(terms, model) -> bool:
     """Whether a fit's renders include a separate single-scattering term (``terms=None``: all)."""
-    return "single" in (terms or ("single",)) and bj.profiles.separates_single(model)
+    return "single" in (terms or ("single",)) and bj.models.resolve_model(model).separates_single
 
 
 def check_single_intervals(single_intervals):
@@ -148,7 +144,7 @@ def check_single_intervals(single_intervals):
 
 
 def build_problem(
-    targets, prepared, free, base, mode, terms, model=bj.profiles.DEFAULT_MODEL, single_intervals=None
+    targets, prepared, free, base, mode, terms, model=bj.models.DEFAULT_MODEL, single_intervals=None
 ) -> Problem:
     """Validate and assemble the fixed data (before any tracing).
 
@@ -167,14 +163,9 @@ def build_problem(
             raise ValueError(f"free parameters must be drawn from {FREE_CHOICES}, got {name!r}")
     if not free:
         raise ValueError("at least one parameter must be free")
-    if model not in bj.profiles.MODELS:
-        raise ValueError(f"model must be one of {bj.profiles.MODELS}, got {model!r}")
+    model = bj.models.resolve_model(model)
     if terms is not None:
-        terms = (terms,) if isinstance(terms, str) else tuple(terms)
-        if "single" in terms and not bj.profiles.separates_single(model):
-            raise ValueError(
-                f"model {model!r} has no separate single-scattering term; use terms=('diffusion',)"
-            )
+        terms = bj.rendering.resolve_terms(terms, model)
     selects, data, weights, known = [], [], [], []
     for k, (target, prep) in enumerate(zip(targets, prepared, strict=True)):
         if not isinstance(prep, bj.Prepared):
@@ -195,10 +186,18 @@ def build_problem(
         values = image.reshape(-1, 3)[rows[use]]
         if not np.all(np.isfinite(values)):
             raise ValueError(f"target {k} has NaN or inf pixels inside the object")
-        if std is not None and np.all(std.reshape(-1, 3)[rows[use]] > 0):
-            w = 1.0 / std.reshape(-1, 3)[rows[use]]
+        pixel_std = None if std is None else std.reshape(-1, 3)[rows[use]]
+        if pixel_std is not None and np.any(pixel_std > 0):
+            zero = int(np.sum(np.any(pixel_std <= 0, axis=1)))
+            if zero:
+                raise ValueError(
+                    f"target {k}: noise_std is 0 at {zero} of {len(pixel_std)} fitted pixels but positive "
+                    "elsewhere; give every fitted pixel a positive std (> 0), or none (all 0: noise "
+                    "unknown, estimated from the residuals), or exclude those pixels with the mask"
+                )
+            w = 1.0 / pixel_std
             known.append(True)
-        else:
+        else:  # no noise model (None or all 0): unit weights, scale from the residuals
             w = np.ones_like(values)
             known.append(False)
         dtype = jnp.result_type(float)
@@ -223,34 +222,40 @@ def build_problem(
         tuple(weights),
         base,
         tuple(tables),
+        model,
         all(known),
         free,
         mode,
         terms,
-        model,
     )
 
 
-@functools.partial(jax.jit, static_argnums=(4,))
-def _reflectance_sweep(albedos, sigma_t_reduced, g, eta, model):
-    """Red-channel total reflectance of ``model`` at each albedo, for a fixed sigma_t' (mm^-1)."""
+# the closed-form total reflectance the brightness guess inverts, whatever model is fitted (it is
+# within ~15% of every model here; a quadrature model's own total costs ~1.5 s per 257 albedos)
+_GUESS_PROXY = bj.models.BetterDipole()
+
+
+@jax.jit
+def _reflectance_sweep(albedos, sigma_t_reduced, g, eta):
+    """Red-channel total reflectance of the proxy at each albedo, for a fixed sigma_t' (mm^-1)."""
 
     def one(a):
         material = bj.Material(sigma_t_reduced * (1 - a), sigma_t_reduced * a / (1 - g), g, eta)
-        return bj.profiles.reflectance(material, model, "all")[0]
+        return bj.profiles.reflectance(material, _GUESS_PROXY)[0]
 
     return jax.vmap(one)(albedos)
 
 
 def default_initial_material(
-    problem_targets, prepared, g=0.0, eta=1.0, sigma_t_reduced=1.0, model=bj.profiles.DEFAULT_MODEL
+    problem_targets, prepared, g=0.0, eta=1.0, sigma_t_reduced=1.0, model=bj.models.DEFAULT_MODEL
 ) -> bj.Material:
     """A robust first guess from the images' mean brightness (per channel).
 
-    A reference render fixes the geometry's brightness factor; the observed ratio to it gives a
-    total reflectance, inverted through the model's total reflectance (the better dipole's for
-    pbd; tabulated over 257 albedos in one vectorised call) for the albedo at a reduced extinction of ``sigma_t_reduced``
-    mm^-1 (the images' mean alone does not constrain the mean free path).
+    A reference render with ``model`` fixes the geometry's brightness factor; the observed ratio
+    to it gives a total reflectance, inverted through the better dipole's closed-form total
+    reflectance (tabulated over 257 albedos in one vectorised call) for the albedo at a reduced
+    extinction of ``sigma_t_reduced`` mm^-1 (the images' mean alone does not constrain the mean
+    free path).
     """
     reference = bj.Material(0.01, 1.0, g, eta)
     ratio_num, ratio_den = np.zeros(3), np.zeros(3)
@@ -261,20 +266,13 @@ def default_initial_material(
         rendered = np.asarray(bj.render_pixels(prep, reference, model=model))[: prep.n_pixels][use]
         ratio_num += image.reshape(-1, 3)[rows[use]].sum(0)
         ratio_den += rendered.sum(0)
-    # The inversion needs a monotone closed form: the model's own for the dipoles; for pbd (a
-    # quadrature, slow to tabulate) the better dipole's, which differs from it by < 15%.
-    proxy = "better_dipole" if model == "pbd" else model
-
-    def total(material):
-        return bj.profiles.reflectance(material, proxy, "all")
-
-    total_ref = np.asarray(total(reference), np.float64)
+    total_ref = np.asarray(bj.profiles.reflectance(reference, _GUESS_PROXY), np.float64)
     wanted = np.clip(total_ref * ratio_num / np.maximum(ratio_den, 1e-30), 1e-3, 0.98)
     # reflectance is monotone in the albedo: tabulate it once and interpolate the inverse
     grid = 1.0 - np.geomspace(1.0, 1e-4, 257)[::-1]  # dense near albedo 1
     grid = np.concatenate([[1e-3], grid[grid > 1e-3]])
     dtype = jnp.result_type(float)
-    table = _reflectance_sweep(jnp.asarray(grid, dtype), sigma_t_reduced, g, eta, proxy)
+    table = _reflectance_sweep(jnp.asarray(grid, dtype), sigma_t_reduced, g, eta)
     table = np.maximum.accumulate(np.asarray(table, np.float64))
     albedo = np.interp(wanted, table, grid)
     sigma_a = np.maximum(sigma_t_reduced * (1 - albedo), 1e-6)

@@ -16,7 +16,6 @@ def test_noise_statistics():
     clean = np.array([0.05, 0.5, 2.0])
     draws = 200_000
     for model in (NoiseModel("gaussian", read_std=0.01), NoiseModel("shot", photons=1e3, read_std=0.002)):
-        samples = np.stack([model.sample(clean, rng) for _ in range(draws // 100)] * 1)
         samples = model.sample(np.broadcast_to(clean, (draws, 3)), rng)
         expected_std = model.std(clean)
         # mean within 4 standard errors, variance within 2%

@@ -149,10 +149,11 @@ def test_compressed_likelihood_equals_direct_chi_square(x64):
 def test_mcmc_outputs(cube, tmp_path):
     _, prepared, clean = cube
     with pytest.warns(fitting.ChainTooShortWarning):
-        chain = fitting.mcmc(clean * 1.0, prepared, n_walkers=16, n_steps=40, progress=False)
+        chain = fitting.mcmc(clean, prepared, fitting.fit(clean, prepared), n_walkers=16, n_steps=40, progress=False)
     assert chain.likelihood == "compressed"
+    with_g = fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3)
     with pytest.raises(ValueError, match="compress=True needs"):
-        fitting.mcmc(clean, prepared, free=("sigma_a", "sigma_s", "g"), compress=True, progress=False)
+        fitting.mcmc(clean, prepared, with_g, compress=True, progress=False)
     assert chain.chain.shape == (40, 16, 6)
     assert chain.samples["sigma_a"].shape[1] == 3
     path = chain.save(tmp_path / "chain.npz")
@@ -203,6 +204,7 @@ def test_batch_fit(cube):
         np.testing.assert_allclose(result.sigma_s[k], np.asarray(truth.sigma_s), rtol=0.005)
 
 
+@pytest.mark.slow
 def test_batch_fit_sharded_over_two_devices(tmp_path):
     script = textwrap.dedent(
         """

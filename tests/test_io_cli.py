@@ -72,11 +72,11 @@ def test_cli_render(tmp_path, capsys):
     assert settings["material"] == "skin1" and settings["n_samples"] == 2048
 
 
-def test_cli_errors():
-    with pytest.raises(SystemExit, match="closest names"):
-        main(["render", "--material", "marbel", "--out", "x.exr"])
-    with pytest.raises(SystemExit, match="expected dir"):
-        main(["render", "--light", "spot:1,2,3", "--out", "x.exr"])
+def test_cli_errors(capsys):
+    assert main(["render", "--material", "marbel", "--out", "x.exr"]) == 2
+    assert "closest names" in capsys.readouterr().err
+    assert main(["render", "--light", "spot:1,2,3", "--out", "x.exr"]) == 2
+    assert "expected dir" in capsys.readouterr().err
 
 
 def test_cli_synth_then_fit(tmp_path):
@@ -109,27 +109,18 @@ def test_cli_synth_then_fit(tmp_path):
     np.testing.assert_allclose(fitted["sigma_s"], [0.74, 0.88, 1.01], rtol=0.1)
 
 
-def test_cli_synth_mitsuba_refuses_delta_light_through_dielectric(tmp_path):
+def test_cli_synth_mitsuba_refuses_delta_light_through_dielectric(tmp_path, capsys):
     pytest.importorskip("mitsuba")
-    with pytest.raises(SystemExit, match="cannot render directional"):
-        main(
-            [
-                "synth",
-                "--backend",
-                "mitsuba",
-                "--material",
-                "marble",
-                "--size",
-                "8",
-                "--out",
-                str(tmp_path / "m"),
-            ]
-        )
+    args = ["synth", "--backend", "mitsuba", "--material", "marble", "--size", "8", "--out", str(tmp_path / "m")]
+    assert main(args) == 2
+    assert "cannot render directional" in capsys.readouterr().err
 
 
-def test_cli_model_choices_match_library():
+def test_cli_models_are_the_library_models(capsys):
     import bssrdf_jax as bj
-    from bssrdf_cli import main as cli
 
-    assert cli.MODELS == bj.profiles.MODELS
-    assert cli.DEFAULT_MODEL == bj.profiles.DEFAULT_MODEL
+    assert main(["models"]) == 0
+    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert listed == list(bj.models.MODELS)
+    assert main(["render", "--model", "dipole2", "--out", "x.exr"]) == 2
+    assert "--model must be one of jensen2001, better_dipole, pbd" in capsys.readouterr().err

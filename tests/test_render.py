@@ -230,6 +230,7 @@ def test_bad_scenes():
         bj.DirectionalLight((0, 0, -1), (-1, 1, 1))
 
 
+@pytest.mark.slow
 def test_two_devices_match_one(tmp_path):
     script = textwrap.dedent(
         """

@@ -8,9 +8,8 @@ measured from the surface normal on the incident side and must lie in [0, 1].
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
-from ._numerics import safe_sqrt
+from ._numerics import gauss_legendre, safe_sqrt
 
 __all__ = [
     "boundary_factor",
@@ -22,10 +21,8 @@ __all__ = [
 ]
 
 _FRESNEL_METHODS = ("polynomial", "exact")
-# Gauss-Legendre nodes on [0, 1] for the hemispherical Fresnel integral (smooth integrand).
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(64)
-_GL_X = 0.5 * (_GL_X + 1.0)
-_GL_W = 0.5 * _GL_W
+# Gauss-Legendre nodes on [0, 1] for the hemispherical Fresnel integrals (smooth integrands).
+_HEMISPHERE_NODES = 64
 
 
 def refracted_cosine(cos_theta_i, eta):
@@ -91,10 +88,15 @@ def diffuse_fresnel_reflectance(eta, method: str = "polynomial"):
     eta = jnp.asarray(eta)
     if method == "polynomial":
         return -1.440 / eta**2 + 0.710 / eta + 0.668 + 0.0636 * eta
-    t = jnp.asarray(_GL_X, dtype=eta.dtype if jnp.issubdtype(eta.dtype, jnp.floating) else None)
-    w = jnp.asarray(_GL_W, dtype=t.dtype)
+    t, w = _hemisphere_rule(eta)
     transmitted = 1.0 - fresnel_reflectance(t, eta[..., None])
     return 1.0 - jnp.sum(w * 2.0 * t * transmitted, axis=-1) / eta**2
+
+
+def _hemisphere_rule(eta):
+    x, w = gauss_legendre(_HEMISPHERE_NODES)
+    t = jnp.asarray(x, dtype=eta.dtype if jnp.issubdtype(eta.dtype, jnp.floating) else None)
+    return t, jnp.asarray(w, dtype=t.dtype)
 
 
 def boundary_factor(eta, method: str = "polynomial"):
@@ -120,8 +122,7 @@ def fresnel_moment(eta, order: int):
     if order not in (1, 2):
         raise ValueError(f"order must be 1 or 2, got {order!r}")
     eta = jnp.asarray(eta)
-    t = jnp.asarray(_GL_X, dtype=eta.dtype if jnp.issubdtype(eta.dtype, jnp.floating) else None)
-    w = jnp.asarray(_GL_W, dtype=t.dtype)
+    t, w = _hemisphere_rule(eta)
     e = eta[..., None]
     transmitted = 1.0 - fresnel_reflectance(t, e)
     # inside cosine mu of the ray leaving at outside cosine t; mu dmu = t dt / eta^2

@@ -22,13 +22,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._material import Material
-from ._prepare import Prepared, pixel_mesh
+from ..physics._material import Material
+from ..scene._prepare import Prepared, pixel_mesh
 
 __all__ = ["SingleScatteringTable", "tabulate_single_scattering"]
 
 # the smallest positive path node, relative to the longest path in the scene
 _SPAN = 1e-6
+# the largest |material.g - table g| taken as equal
+_G_TOLERANCE = 1e-6
 
 
 class SingleScatteringTable(eqx.Module):
@@ -164,8 +166,25 @@ def table_weights(path_nodes, material: Material):
 
 def evaluate_table(table: SingleScatteringTable, material: Material):
     """(P, 3): the single-scattered radiance of ``material`` from its table (traceable)."""
+    material = check_g(material, np.asarray(table.g), "single_table")
     weights = table_weights(table.path_nodes, material)
     return jnp.einsum("cpj,cj->cp", table.coefficients, weights).T
+
+
+def check_g(material: Material, g: np.ndarray, what: str) -> Material:
+    """``material`` unchanged, or an error if its g differs from the (3,) ``g`` that ``what`` was
+    tabulated for: ValueError when concrete, a runtime error under jit (``eqx.error_if``)."""
+    if not isinstance(material.g, jax.core.Tracer):
+        mine = np.broadcast_to(np.asarray(material.g, np.float64), (3,))
+        if np.max(np.abs(mine - g)) > _G_TOLERANCE:
+            raise ValueError(
+                f"{what} was tabulated for g = {g.tolist()} but material.g = {mine.tolist()}; "
+                "tabulate it again for this g (or render without it)"
+            )
+        return material
+    bad = jnp.max(jnp.abs(material.g - jnp.asarray(g, material.g.dtype))) > _G_TOLERANCE
+    checked = eqx.error_if(material.g, bad, f"material.g differs from the g {what} was tabulated for ({g.tolist()})")
+    return eqx.tree_at(lambda m: m.g, material, checked)
 
 
 def check_table(table, prepared: Prepared, material: Material):
@@ -177,10 +196,4 @@ def check_table(table, prepared: Prepared, material: Material):
             f"single_table has {table.coefficients.shape[1]} pixel rows but the prepared scene has "
             f"{prepared.position.shape[0]}: tabulate it from this prepared scene"
         )
-    if not isinstance(material.g, jax.core.Tracer):
-        g = np.broadcast_to(np.asarray(material.g, np.float64), (3,))
-        if np.max(np.abs(g - np.asarray(table.g))) > 1e-6:
-            raise ValueError(
-                f"single_table was tabulated for g = {list(table.g)} but material.g = {g.tolist()}; "
-                "tabulate it again for this g (or render without single_table)"
-            )
+    check_g(material, np.asarray(table.g), "single_table")

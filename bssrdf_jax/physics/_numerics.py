@@ -1,4 +1,5 @@
-"""Numerically safe building blocks shared by the profile and single-scattering code.
+"""Numerically safe building blocks shared by the profile and single-scattering code, and the
+Gauss-Legendre rule they integrate with.
 
 Every function here is written in terms of ``s = sigma_tr**2`` (never ``sigma_tr``), so that
 derivatives stay finite at ``sigma_a = 0`` where ``sigma_tr = sqrt(3 sigma_a sigma_t')`` has an
@@ -7,10 +8,22 @@ infinite derivative but the quantities built from it do not.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["disk_term", "expm1_ratio", "falloff", "safe_sqrt"]
+__all__ = ["disk_term", "expm1_ratio", "falloff", "gauss_legendre", "safe_sqrt"]
+
+
+@functools.cache
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The n-point Gauss-Legendre rule on [0, 1]: (nodes (n,), weights (n,)), float64 numpy."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    x, w = 0.5 * (x + 1.0), 0.5 * w
+    x.flags.writeable = w.flags.writeable = False  # cached: shared by every caller
+    return x, w
 
 # Below this |x| the series of (1 - exp(-x))/x is used; the error of 3 terms is ~x^3/24.
 _SERIES_CUTOFF = 1e-3

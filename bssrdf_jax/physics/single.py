@@ -20,10 +20,10 @@ import numpy as np
 
 from . import optics
 from ._material import Material
+from ._numerics import gauss_legendre
 
 __all__ = [
     "hg_phase",
-    "refracted_distance",
     "segment_from_exponentials",
     "segment_integral",
     "total_reflectance",
@@ -39,15 +39,6 @@ def hg_phase(cos_theta, g):
     """
     denom = 1.0 + g * g - 2.0 * g * cos_theta
     return (1.0 - g * g) / (4.0 * jnp.pi * denom * jnp.sqrt(denom))
-
-
-def refracted_distance(observed_distance, cos_theta_i, eta):
-    """Seed eq. 9: the refracted path length s_i' from the observed (straight-line) distance s_i.
-
-    ``s_i' = s_i |w_i . n_i| / sqrt(1 - (1/eta)^2 (1 - |w_i . n_i|^2))``: the depth of the scatter
-    point below the entry plane divided by the cosine of the refracted beam.
-    """
-    return observed_distance * cos_theta_i / optics.refracted_cosine(cos_theta_i, eta)
 
 
 # Below this |x| the segment integral uses its Taylor series (4 terms: error < x^4/24 relative).
@@ -85,9 +76,7 @@ def segment_integral(length, tau0, tau1, f0, f1):
 
 
 def _planar_nodes(n_mu: int, n_phi: int):
-    mu, w_mu = np.polynomial.legendre.leggauss(n_mu)
-    mu = 0.5 * (mu + 1.0)
-    w_mu = 0.5 * w_mu
+    mu, w_mu = gauss_legendre(n_mu)
     phi = (np.arange(n_phi) + 0.5) * (2.0 * np.pi / n_phi)
     w_phi = np.full(n_phi, 2.0 * np.pi / n_phi)
     return mu, w_mu, phi, w_phi

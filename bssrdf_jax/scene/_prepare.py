@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from . import optics
+from ..physics import optics
 from ._geometry import (
     cosine_directions,
     fibonacci_sphere,
@@ -333,6 +333,7 @@ def prepare(
             _histogram_chunk(jnp.asarray(hit_pos_p[lo : lo + chunk], dtype), sp, spow, edges_j)
         )
     _log(progress, f"histogram of {n_pix} x {n_samples} distances in {time.perf_counter() - t_hist:.1f} s")
+    _log(progress, f"prepared in {time.perf_counter() - t_start:.1f} s")
 
     settings = (
         ("n_samples", int(n_samples)),
@@ -344,7 +345,6 @@ def prepare(
         ("near_field", float(near_field)),
         ("chunk", int(chunk)),
         ("eta", eta),
-        ("prepare_seconds", round(time.perf_counter() - t_start, 3)),
     )
     as_j = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
     prepared = Prepared(

@@ -16,7 +16,7 @@ import dataclasses
 import numpy as np
 import trimesh
 
-__all__ = ["Camera", "DirectionalLight", "EnvironmentLight", "PointLight", "Scene", "open_edge_count"]
+__all__ = ["Camera", "DirectionalLight", "EnvironmentLight", "PointLight", "Scene", "open_edge_count", "parse_light"]
 
 
 def _vector(name: str, value, size: int = 3) -> np.ndarray:
@@ -134,7 +134,39 @@ class EnvironmentLight:
         object.__setattr__(self, "radiance", _color("EnvironmentLight.radiance", self.radiance))
 
 
-Light = DirectionalLight | PointLight | EnvironmentLight
+def parse_light(spec: str):
+    """A light from its text form (the command line's ``--light``):
+
+    ``dir:DX,DY,DZ[:E]`` (:class:`DirectionalLight`, direction of travel, irradiance E, default 1),
+    ``point:X,Y,Z[:I]`` (:class:`PointLight`, mm, intensity I, default 1000) or ``env[:L]``
+    (:class:`EnvironmentLight`, radiance L, default 1); E, I, L one number or R,G,B.
+
+    Raises:
+        ValueError: naming the part of ``spec`` that is wrong.
+    """
+    parts = str(spec).split(":")
+    kind = parts[0]
+
+    def triple(text, name):
+        try:
+            values = [float(v) for v in text.split(",")]
+        except ValueError:
+            raise ValueError(f"light {spec!r}: {name} must be numbers, got {text!r}") from None
+        if len(values) == 1:
+            values *= 3
+        if len(values) != 3:
+            raise ValueError(f"light {spec!r}: {name} needs 1 or 3 numbers")
+        return values
+
+    if kind == "dir" and len(parts) in (2, 3):
+        return DirectionalLight(
+            triple(parts[1], "direction"), triple(parts[2], "irradiance") if len(parts) == 3 else 1.0
+        )
+    if kind == "point" and len(parts) in (2, 3):
+        return PointLight(triple(parts[1], "position"), triple(parts[2], "intensity") if len(parts) == 3 else 1000.0)
+    if kind == "env" and len(parts) in (1, 2):
+        return EnvironmentLight(triple(parts[1], "radiance") if len(parts) == 2 else 1.0)
+    raise ValueError(f"light {spec!r}: expected dir:DX,DY,DZ[:E], point:X,Y,Z[:I] or env[:L]")
 
 
 def open_edge_count(mesh: trimesh.Trimesh) -> int:

@@ -117,11 +117,6 @@ class Material(eqx.Module):
         return jnp.sqrt(3.0 * self.sigma_a) * jnp.sqrt(self.sigma_t_reduced)
 
     @property
-    def diffusion_coefficient(self) -> jax.Array:
-        """Diffusion constant D = 1 / (3 sigma_t'), mm."""
-        return 1.0 / (3.0 * self.sigma_t_reduced)
-
-    @property
     def diffuse_mean_free_path(self) -> jax.Array:
         """Diffuse mean free path l_d = 1 / sigma_tr, mm (inf at sigma_a = 0)."""
         return 1.0 / self.sigma_tr

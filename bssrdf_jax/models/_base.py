@@ -1,0 +1,128 @@
+"""The profile-model interface: everything the renderer, the linear form and the fits ask of a model.
+
+Like pbrt-v4's ``TabulatedBSSRDF::Sr(r)``, the renderer sees only this interface, never a model's
+internals.  A new model is one subclass in one file: implement :meth:`ProfileModel.profile`, set
+``name`` and ``separates_single``, and override the integrals where closed forms exist.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..physics import optics
+from ..physics._material import Material
+from ..physics._numerics import gauss_legendre
+
+__all__ = ["ProfileModel", "diffusion_length"]
+
+# nodes of the default annulus quadrature (in r = inner + (outer - inner) u^2)
+_DISK_NODES = 16
+# panels of the default total: log-spaced out to this many diffusion lengths
+_TOTAL_PANELS = 48
+_TOTAL_RANGE = 60.0
+
+
+def diffusion_length(material: Material):
+    """1 / sigma_tr with Grosjean's diffusion coefficient, mm, (3,): the profile's decay length.
+
+    ``D = (2 sigma_a + sigma_s') / (3 sigma_t'^2)`` (d'Eon 2012), ``sigma_tr = sqrt(sigma_a / D)``;
+    inf at sigma_a = 0.  Used to choose integration ranges, never differentiated through.
+    """
+    diffusion = (2.0 * material.sigma_a + material.sigma_s_reduced) / (3.0 * material.sigma_t_reduced**2)
+    return jnp.sqrt(diffusion / jnp.maximum(material.sigma_a, 1e-30))
+
+
+def annulus_quadrature(profile, inner, outer, dtype):
+    """``int_inner^outer profile(r) 2 pi r dr`` (inner, outer: broadcastable (...)) -> (..., 3).
+
+    16-point Gauss-Legendre in ``r = inner + (outer - inner) u^2``, which smooths the near-origin
+    behaviour of ``r R(r)`` for a disk (inner = 0).  ``profile``: (..., n) mm -> (..., n, 3).
+    """
+    x, w = gauss_legendre(_DISK_NODES)
+    u = jnp.asarray(x, dtype)
+    inner = jnp.asarray(inner, dtype)[..., None]
+    span = jnp.asarray(outer, dtype)[..., None] - inner
+    r = inner + span * u * u  # (..., n)
+    jac = 2.0 * span * u * jnp.asarray(w, dtype) * 2.0 * jnp.pi * r
+    return jnp.sum(profile(r) * jac[..., None], axis=-2)
+
+
+class _DirectProfile(eqx.Module):
+    """The default pointwise evaluator: the model's own profile."""
+
+    model: ProfileModel
+    material: Material
+
+    def __call__(self, r):
+        return self.model.profile(r, self.material)
+
+
+class ProfileModel(eqx.Module):
+    """A radial profile model R(r) of a semi-infinite medium under a normally incident pencil beam.
+
+    Every method works per unit flux entering the medium, with ``r`` in mm, profiles in mm^-2 and
+    integrals dimensionless; channels are the last axis (3).  Methods are pure JAX in the material
+    (jit, grad, vmap).  A model is an immutable pytree (an equinox module): quadrature orders and
+    other settings that fix array shapes are static fields, arrays (tables) are leaves.
+
+    The *diffusion term* is what the renderer sums over surface samples: every scattering order
+    when ``separates_single`` is False; orders >= 2 when it is True, and the renderer then adds
+    exact single scattering along the refracted view rays (``bssrdf_jax.single``).
+
+    Class variables a subclass sets:
+        name: a short identifier (reports, file metadata).
+        separates_single: see above.
+    """
+
+    name: eqx.AbstractClassVar[str]
+    separates_single: eqx.AbstractClassVar[bool]
+
+    @abc.abstractmethod
+    def profile(self, r, material: Material) -> jax.Array:
+        """The diffusion term's R(r), mm^-2: r (...) mm, >= 0 -> (..., 3)."""
+
+    def disk(self, radius, material: Material, inner=0.0) -> jax.Array:
+        """``int_inner^radius R(r) 2 pi r dr`` -> (..., 3) for ``radius`` (...) mm, finite, and
+        ``inner`` (broadcastable, <= radius).  Default: 16-point Gauss-Legendre in
+        ``r = inner + (radius - inner) u^2``."""
+        radius = jnp.asarray(radius, material.sigma_a.dtype)
+        inner = jnp.broadcast_to(jnp.asarray(inner, radius.dtype), radius.shape)
+        return annulus_quadrature(lambda r: self.profile(r, material), inner, radius, radius.dtype)
+
+    def bins(self, edges, material: Material) -> jax.Array:
+        """(B, 3): the integrals over the consecutive annuli of ``edges`` (B + 1,) mm (the
+        renderer's radial bins).  Default: :meth:`disk` of each annulus."""
+        edges = jnp.asarray(edges)
+        return self.disk(edges[1:], material, inner=edges[:-1])
+
+    def total(self, material: Material) -> jax.Array:
+        """(3,): ``int_0^inf R(r) 2 pi r dr``.  Default: 48 log-spaced panels (16-point
+        Gauss-Legendre each) out to 60 diffusion lengths (or 1e7 reduced mean free paths)."""
+        dtype = material.sigma_a.dtype
+        far = jnp.minimum(_TOTAL_RANGE * diffusion_length(material), 1e7 / material.sigma_t_reduced)
+        frac = jnp.asarray(np.concatenate([[0.0], np.geomspace(1e-6, 1.0, _TOTAL_PANELS)]), dtype)
+        edges = frac[None, :] * far[:, None]  # (3, panels + 1): one radial range per channel
+        part = annulus_quadrature(lambda r: self.profile(r, material), edges[:, :-1], edges[:, 1:], dtype)
+        return jnp.sum(jnp.diagonal(part, axis1=0, axis2=2), axis=0)  # (ranges, panels, channels)
+
+    def exit_scale(self, material: Material) -> jax.Array:
+        """Radiance per unit exitance, relative to the renderer's ``F_t(cos_o) / pi``.
+
+        Default, for models whose exitance is what actually leaves the medium (boundary
+        transmission in their Fresnel moments): spread over directions as
+        ``F_t(cos_o) / (pi (1 - F_dr,out))``, which integrates to one over the hemisphere
+        (pbrt-v3's normalised ``S_w``), with ``1 - F_dr,out = eta^2 (1 - F_dr,in)``."""
+        f_dr_inside = 2.0 * optics.fresnel_moment(material.eta, 1)
+        return 1.0 / (material.eta**2 * (1.0 - f_dr_inside))
+
+    def pointwise(self, material: Material, r_min, r_max) -> eqx.Module:
+        """A callable pytree ``d (...) mm -> R(d) (..., 3)`` for the exact pixels x samples sum,
+        needed on ``[r_min, r_max]`` (mm, scalars, possibly traced).  Default: :meth:`profile` itself; a model
+        whose profile is costly per point returns an interpolating table instead."""
+        del r_min, r_max
+        return _DirectProfile(self, material)

@@ -1,0 +1,70 @@
+"""The diffusion term of the renderer: the model's profile summed over the surface samples.
+
+    L_d(x_o) = exit_scale F_t(cos_o) / pi sum_i R(|x_o - x_i|) E_i dA_i        (seed eqs. 2, 3, 10)
+
+Binned: the per-pixel radial histogram of sample power (``Prepared.histogram``) times the
+bin-averaged profile, with the near-field disk's exact integral times the pixel's own irradiance
+in place of bin 0; linear in :func:`diffusion_weights`, which :mod:`._linear` reuses.
+Exact: the full pixels x samples sum, chunked over pixels and rematerialised under autodiff.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ..models import ProfileModel
+from ..physics._material import Material
+from ..scene._prepare import Prepared, pixel_mesh
+
+__all__ = ["diffusion_binned", "diffusion_exact", "diffusion_weights"]
+
+
+def diffusion_weights(model: ProfileModel, material: Material, bin_edges, near_radius):
+    """(3, B): per channel, column 0 the profile's integral over the near-field disk, columns
+    1..B-1 the profile averaged over radial bins 1..B-1 (mm^-2), all times the exit scale."""
+    radius = jnp.asarray(near_radius, bin_edges.dtype)
+    disk = model.disk(radius, material)  # (3,)
+    edges = bin_edges[1:]
+    areas = jnp.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
+    averages = model.bins(edges, material) / areas[:, None]  # (B - 1, 3)
+    return model.exit_scale(material) * jnp.concatenate([disk[None, :], averages]).T
+
+
+def diffusion_binned(prepared: Prepared, model: ProfileModel, material: Material):
+    """(P, 3) diffusion radiance from the radial histograms."""
+    weights = diffusion_weights(model, material, prepared.bin_edges, prepared.near_radius)
+    # bin 0 holds the samples inside the near-field disk: weighted 0 and replaced by the disk
+    # integral (a zero weight rather than a slice, which would copy the histogram)
+    far = jnp.einsum("cpb,cb->pc", prepared.histogram, weights.at[:, 0].set(0.0))
+    return prepared.diffuse_exit[:, None] * (far + prepared.pixel_irradiance * weights[:, 0])
+
+
+def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material, chunk: int):
+    """(P, 3) diffusion radiance from the full pixels x samples sum (the reference)."""
+    radius = prepared.near_radius
+    evaluator = model.pointwise(material, radius, prepared.bin_edges[-1])
+
+    def local_sum(positions, sample_position, sample_power, evaluator):
+        @jax.checkpoint
+        def one_chunk(chunk_positions):
+            d2 = jnp.sum((chunk_positions[:, None, :] - sample_position[None, :, :]) ** 2, axis=-1)
+            d = jnp.sqrt(d2)
+            rd = jnp.where((d < radius)[..., None], 0.0, evaluator(d))  # (C, N, 3)
+            return jnp.einsum("pnc,nc->pc", rd, sample_power)
+
+        n = positions.shape[0]
+        return jax.lax.map(one_chunk, positions.reshape(n // chunk, chunk, 3)).reshape(n, 3)
+
+    args = (prepared.position, prepared.sample_position, prepared.sample_power, evaluator)
+    mesh = pixel_mesh()
+    if mesh is None:
+        summed = local_sum(*args)
+    else:  # each device sums its own pixels; samples and the evaluator are replicated
+        spec, rep = jax.sharding.PartitionSpec("pixels"), jax.sharding.PartitionSpec()
+        summed = jax.shard_map(
+            local_sum, mesh=mesh, in_specs=(spec, rep, rep, rep), out_specs=spec, check_vma=False
+        )(*args)
+    disk = model.disk(jnp.asarray(radius, prepared.position.dtype), material)
+    near = prepared.pixel_irradiance * disk
+    return model.exit_scale(material) * prepared.diffuse_exit[:, None] * (summed + near)
