@@ -30,7 +30,9 @@ SCRIPTS = [
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--report", action="store_true", help="only regenerate docs/benchmarks.md")
     parser.add_argument("--only", help="comma-separated script names to run (e.g. tradeoff,versus_mitsuba)")

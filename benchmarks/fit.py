@@ -63,7 +63,13 @@ def main(argv=None):
         )
         direct_steps = min(args.steps, 300)
         direct = fitting.mcmc(
-            target, prepared, result, n_walkers=args.walkers, n_steps=direct_steps, progress=False, compress=False
+            target,
+            prepared,
+            result,
+            n_walkers=args.walkers,
+            n_steps=direct_steps,
+            progress=False,
+            compress=False,
         )
     covered = {
         k: [

@@ -69,8 +69,13 @@ def main(argv=None):
         mc = (
             float(np.median((stderr[inner] / np.where(keep, ref, 1.0))[keep])) if stderr is not None else None
         )
-        report["materials"][name] = {"mitsuba_s": mitsuba_s, "prepare_s": prepare_s, "median_mc_relative_stderr": mc,
-                                     "pixels_per_channel": keep.sum(0).tolist(), "models": {}}
+        report["materials"][name] = {
+            "mitsuba_s": mitsuba_s,
+            "prepare_s": prepare_s,
+            "median_mc_relative_stderr": mc,
+            "pixels_per_channel": keep.sum(0).tolist(),
+            "models": {},
+        }
         for model in bj.profiles.MODELS:
             ours = np.asarray(bj.render(prepared, material, model=model))
             mine = ours[inner]

@@ -38,7 +38,9 @@ def load_references():
     exact = {}
     with open(REFERENCE / "adding_doubling.csv") as handle:
         for row in csv.DictReader(handle):
-            exact[(float(row["albedo"]), float(row["g"]), float(row["eta"]))] = float(row["total_reflectance"])
+            exact[(float(row["albedo"]), float(row["g"]), float(row["eta"]))] = float(
+                row["total_reflectance"]
+            )
     return mc, exact
 
 
@@ -112,7 +114,14 @@ def write_docs(report):
 
     mc, _ = load_references()
     configs = [tuple(c) for c in mc["configs"]]
-    show = [(0.5, 0.0, 1.0), (0.9, 0.0, 1.0), (0.99, 0.0, 1.0), (0.999, 0.0, 1.0), (0.99, 0.0, 1.3), (0.9, 0.0, 1.5)]
+    show = [
+        (0.5, 0.0, 1.0),
+        (0.9, 0.0, 1.0),
+        (0.99, 0.0, 1.0),
+        (0.999, 0.0, 1.0),
+        (0.99, 0.0, 1.3),
+        (0.9, 0.0, 1.5),
+    ]
     fig, axes = plt.subplots(2, 3, figsize=(14, 8.5))
     edges = mc["edges"]
     for ax, config in zip(axes.flat, show, strict=True):
@@ -154,12 +163,19 @@ def write_docs(report):
         "",
     ]
     for model in bj.profiles.MODELS:
-        lines += [f"## `{model}`", "",
-                  "| albedo | g | eta | total (exact) | total (model) | rel. err | profile 0.1-10 mfp | 1-3 mfp | multiple only 0.1-10 mfp |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## `{model}`",
+            "",
+            "| albedo | g | eta | total (exact) | total (model) | rel. err | profile 0.1-10 mfp | 1-3 mfp | multiple only 0.1-10 mfp |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for row in report["models"][model]["rows"]:
+
             def pct(x):
-                return "-" if x is None else f"{100 * x:+.1f}%" if isinstance(x, float) and abs(x) < 100 else "-"
+                return (
+                    "-" if x is None else f"{100 * x:+.1f}%" if isinstance(x, float) and abs(x) < 100 else "-"
+                )
+
             lines.append(
                 f"| {row['albedo']} | {row['g']} | {row['eta']} | "
                 f"{row['total_exact'] if row['total_exact'] is not None else '-'} | {row['total_all']:.4f} | "
@@ -167,8 +183,12 @@ def write_docs(report):
                 f"{pct(row['profile_all_maxabs_1-3'])} | {pct(row.get('profile_multiple_maxabs_0.1-10'))} |"
             )
         t = report["models"][model]["timing"]
-        lines += ["", f"One evaluation of 4,096 radii x 3 channels (float64, jit): {1e3 * t['seconds']:.3f} ms "
-                  f"(compile {t['compile_s']:.2f} s).", ""]
+        lines += [
+            "",
+            f"One evaluation of 4,096 radii x 3 channels (float64, jit): {1e3 * t['seconds']:.3f} ms "
+            f"(compile {t['compile_s']:.2f} s).",
+            "",
+        ]
     (ROOT / "docs" / "profiles.md").write_text("\n".join(lines) + "\n")
 
 
@@ -180,9 +200,11 @@ def main(argv=None) -> int:
         seconds, compile_s = time_profile(model)
         report["models"][model] = {"rows": rows, "timing": {"seconds": seconds, "compile_s": compile_s}}
         for row in rows:
-            print(f"{model:14s} a={row['albedo']:<6} g={row['g']} eta={row['eta']}: total {row['total_all']:.4f} "
-                  f"vs {row['total_exact']} ({row['total_all_rel_err']}); profile 0.1-10: "
-                  f"{row['profile_all_maxabs_0.1-10']}; ms 0.1-10: {row.get('profile_multiple_maxabs_0.1-10')}")
+            print(
+                f"{model:14s} a={row['albedo']:<6} g={row['g']} eta={row['eta']}: total {row['total_all']:.4f} "
+                f"vs {row['total_exact']} ({row['total_all_rel_err']}); profile 0.1-10: "
+                f"{row['profile_all_maxabs_0.1-10']}; ms 0.1-10: {row.get('profile_multiple_maxabs_0.1-10')}"
+            )
     print(f"wrote {write_json('profiles.json', report)}")
     write_docs(report)
     print("wrote docs/profiles.md, docs/profiles.png")

@@ -44,8 +44,16 @@ def main(argv=None):
         truth = bj.Material(preset.sigma_a, preset.sigma_s, preset.g, 1.0)
         scene = data_synth.scenes.cube(size=args.size)
         t0 = time.perf_counter()
-        target = data_synth.make_target(scene, truth, backend="mitsuba", noise="shot:1e5", spp=args.spp,
-                                        passes=args.passes, seed=11, progress=False)
+        target = data_synth.make_target(
+            scene,
+            truth,
+            backend="mitsuba",
+            noise="shot:1e5",
+            spp=args.spp,
+            passes=args.passes,
+            seed=11,
+            progress=False,
+        )
         synth_s = time.perf_counter() - t0
         prepared = bj.prepare(scene, eta=1.0, n_samples=args.samples, n_single_nodes=16, progress=False)
         per_model = {}
@@ -66,9 +74,13 @@ def main(argv=None):
                     "laplace_stderr": result.stderr[key].tolist(),
                     "mcmc_q16": q16,
                     "mcmc_q84": q84,
-                    "mcmc_68_covers_truth": [bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)],
+                    "mcmc_68_covers_truth": [
+                        bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)
+                    ],
                 }
-            chi2 = float(result.residual_norm**2 / max(result.jacobian.shape[0] - result.jacobian.shape[1], 1))
+            chi2 = float(
+                result.residual_norm**2 / max(result.jacobian.shape[0] - result.jacobian.shape[1], 1)
+            )
             per_model[model] = {
                 **rows,
                 "reduced_chi2": chi2,

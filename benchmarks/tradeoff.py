@@ -31,8 +31,15 @@ import numpy as np
 
 from benchmarks._common import machine, peak_rss_mb, write_json
 
-BASE = {"n_samples": 65536, "n_bins": 64, "n_single_nodes": 32, "n_depth": 32, "model": "pbd", "dtype": "float32",
-        "mode": "binned"}
+BASE = {
+    "n_samples": 65536,
+    "n_bins": 64,
+    "n_single_nodes": 32,
+    "n_depth": 32,
+    "model": "pbd",
+    "dtype": "float32",
+    "mode": "binned",
+}
 
 
 def _errors(image, reference, mask):
@@ -64,8 +71,15 @@ def run_case(scene, material, settings, reference=None, mitsuba=None, jacobian=T
     with jax.enable_x64(x64):
         m = bj.Material(material.sigma_a, material.sigma_s, material.g, material.eta)
         t0 = time.perf_counter()
-        prepared = bj.prepare(scene, eta=float(material.eta), n_samples=settings["n_samples"], n_bins=settings["n_bins"],
-                              n_single_nodes=settings["n_single_nodes"], seed=0, progress=False)
+        prepared = bj.prepare(
+            scene,
+            eta=float(material.eta),
+            n_samples=settings["n_samples"],
+            n_bins=settings["n_bins"],
+            n_single_nodes=settings["n_single_nodes"],
+            seed=0,
+            progress=False,
+        )
         prepare_s = time.perf_counter() - t0
         kw = {"model": _model(settings), "mode": settings["mode"]}
         fn = jax.jit(lambda mat: bj.render(prepared, mat, **kw))
@@ -82,7 +96,9 @@ def run_case(scene, material, settings, reference=None, mitsuba=None, jacobian=T
             theta = jnp.log(jnp.concatenate([m.sigma_a, m.sigma_s]))
 
             def of_theta(t):
-                return bj.render_pixels(prepared, bj.Material(jnp.exp(t[:3]), jnp.exp(t[3:]), m.g, m.eta), **kw)
+                return bj.render_pixels(
+                    prepared, bj.Material(jnp.exp(t[:3]), jnp.exp(t[3:]), m.g, m.eta), **kw
+                )
 
             jac = jax.jit(jax.jacfwd(of_theta))
             t0 = time.perf_counter()
@@ -102,8 +118,15 @@ def run_case(scene, material, settings, reference=None, mitsuba=None, jacobian=T
 def converged(scene, material, settings, size_small):
     import bssrdf_jax as bj
 
-    prepared = bj.prepare(scene, eta=float(material.eta), n_samples=4 * settings["n_samples"], n_bins=128,
-                          n_single_nodes=64, seed=12345, progress=False)
+    prepared = bj.prepare(
+        scene,
+        eta=float(material.eta),
+        n_samples=4 * settings["n_samples"],
+        n_bins=128,
+        n_single_nodes=64,
+        seed=12345,
+        progress=False,
+    )
     mode = "exact" if size_small else "binned"
     model = _model({**settings, "n_depth": 256})
     return np.asarray(bj.render(prepared, material, model=model, mode=mode), np.float64)
@@ -131,7 +154,9 @@ def forward_trade(args, report):
             scene = data_synth.scenes.cube(size=size)
             small = size == min(args.sizes)
             t0 = time.perf_counter()
-            references = {model: converged(scene, preset, {**base, "model": model}, small) for model in sweeps["model"]}
+            references = {
+                model: converged(scene, preset, {**base, "model": model}, small) for model in sweeps["model"]
+            }
             print(f"{name} {size}px: converged references in {time.perf_counter() - t0:.0f} s", flush=True)
             matched = bj.Material(preset.sigma_a, preset.sigma_s, preset.g, 1.0)
             ground_truth = None
@@ -139,7 +164,10 @@ def forward_trade(args, report):
                 t0 = time.perf_counter()
                 ground_truth, _ = render_mitsuba(scene, matched, spp=args.mitsuba_spp, passes=4, seed=77)
                 ground_truth = np.asarray(ground_truth, np.float64)
-                print(f"  mitsuba ground truth {4 * args.mitsuba_spp} spp in {time.perf_counter() - t0:.0f} s", flush=True)
+                print(
+                    f"  mitsuba ground truth {4 * args.mitsuba_spp} spp in {time.perf_counter() - t0:.0f} s",
+                    flush=True,
+                )
             for knob, values in sweeps.items():
                 for value in values:
                     settings = {**base, knob: value}
@@ -149,18 +177,29 @@ def forward_trade(args, report):
                         continue
                     if knob == "mode" and value == "exact":
                         settings["n_samples"] = min(settings["n_samples"], 16384)
-                    row, _ = run_case(scene, preset, settings, references[settings["model"]],
-                                      jacobian=settings["mode"] == "binned")
+                    row, _ = run_case(
+                        scene,
+                        preset,
+                        settings,
+                        references[settings["model"]],
+                        jacobian=settings["mode"] == "binned",
+                    )
                     row.update({"material": name, "size": size, "knob": knob, "value": value})
                     if ground_truth is not None and knob in ("n_samples", "model"):
                         gt_row, _ = run_case(scene, matched, settings, None, ground_truth, jacobian=False)
                         row["error_vs_mitsuba_eta1"] = gt_row["error_vs_mitsuba"]
                     rows.append(row)
                     err = row["error_vs_converged"]["mean_rel"]
-                    print(f"  {knob}={value}: forward {1e3 * row['forward_s']:.1f} ms, jac "
-                          f"{row.get('jacobian_s', float('nan')):.2f} s, err {100 * err:.2f}%"
-                          + (f", vs mitsuba {100 * row['error_vs_mitsuba_eta1']['mean_rel']:.1f}%"
-                             if "error_vs_mitsuba_eta1" in row else ""), flush=True)
+                    print(
+                        f"  {knob}={value}: forward {1e3 * row['forward_s']:.1f} ms, jac "
+                        f"{row.get('jacobian_s', float('nan')):.2f} s, err {100 * err:.2f}%"
+                        + (
+                            f", vs mitsuba {100 * row['error_vs_mitsuba_eta1']['mean_rel']:.1f}%"
+                            if "error_vs_mitsuba_eta1" in row
+                            else ""
+                        ),
+                        flush=True,
+                    )
     report["forward"] = rows
 
 
@@ -172,13 +211,24 @@ def fit_trade(args, report):
     preset = bj.materials.get("marble")
     truth = bj.Material(preset.sigma_a, preset.sigma_s, preset.g, 1.0)
     scene = data_synth.scenes.cube(size=args.fit_size)
-    targets = {"own (pbd)": data_synth.make_target(scene, truth, backend="bssrdf", noise="shot:1e5", seed=5,
-                                                   progress=False)}
+    targets = {
+        "own (pbd)": data_synth.make_target(
+            scene, truth, backend="bssrdf", noise="shot:1e5", seed=5, progress=False
+        )
+    }
     if args.mitsuba:
-        targets["mitsuba"] = data_synth.make_target(scene, truth, backend="mitsuba", noise="shot:1e5",
-                                                    spp=args.mitsuba_spp, passes=4, seed=6, progress=False)
+        targets["mitsuba"] = data_synth.make_target(
+            scene,
+            truth,
+            backend="mitsuba",
+            noise="shot:1e5",
+            spp=args.mitsuba_spp,
+            passes=4,
+            seed=6,
+            progress=False,
+        )
     rows = []
-    for n_samples in ([4096, 16384, 65536] if not args.quick else [4096, 16384]):
+    for n_samples in [4096, 16384, 65536] if not args.quick else [4096, 16384]:
         prepared = bj.prepare(scene, eta=1.0, n_samples=n_samples, n_single_nodes=16, seed=0, progress=False)
         for model in bj.profiles.MODELS:
             for label, target in targets.items():
@@ -188,13 +238,28 @@ def fit_trade(args, report):
                     t0 = time.perf_counter()
                     result = fitting.fit(target, prepared, model=model)
                 seconds = time.perf_counter() - t0
-                errs = {k: np.abs(np.asarray(getattr(result.material, k)) / np.asarray(getattr(truth, k)) - 1).tolist()
-                        for k in ("sigma_a", "sigma_s")}
+                errs = {
+                    k: np.abs(
+                        np.asarray(getattr(result.material, k)) / np.asarray(getattr(truth, k)) - 1
+                    ).tolist()
+                    for k in ("sigma_a", "sigma_s")
+                }
                 worst = max(max(v) for v in errs.values())
-                rows.append({"n_samples": n_samples, "model": model, "target": label, "fit_s": seconds,
-                             "iterations": result.iterations, "max_rel_error": worst, "rel_errors": errs})
-                print(f"fit {label} n={n_samples} {model}: {seconds:.2f} s, max coefficient error {100 * worst:.1f}%",
-                      flush=True)
+                rows.append(
+                    {
+                        "n_samples": n_samples,
+                        "model": model,
+                        "target": label,
+                        "fit_s": seconds,
+                        "iterations": result.iterations,
+                        "max_rel_error": worst,
+                        "rel_errors": errs,
+                    }
+                )
+                print(
+                    f"fit {label} n={n_samples} {model}: {seconds:.2f} s, max coefficient error {100 * worst:.1f}%",
+                    flush=True,
+                )
     report["fit"] = rows
 
 
@@ -223,8 +288,13 @@ def scaling(args, report):
                 sub = [r for r in rows if r["mode"] == mode and r[fixed] == f]
                 if len(sub) >= 2:
                     x = np.log([r[var] for r in sub])
-                    exps.append({fixed: f, "forward": float(np.polyfit(x, np.log([r["forward_s"] for r in sub]), 1)[0]),
-                                 "prepare": float(np.polyfit(x, np.log([r["prepare_s"] for r in sub]), 1)[0])})
+                    exps.append(
+                        {
+                            fixed: f,
+                            "forward": float(np.polyfit(x, np.log([r["forward_s"] for r in sub]), 1)[0]),
+                            "prepare": float(np.polyfit(x, np.log([r["prepare_s"] for r in sub]), 1)[0]),
+                        }
+                    )
             fits[f"{mode}_vs_{var}"] = exps
     print("scaling exponents:", fits, flush=True)
     report["scaling"] = {"rows": rows, "exponents": fits}

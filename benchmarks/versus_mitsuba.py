@@ -40,7 +40,9 @@ def _rel_rmse(image, reference, mask):
 def coefficient_error(material, truth):
     errors = []
     for key in ("sigma_a", "sigma_s"):
-        errors.append(np.abs(np.asarray(getattr(material, key), np.float64) / np.asarray(getattr(truth, key)) - 1))
+        errors.append(
+            np.abs(np.asarray(getattr(material, key), np.float64) / np.asarray(getattr(truth, key)) - 1)
+        )
     return float(np.max(errors))
 
 
@@ -63,7 +65,9 @@ def forward(scene, truth, args):
         jax.block_until_ready(fn(truth))
         times.append(time.perf_counter() - t0)
     forward_s = float(np.median(times))
-    converged_prep = bj.prepare(scene, eta=1.0, n_samples=4 * args.samples, seed=7, n_single_nodes=64, progress=False)
+    converged_prep = bj.prepare(
+        scene, eta=1.0, n_samples=4 * args.samples, seed=7, n_single_nodes=64, progress=False
+    )
     ours_converged = np.asarray(bj.render(converged_prep, truth))
     mask = prepared.mask & converged_prep.mask
     ours_err = _rel_rmse(ours, ours_converged, mask)
@@ -84,10 +88,21 @@ def forward(scene, truth, args):
     spp_needed = (c / ours_err) ** 2
     mitsuba_s = spp_needed * per_spp
     return {
-        "ours": {"prepare_s": prepare_s, "compile_s": compile_s, "forward_s": forward_s, "rel_rmse_vs_own_converged": ours_err,
-                 "n_samples": args.samples},
-        "mitsuba": {"sweep": sweep, "reference_spp": 4 * args.reference_spp, "rmse_constant": c, "seconds_per_spp": per_spp,
-                    "spp_to_match": spp_needed, "seconds_to_match": mitsuba_s},
+        "ours": {
+            "prepare_s": prepare_s,
+            "compile_s": compile_s,
+            "forward_s": forward_s,
+            "rel_rmse_vs_own_converged": ours_err,
+            "n_samples": args.samples,
+        },
+        "mitsuba": {
+            "sweep": sweep,
+            "reference_spp": 4 * args.reference_spp,
+            "rmse_constant": c,
+            "seconds_per_spp": per_spp,
+            "spp_to_match": spp_needed,
+            "seconds_to_match": mitsuba_s,
+        },
         "speed_ratio_forward": mitsuba_s / forward_s,
         "speed_ratio_including_prepare": mitsuba_s / (forward_s + prepare_s),
     }
@@ -107,14 +122,26 @@ def ours_inverse(scene, truth, target, args, label):
             fitting.fit(target, prepared, max_steps=steps)  # max_steps is static: compile first
             t0 = time.perf_counter()
             result = fitting.fit(target, prepared, max_steps=steps)
-        trace.append({"max_steps": steps, "seconds": time.perf_counter() - t0,
-                      "error": coefficient_error(result.material, truth), "iterations": result.iterations})
+        trace.append(
+            {
+                "max_steps": steps,
+                "seconds": time.perf_counter() - t0,
+                "error": coefficient_error(result.material, truth),
+                "iterations": result.iterations,
+            }
+        )
         if result.converged:
             break
     reached = [p["seconds"] for p in trace if p["error"] <= 0.05]
-    print(f"  ours on {label}: final error {trace[-1]['error']:.3f} in {trace[-1]['seconds']:.2f} s", flush=True)
-    return {"prepare_s": prepare_s, "trace": trace, "seconds_to_5pct": reached[0] if reached else None,
-            "final_error": trace[-1]["error"]}
+    print(
+        f"  ours on {label}: final error {trace[-1]['error']:.3f} in {trace[-1]['seconds']:.2f} s", flush=True
+    )
+    return {
+        "prepare_s": prepare_s,
+        "trace": trace,
+        "seconds_to_5pct": reached[0] if reached else None,
+        "final_error": trace[-1]["error"],
+    }
 
 
 def mitsuba_inverse(scene, truth, init, target_image, mask, args, label):
@@ -154,13 +181,29 @@ def mitsuba_inverse(scene, truth, init, target_image, mask, args, label):
         albedo = np.array(opt[k_albedo]).reshape(-1)[:3]
         sigma_t = np.array(opt[k_sigma]).reshape(-1)[:3] * scale
         m = bj.Material(sigma_t * (1 - albedo), sigma_t * albedo, truth.g, 1.0)
-        trace.append({"iteration": it, "seconds": time.perf_counter() - t_start, "error": coefficient_error(m, truth),
-                      "albedo": albedo.tolist(), "sigma_t": sigma_t.tolist()})
+        trace.append(
+            {
+                "iteration": it,
+                "seconds": time.perf_counter() - t_start,
+                "error": coefficient_error(m, truth),
+                "albedo": albedo.tolist(),
+                "sigma_t": sigma_t.tolist(),
+            }
+        )
     reached = [p["seconds"] for p in trace if p["error"] <= 0.05]
-    print(f"  mitsuba on {label}: {it} Adam steps in {trace[-1]['seconds']:.1f} s, final error "
-          f"{trace[-1]['error']:.3f}, best {min(p['error'] for p in trace):.3f}", flush=True)
-    return {"trace": trace[:: max(1, len(trace) // 200)], "iterations": it, "seconds_to_5pct": reached[0] if reached else None,
-            "final_error": trace[-1]["error"], "best_error": min(p["error"] for p in trace), "budget_s": args.budget}
+    print(
+        f"  mitsuba on {label}: {it} Adam steps in {trace[-1]['seconds']:.1f} s, final error "
+        f"{trace[-1]['error']:.3f}, best {min(p['error'] for p in trace):.3f}",
+        flush=True,
+    )
+    return {
+        "trace": trace[:: max(1, len(trace) // 200)],
+        "iterations": it,
+        "seconds_to_5pct": reached[0] if reached else None,
+        "final_error": trace[-1]["error"],
+        "best_error": min(p["error"] for p in trace),
+        "budget_s": args.budget,
+    }
 
 
 def main(argv=None):
@@ -171,7 +214,9 @@ def main(argv=None):
     parser.add_argument("--spp-sweep", default="4,16,64,256")
     parser.add_argument("--opt-spp", type=int, default=8)
     parser.add_argument("--lr", type=float, default=0.02)
-    parser.add_argument("--budget", type=float, default=300.0, help="seconds of Mitsuba optimisation per target")
+    parser.add_argument(
+        "--budget", type=float, default=300.0, help="seconds of Mitsuba optimisation per target"
+    )
     parser.add_argument("--quick", action="store_true", help="1024-spp reference, 60 s Mitsuba budget")
     args = parser.parse_args(argv)
     if args.quick:
@@ -192,15 +237,25 @@ def main(argv=None):
 
     print("inverse", flush=True)
     own = data_synth.make_target(scene, truth, backend="bssrdf", noise="shot:1e5", seed=3, progress=False)
-    mit = data_synth.make_target(scene, truth, backend="mitsuba", noise="shot:1e5", spp=args.reference_spp // 4,
-                                 passes=4, seed=4, progress=False)
+    mit = data_synth.make_target(
+        scene,
+        truth,
+        backend="mitsuba",
+        noise="shot:1e5",
+        spp=args.reference_spp // 4,
+        passes=4,
+        seed=4,
+        progress=False,
+    )
     prepared = bj.prepare(scene, eta=1.0, n_samples=args.samples, seed=0, n_single_nodes=16, progress=False)
     init = fitting.default_initial_material([own.image], [prepared], g=float(truth.g[0]), eta=1.0)
     report["inverse"] = {
         "initial_error": coefficient_error(init, truth),
         "ours_on_own_target": ours_inverse(scene, truth, own, args, "own-model target"),
         "ours_on_mitsuba_target": ours_inverse(scene, truth, mit, args, "Mitsuba target"),
-        "mitsuba_on_mitsuba_target": mitsuba_inverse(scene, truth, init, mit.image, mit.mask, args, "Mitsuba target"),
+        "mitsuba_on_mitsuba_target": mitsuba_inverse(
+            scene, truth, init, mit.image, mit.mask, args, "Mitsuba target"
+        ),
     }
     ours_t = report["inverse"]["ours_on_own_target"]["seconds_to_5pct"]
     mit_t = report["inverse"]["mitsuba_on_mitsuba_target"]["seconds_to_5pct"]
@@ -210,7 +265,9 @@ def main(argv=None):
     elif ours_t:
         report["speed_ratio_inverse"] = args.budget / ours_t
         report["speed_ratio_inverse_bound"] = "lower bound: Mitsuba did not reach 5% within its budget"
-    print(f"  inverse speed ratio {report.get('speed_ratio_inverse')} ({report.get('speed_ratio_inverse_bound')})")
+    print(
+        f"  inverse speed ratio {report.get('speed_ratio_inverse')} ({report.get('speed_ratio_inverse_bound')})"
+    )
     print(f"wrote {write_json('versus_mitsuba.json', report)}")
     return 0
 

@@ -87,7 +87,9 @@ def load_mesh(spec: str):
         return data_synth.scenes.mesh(spec)
     path = Path(spec)
     if not path.is_file():
-        raise UsageError(f"--mesh: {spec!r} is neither one of {sorted(data_synth.scenes.MESHES)} nor a mesh file")
+        raise UsageError(
+            f"--mesh: {spec!r} is neither one of {sorted(data_synth.scenes.MESHES)} nor a mesh file"
+        )
     try:
         mesh = trimesh.load(path, force="mesh")
     except Exception as error:  # trimesh raises many kinds for unreadable files
@@ -215,7 +217,13 @@ def _synth(args) -> int:
                 out = root / f"{material_name}_{scene_name}_{backend}"
                 path, _ = _synth_one(scene_name, material_name, backend, out, args, eta=1.0)
                 manifest.append(
-                    {"scene": scene_name, "material": material_name, "eta": 1.0, "backend": backend, "path": str(path)}
+                    {
+                        "scene": scene_name,
+                        "material": material_name,
+                        "eta": 1.0,
+                        "backend": backend,
+                        "path": str(path),
+                    }
                 )
                 print(path)
         io.write_json(root / "manifest.json", manifest)
@@ -322,9 +330,15 @@ def build_parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="render a translucent mesh to EXR (and PNG)")
     render.add_argument("--mesh", default="cube", help="cube, cylinder, sphere, torus, or a mesh file in mm")
     render.add_argument("--material", default="marble", help="a preset name (see `bssrdf materials`)")
-    render.add_argument("--size", type=_positive_int(1, 8192), default=256, help="image width and height, pixels")
-    render.add_argument("--samples", type=_positive_int(16), default=65536, help="surface samples of the diffusion sum")
-    render.add_argument("--bins", type=_positive_int(2), default=64, help="radial bins of the accelerated evaluation")
+    render.add_argument(
+        "--size", type=_positive_int(1, 8192), default=256, help="image width and height, pixels"
+    )
+    render.add_argument(
+        "--samples", type=_positive_int(16), default=65536, help="surface samples of the diffusion sum"
+    )
+    render.add_argument(
+        "--bins", type=_positive_int(2), default=64, help="radial bins of the accelerated evaluation"
+    )
     render.add_argument("--seed", type=_positive_int(0), default=0)
     render.add_argument(
         "--light",
@@ -347,13 +361,19 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--backend", default="bssrdf", choices=("bssrdf", "mitsuba"))
     synth.add_argument("--size", type=_positive_int(1, 8192), default=128)
     synth.add_argument("--noise", default="none", help="none | gaussian:STD | shot:PHOTONS[:READ_STD]")
-    synth.add_argument("--spp", type=_positive_int(1), default=1024, help="mitsuba samples per pixel per pass")
+    synth.add_argument(
+        "--spp", type=_positive_int(1), default=1024, help="mitsuba samples per pixel per pass"
+    )
     synth.add_argument(
         "--passes", type=_positive_int(2), default=4, help="mitsuba passes (their spread is the MC error)"
     )
-    synth.add_argument("--samples", type=_positive_int(16), default=131072, help="bssrdf backend surface samples")
+    synth.add_argument(
+        "--samples", type=_positive_int(16), default=131072, help="bssrdf backend surface samples"
+    )
     synth.add_argument("--seed", type=_positive_int(0), default=0)
-    synth.add_argument("--eta", type=_finite_float(1.0), help="override the preset's relative index (1: index-matched)")
+    synth.add_argument(
+        "--eta", type=_finite_float(1.0), help="override the preset's relative index (1: index-matched)"
+    )
     synth.add_argument("--environment", action="store_true", help="light with a constant environment instead")
     synth.add_argument("--suite", help="'small': several materials x scenes, both backends, with a manifest")
     synth.add_argument(
@@ -371,7 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("target", help="a saved target (path of its .exr/.json) or a plain EXR with --scene")
         p.add_argument("--scene", help="scene of a plain image (cube, cylinder, sphere, torus, slab)")
         p.add_argument("--eta", type=_finite_float(1.0), help="relative index (default: the target's)")
-        p.add_argument("--samples", type=_positive_int(16), default=16384, help="surface samples of the fit's renderer")
+        p.add_argument(
+            "--samples", type=_positive_int(16), default=16384, help="surface samples of the fit's renderer"
+        )
         p.add_argument(
             "--single-nodes", type=_positive_int(1), default=16, help="single-scattering nodes per view ray"
         )

@@ -179,7 +179,12 @@ def make_target(
         )
         clean = np.asarray(bj.render(prepared, material, model=model), dtype=np.float64)
         mask = prepared.mask
-        settings = {"n_samples": n_samples, "sample_seed": sample_seed, "model": model.name, **prepared.settings_dict()}
+        settings = {
+            "n_samples": n_samples,
+            "sample_seed": sample_seed,
+            "model": model.name,
+            **prepared.settings_dict(),
+        }
     elif backend == "mitsuba":
         from ._mitsuba import render_mitsuba
 

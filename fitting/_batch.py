@@ -98,7 +98,9 @@ def fit_batch(
         weight = jnp.asarray(1.0 / std, dtype)
     theta_init = problem.theta_of(init)
     if not np.all(np.isfinite(theta_init)):
-        raise ValueError("init must have sigma_a > 0 and sigma_s > 0 in every channel (the fit works in logs)")
+        raise ValueError(
+            "init must have sigma_a > 0 and sigma_s > 0 in every channel (the fit works in logs)"
+        )
     theta0 = jnp.tile(jnp.asarray(theta_init, dtype), (len(images), 1))
     devices = jax.devices()
     sharded = len(devices) > 1 and len(images) % len(devices) == 0

@@ -26,7 +26,15 @@ from ._compressed import CompressedChiSquare, compressible
 from ._least_squares import FitResult
 from ._problem import Problem, build_problem
 
-__all__ = ["DEFAULT_PRIOR_BOUNDS", "ChainTooShortWarning", "LogPosterior", "MCMCResult", "log_posterior", "mcmc", "sample"]
+__all__ = [
+    "DEFAULT_PRIOR_BOUNDS",
+    "ChainTooShortWarning",
+    "LogPosterior",
+    "MCMCResult",
+    "log_posterior",
+    "mcmc",
+    "sample",
+]
 
 DEFAULT_PRIOR_BOUNDS = (1e-6, 1e3)  # mm^-1, log-uniform for sigma_a and sigma_s
 

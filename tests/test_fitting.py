@@ -149,7 +149,9 @@ def test_compressed_likelihood_equals_direct_chi_square(x64):
 def test_mcmc_outputs(cube, tmp_path):
     _, prepared, clean = cube
     with pytest.warns(fitting.ChainTooShortWarning):
-        chain = fitting.mcmc(clean, prepared, fitting.fit(clean, prepared), n_walkers=16, n_steps=40, progress=False)
+        chain = fitting.mcmc(
+            clean, prepared, fitting.fit(clean, prepared), n_walkers=16, n_steps=40, progress=False
+        )
     assert chain.likelihood == "compressed"
     with_g = fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3)
     with pytest.raises(ValueError, match="compress=True needs"):

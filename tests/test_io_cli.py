@@ -111,7 +111,17 @@ def test_cli_synth_then_fit(tmp_path):
 
 def test_cli_synth_mitsuba_refuses_delta_light_through_dielectric(tmp_path, capsys):
     pytest.importorskip("mitsuba")
-    args = ["synth", "--backend", "mitsuba", "--material", "marble", "--size", "8", "--out", str(tmp_path / "m")]
+    args = [
+        "synth",
+        "--backend",
+        "mitsuba",
+        "--material",
+        "marble",
+        "--size",
+        "8",
+        "--out",
+        str(tmp_path / "m"),
+    ]
     assert main(args) == 2
     assert "cannot render directional" in capsys.readouterr().err
 

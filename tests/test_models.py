@@ -37,7 +37,9 @@ class ClosedFormGaussian(GaussianProfile):
         s = self.width / material.sigma_t_reduced
         radius = jnp.asarray(radius)[..., None]
         inner = jnp.asarray(inner)[..., None]
-        return material.albedo_reduced * (jnp.exp(-0.5 * (inner / s) ** 2) - jnp.exp(-0.5 * (radius / s) ** 2))
+        return material.albedo_reduced * (
+            jnp.exp(-0.5 * (inner / s) ** 2) - jnp.exp(-0.5 * (radius / s) ** 2)
+        )
 
 
 MATERIAL = bj.Material(sigma_a=(0.3, 0.6, 1.2), sigma_s=(3.0, 4.0, 5.0), g=0.3, eta=1.3)
@@ -53,11 +55,15 @@ def _closed_annuli(edges, material, width=5.0):
 def test_default_integrals_match_the_closed_forms():
     model = GaussianProfile()
     edges = np.concatenate([[0.0], np.geomspace(0.01, 20.0, 40)])
-    np.testing.assert_allclose(np.asarray(model.bins(edges, MATERIAL)), _closed_annuli(edges, MATERIAL), rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(model.bins(edges, MATERIAL)), _closed_annuli(edges, MATERIAL), rtol=1e-5, atol=1e-9
+    )
     disk = np.asarray(model.disk(jnp.asarray([0.3, 2.0]), MATERIAL))
     expected = np.concatenate([_closed_annuli([0.0, 0.3], MATERIAL), _closed_annuli([0.0, 2.0], MATERIAL)])
     np.testing.assert_allclose(disk, expected, rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(model.total(MATERIAL)), np.asarray(MATERIAL.albedo_reduced), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(model.total(MATERIAL)), np.asarray(MATERIAL.albedo_reduced), rtol=1e-5
+    )
     np.testing.assert_allclose(
         np.asarray(bj.profiles.reflectance(MATERIAL, model)), np.asarray(MATERIAL.albedo_reduced), rtol=1e-5
     )
@@ -73,7 +79,9 @@ def slab():
     return bj.prepare(slab_scene(30.0), eta=1.3, n_samples=16384, progress=False)
 
 
-@pytest.mark.parametrize("model", [GaussianProfile(), ClosedFormGaussian()], ids=["quadrature", "closed form"])
+@pytest.mark.parametrize(
+    "model", [GaussianProfile(), ClosedFormGaussian()], ids=["quadrature", "closed form"]
+)
 def test_user_model_renders_binned_and_exact(slab, model):
     """Away from its edges the slab renders to the planar total, alpha' E T_i cos_i T_o / (pi (1 - F_dr,out))."""
     prep = slab
@@ -85,7 +93,15 @@ def test_user_model_renders_binned_and_exact(slab, model):
     cos_o = ((origin - target) / np.linalg.norm(origin - target))[2]
     t_i = 1 - float(optics.fresnel_reflectance(cos_i, eta))
     t_o = 1 - float(optics.fresnel_reflectance(cos_o, eta))
-    expected = t_o / np.pi / _outside_diffuse_transmittance(eta) * np.asarray(MATERIAL.albedo_reduced) * t_i * e_perp * cos_i
+    expected = (
+        t_o
+        / np.pi
+        / _outside_diffuse_transmittance(eta)
+        * np.asarray(MATERIAL.albedo_reduced)
+        * t_i
+        * e_perp
+        * cos_i
+    )
     np.testing.assert_allclose(binned[prep.mask].mean(0), expected, rtol=0.02)
     np.testing.assert_allclose(exact[prep.mask].mean(0), expected, rtol=0.02)
     rel = np.abs(binned[prep.mask] / exact[prep.mask] - 1)  # the renderer's stated binned-vs-exact bounds

@@ -100,5 +100,7 @@ class PhotonBeamDiffusion(ProfileModel):
         # n_depth dipoles per point: tabulate once per material on a fine log grid spanning the
         # distances needed (relative interpolation error ~1e-5 at 2,048 nodes)
         dtype = material.sigma_a.dtype
-        log_nodes = jnp.linspace(jnp.log(jnp.asarray(r_min, dtype)), jnp.log(jnp.asarray(r_max, dtype)), _TABLE_NODES)
+        log_nodes = jnp.linspace(
+            jnp.log(jnp.asarray(r_min, dtype)), jnp.log(jnp.asarray(r_max, dtype)), _TABLE_NODES
+        )
         return LogRadiusTable(log_nodes, self.profile(jnp.exp(log_nodes), material))

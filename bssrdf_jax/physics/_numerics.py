@@ -25,6 +25,7 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     x.flags.writeable = w.flags.writeable = False  # cached: shared by every caller
     return x, w
 
+
 # Below this |x| the series of (1 - exp(-x))/x is used; the error of 3 terms is ~x^3/24.
 _SERIES_CUTOFF = 1e-3
 

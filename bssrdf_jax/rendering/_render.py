@@ -185,4 +185,3 @@ def render_lambertian(prepared: Prepared, albedo):
     transport below the surface).
     """
     return _to_image(prepared, jnp.asarray(albedo) / jnp.pi * prepared.pixel_irradiance_direct)
-

@@ -16,7 +16,15 @@ import dataclasses
 import numpy as np
 import trimesh
 
-__all__ = ["Camera", "DirectionalLight", "EnvironmentLight", "PointLight", "Scene", "open_edge_count", "parse_light"]
+__all__ = [
+    "Camera",
+    "DirectionalLight",
+    "EnvironmentLight",
+    "PointLight",
+    "Scene",
+    "open_edge_count",
+    "parse_light",
+]
 
 
 def _vector(name: str, value, size: int = 3) -> np.ndarray:
@@ -163,7 +171,9 @@ def parse_light(spec: str):
             triple(parts[1], "direction"), triple(parts[2], "irradiance") if len(parts) == 3 else 1.0
         )
     if kind == "point" and len(parts) in (2, 3):
-        return PointLight(triple(parts[1], "position"), triple(parts[2], "intensity") if len(parts) == 3 else 1000.0)
+        return PointLight(
+            triple(parts[1], "position"), triple(parts[2], "intensity") if len(parts) == 3 else 1000.0
+        )
     if kind == "env" and len(parts) in (1, 2):
         return EnvironmentLight(triple(parts[1], "radiance") if len(parts) == 2 else 1.0)
     raise ValueError(f"light {spec!r}: expected dir:DX,DY,DZ[:E], point:X,Y,Z[:I] or env[:L]")
