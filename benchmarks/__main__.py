@@ -23,6 +23,7 @@ SCRIPTS = [
     ("benchmarks.render", ["--quick"], []),
     ("benchmarks.tradeoff", ["--quick"], []),
     ("benchmarks.versus_mitsuba", ["--quick"], []),
+    ("benchmarks.model_vs_mitsuba", ["--size", "32", "--spp", "64"], ["--spp", "1024"]),
     ("benchmarks.single_table", ["--quick"], []),
     ("benchmarks.fit", ["--quick"], []),
     ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),

@@ -27,6 +27,7 @@ def machine() -> dict:
     except OSError:
         pass
     return {
+        **provenance(),
         "cpu": cpu,
         "cores": os.cpu_count(),
         "python": sys.version.split()[0],
@@ -35,6 +36,45 @@ def machine() -> dict:
         "devices": [str(d) for d in jax.devices()],
         "command": " ".join([Path(sys.executable).name] + sys.argv),
     }
+
+
+ROOT = Path(__file__).resolve().parent.parent
+# what a benchmark's figures depend on, besides its own script
+SOURCES = ("bssrdf_jax", "fitting", "data_synth", "benchmarks/_common.py", "pyproject.toml")
+
+
+def _git(*args) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+
+
+def provenance() -> dict:
+    """The commit that produced a result and whether its sources had uncommitted changes."""
+    try:
+        commit = _git("rev-parse", "HEAD")
+        dirty = bool(_git("status", "--porcelain", "--", *SOURCES, "benchmarks"))
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = None, None
+    return {"commit": commit, "dirty": dirty}
+
+
+def staleness(result: dict, script: str) -> str | None:
+    """Why a result no longer describes the code (None when it does): its sources (the package,
+    ``benchmarks/<script>.py``) changed since its commit, or it was made from uncommitted code."""
+    info = result.get("machine", {})
+    commit = info.get("commit")
+    if commit is None:
+        return "no commit recorded"
+    paths = [*SOURCES, f"benchmarks/{script}.py"]
+    try:
+        changed = _git("diff", "--name-only", commit, "HEAD", "--", *paths)
+    except subprocess.CalledProcessError:
+        return f"its commit {commit[:8]} is not in this history"
+    if changed:
+        files = changed.splitlines()
+        return f"sources changed since {commit[:8]} ({len(files)} files, e.g. {files[0]})"
+    if info.get("dirty"):
+        return f"made from uncommitted changes on top of {commit[:8]}"
+    return None
 
 
 def peak_rss_mb() -> float:

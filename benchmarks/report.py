@@ -22,11 +22,19 @@ def _load(*names):
 
 
 def _machine_line(report, name):
+    from benchmarks._common import staleness
+
     m = report["machine"]
-    return (
-        f"*{name}: {m['cpu']}, {m['cores']} cores, Python {m['python']}, jax {m['jax']}, numpy {m['numpy']}; "
-        f"command `{m['command']}`.*"
+    script = name.replace(".json", "").replace("_quick", "")
+    stale = staleness(report, script)
+    commit = (m.get("commit") or "unknown")[:8]
+    line = (
+        f"*{name}: commit {commit}; {m['cpu']}, {m['cores']} cores, Python {m['python']}, jax {m['jax']}, "
+        f"numpy {m['numpy']}; command `{m['command']}`.*"
     )
+    if stale:
+        line += f"\n\n**Stale: {stale}. Rerun `python -m benchmarks.{script}`.**"
+    return line
 
 
 def _ms(x):
@@ -154,53 +162,50 @@ def write_report(quick: bool = False) -> Path:
     ]
 
     versus, _ = _load("versus_mitsuba.json")
-    if versus:
+    if versus and "accuracy" in versus["forward"]:
         f = versus["forward"]
+        acc = f["accuracy"]
         inv = versus["inverse"]
-        lines += [
-            "## Against brute-force path tracing (Mitsuba 3 `llvm_ad_rgb`)",
-            "",
-            _machine_line(versus, "versus_mitsuba"),
-            "",
-            f"Marble cube, {versus['settings']['size']} px, index-matched.",
-            "",
-            "| | this library | Mitsuba 3 | ratio |",
-            "|---|---|---|---|",
-            f"| forward: time to a relative RMSE of {_pct(f['ours']['rel_rmse_vs_own_converged'])} vs own converged image "
-            f"| {_ms(f['ours']['forward_s'])} ms (+ prepare {f['ours']['prepare_s']:.1f} s once, compile {f['ours']['compile_s']:.1f} s) "
-            f"| {f['mitsuba']['seconds_to_match']:.2f} s ({f['mitsuba']['spp_to_match']:.0f} spp) "
-            f"| **{f['speed_ratio_forward']:.0f}x** ({f['speed_ratio_including_prepare']:.1f}x incl. prepare) |",
-        ]
+        same = versus["inverse_same_reference"]
         o, mo, mm = inv["ours_on_own_target"], inv["ours_on_mitsuba_target"], inv["mitsuba_on_mitsuba_target"]
 
         def reach(x):
             return "not reached" if x is None else f"{x:.2f} s"
 
-        ratio = versus.get("speed_ratio_inverse")
+        def ratio(x):
+            return "-" if x is None else f"{x:.2g}x"
+
         lines += [
-            f"| inverse: time to 5% error on every sigma_a, sigma_s (from {_pct(inv['initial_error'])}) "
-            f"| {reach(o['seconds_to_5pct'])} (own-model target; + prepare {o['prepare_s']:.1f} s) "
-            f"| {reach(mm['seconds_to_5pct'])} ({mm['iterations']} Adam steps of prbvolpath in {mm['budget_s']:.0f} s; "
-            f"best {_pct(mm['best_error'])}) "
-            f"| **{'-' if ratio is None else f'{ratio:.0f}x'}** {versus.get('speed_ratio_inverse_bound', '')} |",
+            "## Against brute-force path tracing (Mitsuba 3 `llvm_ad_rgb`)",
             "",
-            f"On the Mitsuba target (the full radiative transfer) this library's least squares ends at "
-            f"{_pct(mo['final_error'])} coefficient error in {mo['trace'][-1]['seconds']:.2f} s: the model error of "
-            "the diffusion profile, which no amount of optimisation removes (see [profiles.md](profiles.md)).",
+            _machine_line(versus, "versus_mitsuba"),
             "",
-        ]
-        slower = [p for p in f["mitsuba"]["sweep"] if p["rel_rmse"] > f["ours"]["rel_rmse_vs_own_converged"]]
-        if slower:
-            top = max(slower, key=lambda p: p["seconds"])
-            lines += [
-                f"Measured without extrapolation: at {top['spp']} spp Mitsuba takes {top['seconds']:.2f} s "
-                f"({top['seconds'] / f['ours']['forward_s']:.0f}x our forward time) and is still at "
-                f"{_pct(top['rel_rmse'])} relative RMSE, {top['rel_rmse'] / f['ours']['rel_rmse_vs_own_converged']:.0f}x "
-                "ours: the forward ratio is at least that.  The headline ratio extrapolates the sweep's upper half "
-                "along RMSE ~ spp^-1/2 (fireflies of the high-albedo medium make Mitsuba's error fall slowly).",
-                "",
-            ]
-        lines += [
+            f"Marble cube, {versus['settings']['size']} px, index-matched. Ratios are Mitsuba's time over ours. "
+            "*At equal accuracy* both are measured against the same reference (a converged Mitsuba render, or the "
+            "true coefficients of a Mitsuba target); *precision* compares each renderer with its own converged answer "
+            "and says how fast each converges, not how right it is.",
+            "",
+            "| | this library | Mitsuba 3 | ratio |",
+            "|---|---|---|---|",
+            f"| forward at equal accuracy: relative RMSE {_pct(acc['ours_rel_rmse_vs_mitsuba_reference'])} vs the "
+            f"Mitsuba reference | {_ms(f['ours']['forward_s'])} ms (+ prepare {f['ours']['prepare_s']:.1f} s once) "
+            f"| {acc['mitsuba_seconds_to_match']:.3f} s ({acc['mitsuba_spp_to_match']:.2g} spp) "
+            f"| **{ratio(acc['speed_ratio_forward'])}** ({ratio(acc['speed_ratio_including_prepare'])} incl. prepare) |",
+            f"| forward precision: relative RMSE {_pct(f['ours']['rel_rmse_vs_own_converged'])} vs own converged image "
+            f"| {_ms(f['ours']['forward_s'])} ms | {f['mitsuba']['seconds_to_match']:.2f} s "
+            f"({f['mitsuba']['spp_to_match']:.0f} spp, extrapolated) | {ratio(f['speed_ratio_forward'])} |",
+            f"| inverse at equal accuracy on the Mitsuba target: time to {_pct(same['common_error'])} coefficient error "
+            f"(the better of the two final errors) | {reach(same['ours_seconds'])} (least squares ends at "
+            f"{_pct(mo['final_error'])}) | {reach(same['mitsuba_seconds'])} (prbvolpath + Adam, best "
+            f"{_pct(mm['best_error'])} in {mm['budget_s']:.0f} s) | **{ratio(same['speed_ratio'])}** |",
+            f"| inverse precision: time to 5% error, each on a target of its own model (from {_pct(inv['initial_error'])}) "
+            f"| {reach(o['seconds_to_5pct'])} | {reach(mm['seconds_to_5pct'])} "
+            f"| {ratio(versus.get('speed_ratio_inverse'))} {versus.get('speed_ratio_inverse_bound', '')} |",
+            "",
+            "The forward model is not right about full transport (its error against Mitsuba is the profile model's, "
+            "[profiles.md](profiles.md), plus the half-space assumption on a 20 mm cube), so at equal accuracy Mitsuba "
+            "needs few samples; the library's speed buys precision and differentiability, not accuracy.",
+            "",
             "Mitsuba spp sweep: "
             + ", ".join(
                 f"{p['spp']} spp {p['seconds']:.2f} s / RMSE {_pct(p['rel_rmse'])}"

@@ -5,10 +5,12 @@
 Index-matched (eta = 1: Mitsuba cannot take a directional light through a smooth dielectric), top
 light, data_synth's cube.  Same machine, same run.
 
-Forward: each renderer's relative RMSE against its *own* converged image.  Ours: steady-state
-binned forward time at the default settings (prepare reported separately: it is paid once per
-geometry).  Mitsuba volpath: time per spp measured over a spp sweep; the time to reach our RMSE is
-interpolated on the measured RMSE ~ spp^-1/2 line.  Ratio = Mitsuba time / our forward time.
+Forward, two ratios of Mitsuba's time to ours (steady-state binned forward time at the default
+settings; prepare reported separately: it is paid once per geometry).  Accuracy: both images
+against the same reference, a converged Mitsuba render; Mitsuba's time to reach our error (which
+the profile model's error dominates) is interpolated on its measured RMSE ~ spp^-1/2 line, or is
+the fewest samples measured if those already reach it.  Precision: each renderer against its *own*
+converged image (how fast each converges to its own answer, not how right that answer is).
 
 Inverse: time to reach 5% error on every coefficient (sigma_a and sigma_s, each channel) from the
 same initial guess (fitting's brightness-based default).  Ours: fitting.fit on a target of this
@@ -70,7 +72,7 @@ def forward(scene, truth, args):
     )
     ours_converged = np.asarray(bj.render(converged_prep, truth))
     mask = prepared.mask & converged_prep.mask
-    ours_err = _rel_rmse(ours, ours_converged, mask)
+    ours_err = _rel_rmse(ours, ours_converged, mask)  # precision: against our own converged image
 
     reference, _ = render_mitsuba(scene, truth, spp=args.reference_spp, passes=4, seed=1000)
     render_mitsuba(scene, truth, spp=1, passes=1, seed=999)  # warm up: kernel compilation
@@ -87,6 +89,15 @@ def forward(scene, truth, args):
     per_spp = float(np.mean([p["seconds"] / p["spp"] for p in hi]))
     spp_needed = (c / ours_err) ** 2
     mitsuba_s = spp_needed * per_spp
+    # accuracy: both against the same reference (the converged Mitsuba image).  Ours is limited by
+    # the profile model's error, so Mitsuba needs far fewer samples to be as accurate
+    ours_accuracy = _rel_rmse(ours, reference, mask)
+    lowest = min(sweep, key=lambda p: p["spp"])
+    if lowest["rel_rmse"] <= ours_accuracy:  # already as accurate at the fewest samples measured
+        accuracy_spp, accuracy_s = lowest["spp"], lowest["seconds"]
+    else:
+        accuracy_spp = (c / ours_accuracy) ** 2
+        accuracy_s = accuracy_spp * per_spp
     return {
         "ours": {
             "prepare_s": prepare_s,
@@ -105,6 +116,13 @@ def forward(scene, truth, args):
         },
         "speed_ratio_forward": mitsuba_s / forward_s,
         "speed_ratio_including_prepare": mitsuba_s / (forward_s + prepare_s),
+        "accuracy": {
+            "ours_rel_rmse_vs_mitsuba_reference": ours_accuracy,
+            "mitsuba_spp_to_match": accuracy_spp,
+            "mitsuba_seconds_to_match": accuracy_s,
+            "speed_ratio_forward": accuracy_s / forward_s,
+            "speed_ratio_including_prepare": accuracy_s / (forward_s + prepare_s),
+        },
     }
 
 
@@ -257,17 +275,32 @@ def main(argv=None):
             scene, truth, init, mit.image, mit.mask, args, "Mitsuba target"
         ),
     }
-    ours_t = report["inverse"]["ours_on_own_target"]["seconds_to_5pct"]
-    mit_t = report["inverse"]["mitsuba_on_mitsuba_target"]["seconds_to_5pct"]
-    if ours_t and mit_t:
-        report["speed_ratio_inverse"] = mit_t / ours_t
+    # at equal accuracy against the same reference (the Mitsuba target): the error both reach
+    inv = report["inverse"]
+    ours_m, mit_m = inv["ours_on_mitsuba_target"], inv["mitsuba_on_mitsuba_target"]
+    common = max(ours_m["final_error"], mit_m["best_error"])
+
+    def time_to(trace, error):
+        reached = [p["seconds"] for p in trace if p["error"] <= error]
+        return reached[0] if reached else None
+
+    ours_t, mit_t = time_to(ours_m["trace"], common), time_to(mit_m["trace"], common)
+    report["inverse_same_reference"] = {
+        "common_error": common,
+        "ours_seconds": ours_t,
+        "mitsuba_seconds": mit_t,
+        "speed_ratio": None if not (ours_t and mit_t) else mit_t / ours_t,
+    }
+    # precision only: each on a target of its own model (no model error for either)
+    own_t = inv["ours_on_own_target"]["seconds_to_5pct"]
+    mit_5 = mit_m["seconds_to_5pct"]
+    if own_t and mit_5:
+        report["speed_ratio_inverse"] = mit_5 / own_t
         report["speed_ratio_inverse_bound"] = "exact"
-    elif ours_t:
-        report["speed_ratio_inverse"] = args.budget / ours_t
+    elif own_t:
+        report["speed_ratio_inverse"] = args.budget / own_t
         report["speed_ratio_inverse_bound"] = "lower bound: Mitsuba did not reach 5% within its budget"
-    print(
-        f"  inverse speed ratio {report.get('speed_ratio_inverse')} ({report.get('speed_ratio_inverse_bound')})"
-    )
+    print(f"  inverse at equal accuracy: {report['inverse_same_reference']}")
     print(f"wrote {write_json('versus_mitsuba.json', report)}")
     return 0
 

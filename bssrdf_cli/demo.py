@@ -10,6 +10,42 @@ import numpy as np
 TRUTH = "marble"
 
 
+def report_figure(path, target, fitted, exposure, corner_png):
+    """One readable figure: target | fit | signed z-score of the residual (colour bar) | corner plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bssrdf_jax import io
+
+    mask = target.mask
+    variance = np.sum(target.noise_std.astype(np.float64) ** 2, axis=-1)
+    z = np.sum(fitted - target.image, axis=-1) / np.sqrt(np.where(variance > 0, variance, np.nan))
+    z = np.where(mask, z, np.nan)
+    limit = max(3.0, float(np.nanpercentile(np.abs(z), 99))) if np.any(mask) else 3.0
+    fig = plt.figure(figsize=(19, 5.6))
+    grid = fig.add_gridspec(1, 4, width_ratios=[1, 1, 1.2, 1.45], wspace=0.08)
+    for k, (image, title) in enumerate(((target.image, "target"), (fitted, "least-squares fit"))):
+        ax = fig.add_subplot(grid[k])
+        ax.imshow(io.srgb_encode(image * 2.0**exposure), interpolation="nearest")
+        ax.set_title(title, fontsize=13)
+        ax.set_axis_off()
+    ax = fig.add_subplot(grid[2])
+    shown = ax.imshow(z, cmap="RdBu_r", vmin=-limit, vmax=limit, interpolation="nearest")
+    ax.set_title("(fit - target) / noise std", fontsize=13)
+    ax.set_axis_off()
+    fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.02, label="z-score")
+    ax = fig.add_subplot(grid[3])
+    ax.imshow(plt.imread(corner_png))
+    ax.set_title("posterior (MCMC), truth marked", fontsize=13)
+    ax.set_axis_off()
+    with io.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    plt.close(fig)
+    return Path(path)
+
+
 def run_demo(
     out: Path,
     size: int = 96,
@@ -60,9 +96,7 @@ def run_demo(
     exposure = io.auto_exposure(target.image, target.mask)
     io.write_image(out / "target.png", target.image, exposure=exposure)
     io.write_image(out / "fitted.png", fitted, exposure=exposure)
-    std = np.where(target.noise_std > 0, target.noise_std, 1.0)
-    residual = np.where(target.mask[..., None], np.abs(fitted - target.image) / std, 0.0)
-    io.write_image(out / "residual.png", residual / 3.0)  # white = 3 sigma
+    figure = report_figure(out / "report.png", target, fitted, exposure, out / "corner.png")
 
     rows = []
     for key in ("sigma_a", "sigma_s"):
@@ -128,7 +162,10 @@ def run_demo(
         "target's) is not in the likelihood, and where it exceeds the posterior width the truth falls outside.",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],
         "",
-        "Images: target.png, fitted.png, residual.png (|residual| / noise std, white = 3), corner.png.",
+        f"![target, fit, residual z-score and posterior]({figure.name})",
+        "",
+        "report.png: the target, the least-squares fit and their difference as a signed z-score (channels summed, "
+        "over the summed noise std), with the posterior's corner plot; also target.png, fitted.png, corner.png.",
     ]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

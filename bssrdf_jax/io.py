@@ -116,8 +116,10 @@ def write_image(path, image, exposure: float = 0.0, attributes: dict | None = No
     return path
 
 
-def read_image(path) -> np.ndarray:
-    """Read an image as float32 (H, W, C); PNG/JPEG values are decoded from sRGB to linear."""
+def read_image(path, allow_nonfinite: bool = False) -> np.ndarray:
+    """Read an image as float32 (H, W, C); PNG/JPEG values are decoded from sRGB to linear.
+
+    Raises ValueError for NaN or inf pixels unless ``allow_nonfinite``."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no image at {path}")
@@ -134,6 +136,9 @@ def read_image(path) -> np.ndarray:
     array = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     if path.suffix.lower() in (".png", ".jpg", ".jpeg"):
         array = np.where(array <= 0.04045, array / 12.92, ((array + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    if not allow_nonfinite and not np.all(np.isfinite(array)):
+        bad = int(np.sum(~np.isfinite(array).all(axis=-1)))
+        raise ValueError(f"{path} has {bad} pixels with NaN or inf values")
     return array
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -69,14 +70,14 @@ def parse_noise(text: str | None) -> NoiseModel:
         return NoiseModel()
     kind, *values = text.split(":")
     try:
-        if kind == "gaussian" and len(values) == 1:
-            return NoiseModel("gaussian", read_std=float(values[0]))
-        if kind == "shot" and len(values) in (1, 2):
-            return NoiseModel(
-                "shot", photons=float(values[0]), read_std=float(values[1]) if len(values) == 2 else 0.0
-            )
+        numbers = [float(v) for v in values]
     except ValueError:
-        pass
+        numbers = None
+    if numbers is not None:  # NoiseModel's own errors (e.g. photons must be > 0) pass through
+        if kind == "gaussian" and len(numbers) == 1:
+            return NoiseModel("gaussian", read_std=numbers[0])
+        if kind == "shot" and len(numbers) in (1, 2):
+            return NoiseModel("shot", photons=numbers[0], read_std=numbers[1] if len(numbers) == 2 else 0.0)
     raise ValueError(f"noise must be none, gaussian:STD or shot:PHOTONS[:READ_STD], got {text!r}")
 
 
@@ -224,6 +225,17 @@ def make_target(
     std = noise.std(clean)
     if mc_std is not None:
         std = np.sqrt(std**2 + mc_std.astype(np.float64) ** 2)
+    if noise.kind != "none" or mc_std is not None:
+        # a pixel whose noise is estimated as exactly 0 (no sample reached it; shot noise of a
+        # zero signal) carries no usable weight: it leaves the mask, said in the metadata
+        silent = mask & np.any(std <= 0, axis=-1)
+        if np.any(silent):
+            warnings.warn(
+                f"{int(silent.sum())} object pixels have an estimated noise std of 0 and are left out of the mask",
+                stacklevel=2,
+            )
+            mask = mask & ~silent
+        settings["pixels_left_out_zero_noise"] = int(silent.sum())
     noisy = np.where(mask[..., None], noisy, 0.0)
     metadata = {
         "material": _material_dict(material),

@@ -72,6 +72,8 @@ def fit_batch(
     one starting material for all (default: the brightness guess of the batch mean image).
     ``single_intervals``: as for :func:`fitting.fit`.
     """
+    if not isinstance(prepared, bj.Prepared):
+        raise TypeError(f"prepared must be one bssrdf_jax.Prepared, got {type(prepared).__name__}")
     images = np.asarray(images, np.float64)
     if images.ndim != 4 or images.shape[-1] != 3:
         raise ValueError(f"images must have shape (N, H, W, 3), got {images.shape}")

@@ -17,6 +17,7 @@ import bssrdf_jax as bj
 from ._problem import (
     DEFAULT_SINGLE_INTERVALS,
     Problem,
+    as_list,
     build_problem,
     check_single_intervals,
     default_initial_material,
@@ -214,7 +215,7 @@ def fit(
     Returns:
         a :class:`FitResult`.
     """
-    prepared_list = list(prepared) if isinstance(prepared, list | tuple) else [prepared]
+    prepared_list = as_list(prepared, "prepared", bj.Prepared)
     target_list = list(targets) if isinstance(targets, list | tuple) else [targets]
     eta = prepared_list[0].eta
     if any(p.eta != eta for p in prepared_list):

@@ -89,7 +89,9 @@ class Problem(eqx.Module):
             i += 3
         if "g" in self.free:
             g = jnp.broadcast_to(jnp.tanh(theta[i]), (3,))
-        return bj.Material(sigma_a, sigma_s, g, self.base.eta)
+        # exp and tanh keep the domain: no runtime checks (a trial step at the float edge must be
+        # rejected by the solver, not abort the fit)
+        return bj.Material.unchecked(sigma_a, sigma_s, g, self.base.eta)
 
     def predictions(self, theta):
         """Rendered values at the selected pixels, one (n, 3) array per pair."""
@@ -143,6 +145,19 @@ def check_single_intervals(single_intervals):
         raise ValueError(f"single_intervals must be None or an integer >= 2, got {single_intervals}")
 
 
+def as_list(values, what: str, kind) -> list:
+    """``values`` (one, or a non-empty list/tuple) as a list, each an instance of ``kind``."""
+    items = list(values) if isinstance(values, list | tuple) else [values]
+    if not items:
+        raise ValueError(f"{what} must be one {kind.__name__} or a non-empty list of them, got an empty list")
+    for k, item in enumerate(items):
+        if not isinstance(item, kind):
+            raise TypeError(
+                f"{what}[{k}] must be a {kind.__module__}.{kind.__name__}, got {type(item).__name__}"
+            )
+    return items
+
+
 def build_problem(
     targets, prepared, free, base, mode, terms, model=bj.models.DEFAULT_MODEL, single_intervals=None
 ) -> Problem:
@@ -152,7 +167,9 @@ def build_problem(
     scattering for ``base.g`` over this many path-length intervals (None: evaluate it directly).
     """
     targets = list(targets) if isinstance(targets, list | tuple) else [targets]
-    prepared = list(prepared) if isinstance(prepared, list | tuple) else [prepared]
+    if not targets:
+        raise ValueError("targets must be one image or target, or a non-empty list of them")
+    prepared = as_list(prepared, "prepared", bj.Prepared)
     if len(prepared) == 1 and len(targets) > 1:
         prepared = prepared * len(targets)
     if len(targets) != len(prepared):
@@ -168,8 +185,6 @@ def build_problem(
         terms = bj.rendering.resolve_terms(terms, model)
     selects, data, weights, known = [], [], [], []
     for k, (target, prep) in enumerate(zip(targets, prepared, strict=True)):
-        if not isinstance(prep, bj.Prepared):
-            raise TypeError(f"prepared[{k}] must come from bssrdf_jax.prepare, got {type(prep).__name__}")
         image, mask, std = _as_target(target)
         if image.shape[:2] != (prep.height, prep.width):
             raise ValueError(

@@ -33,3 +33,26 @@ def test_single_scattering_matches_mitsuba_volpath():
     z = np.abs(ours - reference)[inner] / np.maximum(stderr[inner], 1e-12)
     assert np.median(z) < 1.0
     assert np.percentile(z, 90) < 2.6
+
+
+def test_optically_thin_single_scattering_matches_mitsuba():
+    """Ketchup's red channel in every channel (sigma_t = 0.24 mm^-1, albedo 0.75) in the 20 mm
+    cube: the single-scattered light comes from all along the view chord (optical depth ~5).
+
+    A grey medium on purpose: with ketchup's own RGB (sigma_t 0.24 / 1.04 / 1.48 mm^-1) Mitsuba's
+    RGB volpath samples distances for all channels at once, and the thin red channel's estimate
+    is heavy-tailed (its pass-to-pass error, ~4% at 4 x 32,768 spp on 32^2 pixels, is what an
+    earlier +2.9% disagreement was)."""
+    import data_synth
+
+    ketchup = bj.materials.get("ketchup")
+    m = bj.Material(float(ketchup.sigma_a[0]), float(ketchup.sigma_s[0]), 0.0, 1.0)
+    scene = data_synth.scenes.cube(size=32)
+    reference, stderr = render_mitsuba(scene, m, spp=4096, max_depth=2, passes=4, seed=5, variant=VARIANT)
+    prep = bj.prepare(scene, eta=1.0, n_samples=512, n_single_nodes=16, progress=False)
+    ours = np.asarray(bj.render(prep, m, terms=("single",)))
+    inner = ndimage.binary_erosion(prep.mask, iterations=2)
+    mean_ours, mean_ref = ours[inner].mean(0), reference[inner].mean(0)
+    mc_error = np.sqrt((stderr[inner] ** 2).sum(0)) / inner.sum()
+    # measured +0.16% +- 0.04% at 16 nodes (+1.07% with all nodes geometric near the entry)
+    np.testing.assert_array_less(np.abs(mean_ours - mean_ref), 0.004 * mean_ref + 3 * mc_error)

@@ -328,7 +328,9 @@ def test_gradients_finite_and_match_finite_differences(name, x64):
         assert np.isfinite(value), where
         assert np.isfinite(d_ss) and np.isfinite(d_g), where
         if name == "total" and sa == 0.0 and ss > 0:
-            assert d_sa == -np.inf, where  # sqrt(sigma_a) behaviour, documented
+            # sqrt(sigma_a) behaviour, documented: the true -inf as a huge negative number, so
+            # that the other derivatives at sigma_a = 0 are not 0 x inf = NaN
+            assert d_sa <= -1e150, where
             continue
         assert np.isfinite(d_sa), where
         cases = (
@@ -377,7 +379,7 @@ def test_log_parameterisation_gradients_finite():
         (dict(sigma_a=0.0, sigma_s=0.0), r"vacuum"),
         (dict(sigma_a=[0.1, 0.2], sigma_s=1.0), r"sigma_a must be a scalar or an RGB triple"),
         (dict(sigma_a=0.1, sigma_s=1.0, g=1.0), r"g must lie in \(-1, 1\)"),
-        (dict(sigma_a=0.1, sigma_s=1.0, eta=0.9), r"eta must be >= 1"),
+        (dict(sigma_a=0.1, sigma_s=1.0, eta=0.9), r"eta must lie in \[1, 3\]"),
         (dict(sigma_a=0.1, sigma_s=1.0, eta=[1.3, 1.3, 1.3]), r"eta must be a scalar"),
     ],
 )
@@ -386,7 +388,8 @@ def test_bad_material_rejected(kwargs, match):
         bj.Material(**kwargs)
 
 
-def test_validation_skipped_under_tracing():
-    # constructing inside jit must not try to inspect tracer values
+def test_validation_under_tracing_does_not_inspect_tracers():
+    # constructing inside jit must not try to read tracer values (its checks run at runtime,
+    # tests/test_inputs.py)
     out = jax.jit(lambda sa: profiles.total_reflectance(bj.Material(sa, 1.0)))(jnp.full(3, 0.1))
     assert out.shape == (3,)

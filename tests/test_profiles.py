@@ -277,3 +277,25 @@ def test_fresnel_moments_against_brute_force():
         float(optics.diffuse_fresnel_reflectance(1.3, "exact")),
         rtol=1e-5,
     )
+
+
+def test_energy_conservation_where_claimed():
+    """Total reflectance per unit entering flux: the better dipole never exceeds 1; jensen2001
+    and pbd add exact single scattering to diffusion that already holds some of it and exceed 1
+    near albedo 1 (docs/profiles.md, "Energy"): never below albedo 0.99, at most +16% / +10%."""
+    albedos = np.concatenate([1.0 - np.geomspace(1.0, 1e-6, 61)[::-1], [1.0]])
+    sweep = jax.jit(
+        jax.vmap(
+            lambda a, g, eta, model: profiles.reflectance(medium(a, g, eta), model)[0], (0, None, None, None)
+        ),
+        static_argnums=3,
+    )
+    for eta in (1.0, 1.3, 1.5, 2.5):
+        for g in (0.0, 0.9):
+            totals = {
+                model: np.asarray(sweep(jnp.asarray(albedos), g, eta, model)) for model in profiles.MODELS
+            }
+            assert np.all(totals["better_dipole"] <= 1.0 + 1e-6), (eta, g, totals["better_dipole"].max())
+            for model, bound in (("jensen2001", 1.16), ("pbd", 1.10)):
+                assert np.all(totals[model][albedos <= 0.99] <= 1.0), (model, eta, g)
+                assert totals[model].max() <= bound, (model, eta, g, totals[model].max())

@@ -23,7 +23,7 @@ __all__ = ["ProfileModel", "diffusion_length"]
 # nodes of the default annulus quadrature (in r = inner + (outer - inner) u^2)
 _DISK_NODES = 16
 # panels of the default total: log-spaced out to this many diffusion lengths
-_TOTAL_PANELS = 48
+_TOTAL_PANELS = 64
 _TOTAL_RANGE = 60.0
 
 
@@ -101,12 +101,19 @@ class ProfileModel(eqx.Module):
         return self.disk(edges[1:], material, inner=edges[:-1])
 
     def total(self, material: Material) -> jax.Array:
-        """(3,): ``int_0^inf R(r) 2 pi r dr``.  Default: 48 log-spaced panels (16-point
-        Gauss-Legendre each) out to 60 diffusion lengths (or 1e7 reduced mean free paths)."""
+        """(3,): ``int_0^inf R(r) 2 pi r dr``.  Default: a disk of 0.01 reduced mean free paths,
+        then 63 log-spaced panels (16-point Gauss-Legendre each) out to 60 diffusion lengths (or
+        1e7 reduced mean free paths)."""
         dtype = material.sigma_a.dtype
-        far = jnp.minimum(_TOTAL_RANGE * diffusion_length(material), 1e7 / material.sigma_t_reduced)
-        frac = jnp.asarray(np.concatenate([[0.0], np.geomspace(1e-6, 1.0, _TOTAL_PANELS)]), dtype)
-        edges = frac[None, :] * far[:, None]  # (3, panels + 1): one radial range per channel
+        # the range is a numerical choice (the profile is negligible beyond it): no derivative
+        far = jax.lax.stop_gradient(
+            jnp.minimum(_TOTAL_RANGE * diffusion_length(material), 1e7 / material.sigma_t_reduced)
+        )
+        # log-spaced panels from 0.01 reduced mean free paths (the profile's core) to the range
+        near = jax.lax.stop_gradient(jnp.minimum(0.01 / material.sigma_t_reduced, 1e-3 * far))
+        frac = jnp.asarray(np.linspace(0.0, 1.0, _TOTAL_PANELS), dtype)
+        edges = near[:, None] * (far / near)[:, None] ** frac[None, :]  # (3, panels): per channel
+        edges = jnp.concatenate([jnp.zeros_like(edges[:, :1]), edges], axis=1)
         part = annulus_quadrature(lambda r: self.profile(r, material), edges[:, :-1], edges[:, 1:], dtype)
         return jnp.sum(jnp.diagonal(part, axis1=0, axis2=2), axis=0)  # (ranges, panels, channels)
 

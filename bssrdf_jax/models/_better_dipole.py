@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from ..physics import optics
 from ..physics._material import Material
-from ..physics._numerics import disk_term, expm1_ratio, falloff
+from ..physics._numerics import disk_fluence_pair, disk_term, expm1_ratio, falloff, fluence_pair, sqrt0
 from ._base import ProfileModel
 
 __all__ = ["BetterDipole", "better_dipole"]
@@ -42,9 +42,11 @@ def point_source_exitance(r, z_r, diffusion, s, extrapolation, c_phi, c_e):
     z_v = z_r + extrapolation
     d_r = jnp.sqrt(r * r + z_r * z_r)
     d_v = jnp.sqrt(r * r + z_v * z_v)
-    root = jnp.sqrt(s)
-    fluence = (jnp.exp(-root * d_r) / d_r - jnp.exp(-root * d_v) / d_v) / (4.0 * jnp.pi * diffusion)
-    flux = (z_r * falloff(s, d_r) / d_r**3 + z_v * falloff(s, d_v) / d_v**3) / (4.0 * jnp.pi)
+    fluence = fluence_pair(s, d_r, d_v) / (4.0 * jnp.pi * diffusion)  # finite d/ds at s = 0
+    # z / d^3 as (z / d) / d^2: no d^6 in the derivative (float32 overflow at huge mean free paths)
+    flux = ((z_r / d_r) * falloff(s, d_r) / (d_r * d_r) + (z_v / d_v) * falloff(s, d_v) / (d_v * d_v)) / (
+        4.0 * jnp.pi
+    )
     return c_phi * fluence + c_e * flux, d_r
 
 
@@ -55,14 +57,7 @@ def _point_source_disk(radius, z_r, diffusion, s, extrapolation, c_phi, c_e):
     flux: ``(1/2) (disk_term(z_r) + disk_term(z_v))`` as for the classical dipole.
     """
     z_v = z_r + extrapolation
-    root = jnp.sqrt(s)
-
-    def fluence_part(z):
-        d = jnp.sqrt(radius * radius + z * z)
-        delta = radius * radius / (d + z)
-        return jnp.exp(-root * z) * delta * expm1_ratio(root * delta)
-
-    fluence = (fluence_part(z_r) - fluence_part(z_v)) / (2.0 * diffusion)
+    fluence = disk_fluence_pair(s, z_r, z_v, radius) / (2.0 * diffusion)
     flux = 0.5 * (disk_term(s, z_r, radius) + disk_term(s, z_v, radius))
     return c_phi * fluence + c_e * flux
 
@@ -109,8 +104,10 @@ class BetterDipole(ProfileModel):
         return disk(radius) - disk(inner)
 
     def total(self, material: Material):
-        diffusion, s, extrapolation, c_phi, c_e = better_dipole_terms(material)
-        root = jnp.sqrt(s)
+        diffusion, _, extrapolation, c_phi, c_e = better_dipole_terms(material)
+        # sqrt(sigma_a / D) with the roots split: only the sigma_a path carries the (true)
+        # infinite derivative at sigma_a = 0, the others stay finite (not 0 x inf)
+        root = sqrt0(material.sigma_a) / jnp.sqrt(diffusion)
         z_r = material.z_r
         z_v = z_r + extrapolation
         # (e^{-s z_r} - e^{-s z_v}) / s, finite at s = 0

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 
 from ..physics import optics
 from ..physics._material import Material
-from ..physics._numerics import disk_term, falloff
+from ..physics._numerics import disk_term, falloff, sqrt0
 from ._base import ProfileModel
 
 __all__ = ["Jensen2001", "dipole", "disk_reflectance", "total_reflectance"]
@@ -40,8 +40,9 @@ def dipole(r, material: Material, fresnel: str = "polynomial"):
     z_r, z_v, s = _sources(material, fresnel)
     d_r = jnp.sqrt(r * r + z_r * z_r)
     d_v = jnp.sqrt(r * r + z_v * z_v)
-    real = z_r * falloff(s, d_r) / d_r**3
-    virtual = z_v * falloff(s, d_v) / d_v**3
+    # z / d^3 as (z / d) / d^2: no d^6 in the derivative (float32 overflow for mean free paths ~1e7 mm)
+    real = (z_r / d_r) * falloff(s, d_r) / (d_r * d_r)
+    virtual = (z_v / d_v) * falloff(s, d_v) / (d_v * d_v)
     return material.albedo_reduced / (4.0 * jnp.pi) * (real + virtual)
 
 
@@ -56,7 +57,7 @@ def total_reflectance(material: Material, fresnel: str = "polynomial"):
     a = optics.boundary_factor(material.eta, fresnel)
     # sqrt(3 (1 - alpha')) = sqrt(3 sigma_a / sigma_t'): split the roots so that only the
     # sigma_a path carries the (true) infinite derivative at sigma_a = 0.
-    x = jnp.sqrt(3.0 * material.sigma_a) / jnp.sqrt(material.sigma_t_reduced)
+    x = sqrt0(3.0 * material.sigma_a) / jnp.sqrt(material.sigma_t_reduced)
     return 0.5 * material.albedo_reduced * (1.0 + jnp.exp(-4.0 / 3.0 * a * x)) * jnp.exp(-x)
 
 

@@ -8,8 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import optics
+from ._numerics import sqrt0
 
 __all__ = ["Material"]
+
+
+# the largest relative index accepted: every real translucent medium lies below it, and the seed's
+# polynomial F_dr (jensen2001) stays below 1 up to ~3.8
+ETA_MAX = 3.0
 
 
 def _is_traced(x) -> bool:
@@ -17,8 +23,9 @@ def _is_traced(x) -> bool:
 
 
 def _as_rgb(name: str, value, allow_scalar_only: bool = False) -> jax.Array:
+    target = () if allow_scalar_only else (3,)
     if _is_traced(value):
-        return jnp.broadcast_to(value, ()) if allow_scalar_only else jnp.broadcast_to(value, (3,))
+        return jnp.broadcast_to(value, target)
     array = np.asarray(value, dtype=np.float64)
     if allow_scalar_only:
         if array.shape != ():
@@ -30,8 +37,39 @@ def _as_rgb(name: str, value, allow_scalar_only: bool = False) -> jax.Array:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"Material.{name} must be finite, got {array.tolist()}")
     dtype = jnp.result_type(float)
-    target = () if allow_scalar_only else (3,)
-    return jnp.broadcast_to(jnp.asarray(value, dtype=dtype), target)
+    with np.errstate(over="ignore"):
+        cast = array.astype(dtype)
+    if not np.all(np.isfinite(cast)):
+        raise ValueError(
+            f"Material.{name} = {array.tolist()} does not fit the working precision ({jnp.dtype(dtype).name}, "
+            f"largest {float(jnp.finfo(dtype).max):.3g}); enable float64 or rescale the units"
+        )
+    return jnp.broadcast_to(jnp.asarray(cast), target)
+
+
+_TRACED_CHECKS = (
+    "Material.sigma_a must be >= 0 mm^-1 (allowed [0, inf)); got a negative or NaN value under jit",
+    "Material.sigma_s must be >= 0 mm^-1 (allowed [0, inf)); got a negative or NaN value under jit",
+    "Material.sigma_a + Material.sigma_s must be > 0 mm^-1 in every channel; got 0 under jit",
+    "Material.g must lie in (-1, 1); got a value outside it (or NaN) under jit",
+    f"Material.eta must lie in [1, {ETA_MAX:g}]; got a value outside it (or NaN) under jit",
+)
+
+
+def _check_traced(sigma_a, sigma_s, g, eta):
+    """The concrete checks as one runtime error under jit (``eqx.branched_error_if``)."""
+    failed = jnp.stack(
+        [
+            ~jnp.all(sigma_a >= 0),
+            ~jnp.all(sigma_s >= 0),
+            ~jnp.all(sigma_a + sigma_s > 0),
+            ~jnp.all(jnp.abs(g) < 1),
+            ~((eta >= 1) & (eta <= ETA_MAX)),
+        ]
+    )
+    # on every field: the check must survive wherever any of them is used
+    fields = (sigma_a, sigma_s, g, eta)
+    return eqx.branched_error_if(fields, jnp.any(failed), jnp.argmax(failed), _TRACED_CHECKS)
 
 
 class Material(eqx.Module):
@@ -42,15 +80,17 @@ class Material(eqx.Module):
         sigma_s: scattering coefficient, mm^-1, >= 0; scalar or RGB (3,).  ``sigma_a + sigma_s``
             must be > 0 in every channel (a vacuum is not a material).
         g: Henyey-Greenstein mean cosine, in (-1, 1); scalar or RGB.
-        eta: relative index of refraction ``n_inside / n_outside``, >= 1 (scalar).
+        eta: relative index of refraction ``n_inside / n_outside``, in [1, 3] (scalar).
 
-    Validation runs on concrete values only (never under tracing); bad input raises
-    ``ValueError`` naming the field and its allowed range.  All RGB fields are stored with
-    shape (3,).
+    Concrete bad input raises ``ValueError`` naming the field and its allowed range (also a
+    value that does not fit the working precision, e.g. 1e39 in float32); under ``jit`` the same
+    checks raise a runtime error (``equinox.branched_error_if``) instead of producing NaN.  All
+    RGB fields are stored with shape (3,).
 
     At ``sigma_a = 0`` exactly (albedo 1) ``sigma_tr`` and the total diffuse reflectance behave
     like ``sqrt(sigma_a)``: their derivative with respect to ``sigma_a`` is infinite there and is
-    returned as +-inf, never NaN.  Pointwise dipole values keep finite derivatives.
+    returned as a huge number (``physics._numerics.sqrt0``) or +-inf, never NaN.  Pointwise
+    profile values keep finite derivatives.
     """
 
     sigma_a: jax.Array
@@ -63,12 +103,24 @@ class Material(eqx.Module):
         sigma_s = _as_rgb("sigma_s", sigma_s)
         g = _as_rgb("g", g)
         eta = _as_rgb("eta", eta, allow_scalar_only=True)
-        if not any(_is_traced(v) for v in (sigma_a, sigma_s, g, eta)):
+        if any(_is_traced(v) for v in (sigma_a, sigma_s, g, eta)):
+            sigma_a, sigma_s, g, eta = _check_traced(sigma_a, sigma_s, g, eta)
+        else:
             _validate(np.asarray(sigma_a), np.asarray(sigma_s), np.asarray(g), np.asarray(eta))
         self.sigma_a = sigma_a
         self.sigma_s = sigma_s
         self.g = g
         self.eta = eta
+
+    @classmethod
+    def unchecked(cls, sigma_a, sigma_s, g, eta) -> Material:
+        """A material from (3,), (3,), (3,), () arrays without validation: for parameterisations
+        that keep the domain by construction (a fit's exp and tanh), where a trial step that
+        rounds to the edge must give a rejected step, not an error."""
+        material = object.__new__(cls)
+        for name, value in (("sigma_a", sigma_a), ("sigma_s", sigma_s), ("g", g), ("eta", eta)):
+            object.__setattr__(material, name, value)
+        return material
 
     @classmethod
     def from_reduced(cls, sigma_s_reduced, sigma_a, g=0.0, eta=1.0) -> Material:
@@ -114,7 +166,7 @@ class Material(eqx.Module):
     @property
     def sigma_tr(self) -> jax.Array:
         """Effective transport coefficient sqrt(3 sigma_a sigma_t'), mm^-1."""
-        return jnp.sqrt(3.0 * self.sigma_a) * jnp.sqrt(self.sigma_t_reduced)
+        return sqrt0(3.0 * self.sigma_a) * jnp.sqrt(self.sigma_t_reduced)
 
     @property
     def diffuse_mean_free_path(self) -> jax.Array:
@@ -149,7 +201,7 @@ def _validate(sigma_a, sigma_s, g, eta) -> None:
         )
     if np.any(np.abs(g) >= 1.0):
         raise ValueError(f"Material.g must lie in (-1, 1), got {g.tolist()}")
-    if eta < 1.0:
+    if not 1.0 <= eta <= ETA_MAX:
         raise ValueError(
-            f"Material.eta must be >= 1 (n_inside / n_outside, allowed [1, inf)), got {float(eta)}"
+            f"Material.eta must lie in [1, {ETA_MAX:g}] (n_inside / n_outside), got {float(eta)}"
         )

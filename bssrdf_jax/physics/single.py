@@ -20,7 +20,7 @@ import numpy as np
 
 from . import optics
 from ._material import Material
-from ._numerics import gauss_legendre
+from ._numerics import gauss_legendre, safe_sqrt
 
 __all__ = [
     "hg_phase",
@@ -105,9 +105,10 @@ def total_reflectance(material: Material, cos_theta_i, n_mu: int = 64, n_phi: in
     eta = material.eta
     cos_i = jnp.asarray(cos_theta_i, dtype)
     cos_i_in = optics.refracted_cosine(cos_i, eta)
-    sin_i_in = jnp.sqrt(jnp.maximum(1.0 - cos_i_in**2, 0.0))
+    # sin' = sin / eta by Snell (no square root, whose derivative is infinite at normal incidence)
+    sin_i_in = safe_sqrt(1.0 - cos_i * cos_i) / eta
     cos_o_in = optics.refracted_cosine(mu_o, eta)
-    sin_o_in = jnp.sqrt(jnp.maximum(1.0 - cos_o_in**2, 0.0))
+    sin_o_in = safe_sqrt(1.0 - mu_o * mu_o) / eta
     # light travels down along (sin_i', 0, -cos_i'); scattered light travels up along w_o'
     cos_scatter = sin_i_in * sin_o_in * jnp.cos(phi) - cos_i_in * cos_o_in
     t_in = optics.fresnel_transmittance(cos_i, eta)

@@ -60,8 +60,8 @@ def check_eta(material: Material, eta: float, what: str) -> Material:
             )
         return material
     bad = jnp.abs(material.eta - eta) > _ETA_TOLERANCE
-    checked = eqx.error_if(material.eta, bad, f"material.eta differs from the eta {what} ({eta:.6g})")
-    return eqx.tree_at(lambda m: m.eta, material, checked)
+    # on every field: the check must survive wherever any of them is used
+    return eqx.error_if(material, bad, f"material.eta differs from the eta {what} ({eta:.6g})")
 
 
 def resolve_terms(terms, model) -> tuple:

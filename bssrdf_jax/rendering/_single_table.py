@@ -183,10 +183,10 @@ def check_g(material: Material, g: np.ndarray, what: str) -> Material:
             )
         return material
     bad = jnp.max(jnp.abs(material.g - jnp.asarray(g, material.g.dtype))) > _G_TOLERANCE
-    checked = eqx.error_if(
-        material.g, bad, f"material.g differs from the g {what} was tabulated for ({g.tolist()})"
+    # on every field: the check must survive wherever any of them is used
+    return eqx.error_if(
+        material, bad, f"material.g differs from the g {what} was tabulated for ({g.tolist()})"
     )
-    return eqx.tree_at(lambda m: m.g, material, checked)
 
 
 def check_table(table, prepared: Prepared, material: Material):

@@ -8,6 +8,7 @@ with the O(pixels x samples) histogram in jitted JAX chunks.
 
 from __future__ import annotations
 
+import numbers
 import time
 
 import equinox as eqx
@@ -17,6 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..physics import optics
+from ..physics._material import ETA_MAX
 from ._geometry import (
     cosine_directions,
     fibonacci_sphere,
@@ -141,6 +143,18 @@ def _single_scattering_lights(scene, n_env_directions):
     return out
 
 
+def _view_fractions(n_nodes: int) -> np.ndarray:
+    """Fractions (n + 1,) of the view chord where single scattering is sampled: 0, then half the
+    nodes geometric from 1e-3 (optically thick media scatter near the entry point) and half
+    uniform (optically thin ones all along the chord).  Against Mitsuba (tests/test_mitsuba.py),
+    16 nodes: thin cube (sigma_t 0.24 mm^-1, 20 mm) +0.16% (+1.07% all geometric), marble +0.25%."""
+    uniform = n_nodes // 2
+    geometric = np.geomspace(1e-3, 1.0 - 1e-6, n_nodes - uniform)
+    even = np.linspace(0.0, 1.0 - 1e-6, uniform + 1)[1:]
+    merged = np.sort(np.concatenate([geometric, even]))
+    return np.concatenate([[0.0], merged])
+
+
 def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_env_directions):
     """Single-scattering geometry per pixel (see ``Prepared``)."""
     mesh = scene.mesh
@@ -149,7 +163,7 @@ def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_en
     start = hit_pos - eps * normals
     inside, exit_t, _ = first_hit(mesh, start, inward)
     length = np.where(inside, exit_t, 0.0)
-    fractions = np.concatenate([[0.0], np.geomspace(1e-3, 1.0 - 1e-6, n_nodes)])
+    fractions = _view_fractions(n_nodes)
     nodes = length[:, None] * fractions[None, :]  # (P, K+1)
     points = start[:, None, :] + nodes[..., None] * inward[:, None, :]
     lights = _single_scattering_lights(scene, n_env_directions)
@@ -207,6 +221,13 @@ def _histogram_chunk(positions, sample_position, sample_power, edges):
     return jax.ops.segment_sum(data, seg, num_segments=c * n_bins).reshape(c, n_bins, 3)
 
 
+def _is_integer(value) -> bool:
+    """An integer, or a float with an integer value (not NaN, inf or bool)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return False
+    return bool(np.isfinite(value)) and int(value) == value
+
+
 def prepare(
     scene: Scene,
     eta: float,
@@ -225,7 +246,7 @@ def prepare(
     Args:
         scene: mesh (mm), camera, lights.
         eta: relative index of refraction of the material to be rendered (fixed while fitting:
-            it decides the refracted rays and Fresnel factors).  >= 1.
+            it decides the refracted rays and Fresnel factors), in [1, 3].
         n_samples: surface area samples for the diffusion sum (accuracy/speed knob).
         seed: seed of the sample positions.
         n_bins: radial bins of the accelerated evaluation (accuracy/speed knob).
@@ -246,9 +267,12 @@ def prepare(
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a bssrdf_jax.Scene, got {type(scene).__name__}")
-    eta = float(eta)
-    if not np.isfinite(eta) or eta < 1.0:
-        raise ValueError(f"eta must be >= 1 (n_inside / n_outside), got {eta}")
+    try:
+        eta = float(eta)
+    except (TypeError, ValueError):
+        raise ValueError(f"eta must be a number in [1, {ETA_MAX:g}], got {eta!r}") from None
+    if not 1.0 <= eta <= ETA_MAX:  # (NaN fails too)
+        raise ValueError(f"eta must lie in [1, {ETA_MAX:g}] (n_inside / n_outside), got {eta}")
     for name, value, low in (
         ("n_samples", n_samples, 16),
         ("n_bins", n_bins, 2),
@@ -256,8 +280,12 @@ def prepare(
         ("n_env_directions", n_env_directions, 1),
         ("chunk", chunk, 1),
     ):
-        if int(value) != value or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, got {value}")
+        if not _is_integer(value) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if not isinstance(near_field, numbers.Real) or not np.isfinite(near_field) or near_field <= 0:
+        raise ValueError(f"near_field must be a finite number > 0 (in sample radii), got {near_field!r}")
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     mesh = scene.mesh
@@ -280,8 +308,6 @@ def prepare(
     sample_pos, sample_nrm, sample_area = stratified_surface_samples(mesh, int(n_samples), rng)
     sample_e = _sample_irradiance(scene, sample_pos, sample_nrm, eta, eps, rng, n_env_directions)
     sample_power = sample_e * sample_area
-    if not np.isfinite(near_field) or near_field <= 0:
-        raise ValueError(f"near_field must be > 0 (in sample radii), got {near_field}")
     near_radius = float(near_field * np.sqrt(sample_area / np.pi))
     pixel_e = _sample_irradiance(scene, hit_pos, normals, eta, eps, rng, n_env_directions)
     pixel_direct = _sample_irradiance(scene, hit_pos, normals, 1.0, eps, rng, n_env_directions)

@@ -1,0 +1,201 @@
+"""Every public quantity at the extremes of the domain: finite values, never a NaN derivative, and
+derivatives that agree with central differences in float64 wherever the function is smooth.
+
+The grid: sigma_a in {0, 1e-8, 1e-3, 1, 10} mm^-1, sigma_s in {1e-6, 1, 1e2, 1e4} mm^-1,
+g in {-0.99, 0, 0.9, 0.99}, eta in {1, 1.33, 1.5, 2.5} (320 materials), for every model.
+
+Where the math allows no finite derivative, the behaviour is pinned and documented (README,
+"Units and conventions"):
+- at sigma_a = 0 the total reflectance goes like sqrt(sigma_a): its sigma_a-derivative is
+  returned as a huge negative number (closed forms; <= -1e150 in float64) or, for the quadrature
+  of pbd's total, a large finite one (the integration range is cut at 1e7 mean free paths);
+  one-sided differences there converge only like sqrt(h), so they are compared loosely;
+- at eta = 1 exactly, d/d eta is the derivative of the quadrature rules (the one-sided limit has
+  a grazing-incidence boundary layer of width sqrt(eta - 1) that no fixed rule resolves): finite,
+  not compared with differences (eta is fixed in fits).
+"""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+import bssrdf_jax as bj
+from bssrdf_jax import optics, profiles
+
+SIGMA_A = [0.0, 1e-8, 1e-3, 1.0, 10.0]
+SIGMA_S = [1e-6, 1.0, 1e2, 1e4]
+G = [-0.99, 0.0, 0.9, 0.99]
+ETA = [1.0, 1.33, 1.5, 2.5]
+GRID = np.array(list(itertools.product(SIGMA_A, SIGMA_S, G, ETA)), np.float64)
+LOWER = np.array([0.0, 0.0, -1.0, 1.0])  # the domain's lower edges per parameter
+RADII = [1e-3, 0.1, 3.0]  # mm
+EDGES = [0.0, 0.01, 0.1, 1.0, 10.0]
+DISKS = [0.05, 2.0]
+
+
+def _batched(fn, xs, chunk=40):
+    return np.concatenate([np.asarray(fn(jnp.asarray(xs[i : i + chunk]))) for i in range(0, len(xs), chunk)])
+
+
+def check_grid(f, points, lower=LOWER, smooth=None, rtol=1e-4):
+    """f: (p,) -> (n,).  Values finite, Jacobian free of NaN, and equal to second-order
+    differences (relative step 1e-5) wherever those are resolved: two step sizes agree, the change
+    stands above float64 rounding, and ``smooth(points) (N, p)`` allows it.  Returns the
+    Jacobian (N, n, p)."""
+    values = _batched(jax.jit(jax.vmap(f)), points)
+    jac = _batched(jax.jit(jax.vmap(jax.jacfwd(f))), points)
+    assert np.all(np.isfinite(values)), points[~np.isfinite(values).all(1)][:5]
+    assert not np.any(np.isnan(jac)), points[np.isnan(jac).any((1, 2))][:5]
+    fmax = np.abs(values).max(1, keepdims=True)
+    evaluate = jax.jit(jax.vmap(f))
+    allowed = np.ones(points.shape, bool) if smooth is None else smooth(points)
+    for k in range(points.shape[1]):
+        x = points[:, k]
+        h = np.where(x != 0, 1e-5 * np.abs(x), 1e-8)
+        central = x - 2 * h >= lower[k]
+
+        def difference(step, k=k, central=central):
+            up, down = points.copy(), points.copy()
+            up[:, k] += step
+            down[:, k] -= np.where(central, step, 0.0)
+            return (_batched(evaluate, up) - _batched(evaluate, down)) / np.where(central, 2 * step, step)[
+                :, None
+            ]
+
+        d1, d2 = difference(h), difference(2 * h)
+        atol = 1e-8 * fmax / np.maximum(np.abs(x), 1e-3)[:, None]
+        resolved = (np.abs(d1 - d2) <= 1e-5 * np.abs(d1) + atol) & (np.abs(d1) * h[:, None] >= 1e-8 * fmax)
+        resolved &= allowed[:, k : k + 1]
+        # one-sided differences at sigma = 0 converge like sqrt(h) (sqrt(sigma_a) terms)
+        tolerance = np.where(central, rtol, 1e-2)[:, None]
+        a = jac[:, :, k]
+        bad = resolved & np.isfinite(a) & (np.abs(a - d1) > tolerance * np.abs(d1) + atol)
+        assert not bad.any(), (k, points[np.argwhere(bad)[0][0]], a[bad][:3], d1[bad][:3])
+        if allowed[:, k].any():  # the comparison is not vacuous
+            assert resolved.mean() > 0.05, (k, resolved.mean())
+    return jac
+
+
+def _material(x):
+    return bj.Material(x[0], x[1], x[2], x[3])
+
+
+def _not_at_eta_one(points):
+    smooth = np.ones(points.shape, bool)
+    smooth[:, 3] = points[:, 3] > 1.0
+    return smooth
+
+
+@pytest.mark.parametrize("model", bj.models.MODELS)
+def test_profile_quantities_on_the_grid(x64, model):
+    r, edges, disks = jnp.asarray(RADII), jnp.asarray(EDGES), jnp.asarray(DISKS)
+
+    def quantities(x):
+        m = _material(x)
+        return jnp.concatenate(
+            [
+                profiles.radial_profile(r, m, model)[:, 0],
+                profiles.bin_reflectance(edges, m, model)[:, 0],
+                profiles.model_disk_reflectance(disks, m, model)[:, 0],
+            ]
+        )
+
+    check_grid(quantities, GRID, smooth=_not_at_eta_one)
+    total = check_grid(
+        lambda x: profiles.reflectance(_material(x), model)[:1],
+        GRID,
+        smooth=lambda p: _not_at_eta_one(p) & (p[:, :1] > 0),  # sqrt(sigma_a) at sigma_a = 0
+    )
+    at_zero = GRID[:, 0] == 0
+    slope = total[at_zero, 0, 0]
+    assert np.all(slope < 0), slope
+    if model != "pbd":  # closed forms: the true -inf, as a huge finite number
+        assert np.all(slope <= -1e150), slope.max()
+
+
+def test_optics_and_planar_single_scattering_on_the_grid(x64):
+    cosines = np.array([0.0, 0.5, 1.0])
+    points = np.array(list(itertools.product(cosines, ETA + [1 / e for e in ETA[1:]])))
+    check_grid(
+        lambda x: jnp.stack(
+            [optics.fresnel_reflectance(x[0], x[1]), optics.fresnel_transmittance(x[0], x[1])]
+        ),
+        points,
+        lower=np.array([0.0, 0.0]),
+        smooth=lambda p: np.stack([(p[:, 0] > 0) & (p[:, 0] < 1), np.abs(p[:, 1] - 1) > 0], 1),
+    )
+    with_cos = np.array([np.r_[x, c] for x in GRID for c in (0.5, 1.0)])
+    check_grid(
+        lambda x: bj.single.total_reflectance(_material(x[:4]), x[4])[:1],
+        with_cos,
+        lower=np.r_[LOWER, 0.0],
+        smooth=lambda p: np.c_[_not_at_eta_one(p[:, :4]), np.zeros(len(p), bool)],
+    )
+
+
+def _tiny_scene():
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=4.0)
+    camera = bj.Camera((0, 0, 16), (0, 0, 0), (0, 1, 0), 40, 6, 6)
+    return bj.Scene(mesh, camera, [bj.DirectionalLight((0.3, -1.0, -0.5), 1.0), bj.EnvironmentLight(0.2)])
+
+
+@pytest.mark.parametrize("eta", ETA)
+def test_render_and_fit_residual_on_the_grid(x64, eta):
+    """Rendered pixels for every model (eta fixed by prepare: d/d sigma_a, sigma_s, g) and the
+    fit's weighted residual (d/d log sigma; sigma_a > 0)."""
+    import data_synth
+    from fitting._problem import build_problem
+
+    prepared = bj.prepare(
+        _tiny_scene(), eta=eta, n_samples=128, n_bins=12, n_single_nodes=4, n_env_directions=4, progress=False
+    )
+    points = np.array(list(itertools.product(SIGMA_A, SIGMA_S, G)))
+    weights = jnp.linspace(0.5, 1.5, prepared.position.shape[0] * 3).reshape(-1, 3)
+    for model in bj.models.MODELS:
+
+        def pixels(x, model=model):
+            out = bj.render_pixels(prepared, bj.Material(x[0], x[1], x[2], eta), model=model)
+            return jnp.sum(weights * out, axis=0)
+
+        check_grid(pixels, points, lower=LOWER[:3])
+    target = data_synth.Target(
+        np.asarray(bj.render(prepared, bj.Material(0.1, 1.0, 0.0, eta)), np.float32),
+        prepared.mask,
+        np.full((6, 6, 3), 0.01, np.float32),
+        {},
+    )
+    problem = build_problem(
+        target, prepared, ("sigma_a", "sigma_s"), bj.Material(0.1, 1.0, 0.0, eta), "binned", None
+    )
+    thetas = np.log(np.array([[a, s] for a, s in itertools.product(SIGMA_A[1:], SIGMA_S)]))
+    check_grid(
+        lambda t: problem.residuals(jnp.repeat(t, 3))[:12],
+        thetas,
+        lower=np.array([-np.inf, -np.inf]),
+    )
+
+
+def test_float32_is_nan_free_on_the_grid():
+    """The default precision: values and Jacobians of every model's quantities on the grid."""
+    r = jnp.asarray(RADII, jnp.float32)
+    for model in bj.models.MODELS:
+
+        def quantities(x, model=model):
+            m = _material(x)
+            return jnp.concatenate(
+                [
+                    profiles.radial_profile(r, m, model)[:, 0],
+                    profiles.model_disk_reflectance(jnp.asarray(DISKS), m, model)[:, 0],
+                    profiles.reflectance(m, model)[:1],
+                ]
+            )
+
+        points = GRID.astype(np.float32)
+        values = _batched(jax.jit(jax.vmap(quantities)), points)
+        jac = _batched(jax.jit(jax.vmap(jax.jacfwd(quantities))), points)
+        assert np.all(np.isfinite(values)), model
+        assert not np.any(np.isnan(jac)), (model, points[np.isnan(jac).any((1, 2))][:5])
