@@ -19,15 +19,19 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # (module, arguments in quick mode, arguments in full mode)
 SCRIPTS = [
-    ("benchmarks.profiles", [], []),
+    ("benchmarks.profiles", ["--quick"], []),
     ("benchmarks.render", ["--quick"], []),
+    ("benchmarks.prepare", ["--quick"], []),
     ("benchmarks.tradeoff", ["--quick"], []),
     ("benchmarks.versus_mitsuba", ["--quick"], []),
     ("benchmarks.model_vs_mitsuba", ["--size", "32", "--spp", "64"], ["--spp", "1024"]),
     ("benchmarks.single_table", ["--quick"], []),
     ("benchmarks.fit", ["--quick"], []),
     ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),
+    ("benchmarks.demo", [], []),
 ]
+# Not run here (slow, and they write package data): python -m benchmarks.halfspace_tables, which walks
+# the shipped tables, and its --cache mode, which times on-demand tables.
 
 
 def main(argv=None) -> int:

@@ -41,6 +41,7 @@ def machine() -> dict:
 ROOT = Path(__file__).resolve().parent.parent
 # what a benchmark's figures depend on, besides its own script
 SOURCES = ("bssrdf_jax", "fitting", "data_synth", "benchmarks/_common.py", "pyproject.toml")
+EXTRA_SOURCES = {"demo": ("bssrdf_cli",)}  # scripts that time the command line
 
 
 def _git(*args) -> str:
@@ -64,7 +65,7 @@ def staleness(result: dict, script: str) -> str | None:
     commit = info.get("commit")
     if commit is None:
         return "no commit recorded"
-    paths = [*SOURCES, f"benchmarks/{script}.py"]
+    paths = [*SOURCES, *EXTRA_SOURCES.get(script, ()), f"benchmarks/{script}.py"]
     try:
         changed = _git("diff", "--name-only", commit, "HEAD", "--", *paths)
     except subprocess.CalledProcessError:

@@ -1,17 +1,27 @@
-"""Profile models vs exact transport: the error table and plots of docs/profiles.md.
+"""Profile models vs exact transport: the tables and plots of docs/profiles.md.
 
-    python -m benchmarks.profiles
+    python -m benchmarks.profiles [--quick]
 
-References (tests/reference): the Monte Carlo photon tracer's radial exit profiles per
-scattering order (mc_profiles.npz) and adding-doubling total reflectance (adding_doubling.csv).
-Each model's profile is averaged over the Monte Carlo's radial bins (8-point Gauss-Legendre per
-bin) and compared bin by bin where the Monte Carlo's own relative standard error is below 5%.
-Radii are in reduced mean free paths 1/sigma_t'.  Also times one profile evaluation per model.
+References (tests/reference, independent of the package): the photon tracer's radial exit
+profiles per scattering order (mc_profiles.npz, 2,000,000 photons per medium) and adding-doubling
+total reflectance (adding_doubling.csv, iadpython with 24 quadrature points index-matched, 48 otherwise;
+its own quadrature error, at most 5e-5, is in the file).  Each model's
+profile is averaged over the tracer's radial bins (8-point Gauss-Legendre per bin; the tabulated
+model's bins are differences of its cumulative table) and compared bin by bin where the tracer's
+own relative standard error is below 1% (and, for the looser older columns, 5%).  Radii in mean
+free paths 1/sigma_t.  Errors are signed: the largest |model / reference - 1|, with its sign.
+
+Also measured, for the tabulated model's design: the exit-direction assumption (the renderer's
+Fresnel-weighted diffuse exit against the walk's exit-cosine tallies), the incidence-angle
+dependence (the photon tracer at 60 and 80 degrees against normal incidence), energy (where each
+model's total exceeds the light that entered), and each model's cost inside a render (the 128 px
+marble cube, binned forward and value + Jacobian, side by side).
 Writes benchmarks/results/profiles.json, docs/profiles.md and docs/profiles.png.
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import sys
 import time
@@ -29,8 +39,8 @@ from benchmarks._common import machine, write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = ROOT / "tests" / "reference"
-MC_STDERR_LIMIT = 0.05
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+MODELS = bj.models.MODELS
 
 
 def load_references():
@@ -45,65 +55,227 @@ def load_references():
 
 
 def material_of(albedo, g, eta):
-    """The Monte Carlo's medium: sigma_t = 1 mm^-1, so lengths are mean free paths."""
+    """The references' medium: sigma_t = 1 mm^-1, so lengths are mean free paths."""
     return bj.Material(sigma_a=1.0 - albedo, sigma_s=albedo, g=g, eta=eta)
 
 
-def bin_averages(edges, material, model, orders):
-    """Model profile averaged over the annuli of ``edges`` (B,), channel 0."""
+_BOUND = {}
+
+
+def bound(model, g, eta):
+    """The model ready for (g, eta): the tabulated one loads (or walks) its table once."""
+    key = (model, g, eta)
+    if key not in _BOUND:
+        _BOUND[key] = bj.models.resolve_model(model).for_material(material_of(0.5, g, eta))
+    return _BOUND[key]
+
+
+def _gauss_bins(edges, profile):
     lo, hi = edges[:-1, None], edges[1:, None]
     r = 0.5 * (lo + hi) + 0.5 * (hi - lo) * _GL_X[None, :]
     weight = 0.5 * (hi - lo) * _GL_W[None, :] * 2 * np.pi * r
-    values = np.asarray(bj.profiles.radial_profile(jnp.asarray(r), material, model, orders))[..., 0]
-    return (values * weight).sum(1) / (np.pi * (edges[1:] ** 2 - edges[:-1] ** 2))
+    return (np.asarray(profile(jnp.asarray(r)))[..., 0] * weight).sum(1) / (
+        np.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
+    )
 
 
-def compare(model, config, mc, exact, index):
+def bin_averages(edges, material, model, orders):
+    """Model profile averaged over the annuli of ``edges``, channel 0."""
+    if isinstance(model, bj.models.TabulatedHalfSpace):  # bins: differences of its cumulative table
+        value = np.asarray(model.bins(jnp.asarray(edges), material))[:, 0] / (np.pi * np.diff(edges**2))
+        if orders == "multiple":
+            return value
+        return value + _gauss_bins(edges, lambda r: bj.profiles.single_scattering_profile(r, material))
+    return _gauss_bins(edges, lambda r: bj.profiles.radial_profile(r, material, model, orders))
+
+
+def signed_worst(rel):
+    rel = np.asarray(rel)
+    if rel.size == 0 or np.all(np.isnan(rel)):
+        return None
+    i = int(np.nanargmax(np.abs(rel)))
+    return float(rel[i])
+
+
+def compare(model_name, config, mc, exact, index):
     albedo, g, eta = (float(x) for x in config)
+    model = bound(model_name, g, eta)
     m = material_of(albedo, g, eta)
-    mfp = 1.0 / (1.0 - albedo * g)  # reduced mean free path in MC units
+    mfp = 1.0 / (1.0 - albedo * g)  # reduced mean free path in these units
     edges = mc["edges"]
-    centers = np.sqrt(edges[1:] * edges[:-1]) / mfp
-    row = {"albedo": albedo, "g": g, "eta": eta, "reduced_albedo": float(np.asarray(m.albedo_reduced)[0])}
-    orders_list = ["all"] + (["multiple"] if bj.profiles.separates_single(model) else [])
-    for orders in orders_list:
+    centres = np.sqrt(edges[1:] * edges[:-1])
+    row = {"albedo": albedo, "g": g, "eta": eta}
+    for orders in ["all"] + (["multiple"] if model.separates_single else []):
         ref = mc["profile"][index].sum(0) if orders == "all" else mc["profile"][index][1]
         ref_err = np.sqrt((mc["stderr"][index] ** 2).sum(0)) if orders == "all" else mc["stderr"][index][1]
         ours = bin_averages(edges, m, model, orders)
-        good = (ref > 0) & (ref_err < MC_STDERR_LIMIT * np.maximum(ref, 1e-300))
-        rel = np.where(good, ours / np.where(ref > 0, ref, 1) - 1, np.nan)
-        for name, (a, b) in {"0.1-10": (0.1, 10.0), "0.05-20": (0.05, 20.0), "1-3": (1.0, 3.0)}.items():
-            sel = good & (centers >= a) & (centers <= b)
-            row[f"profile_{orders}_maxabs_{name}"] = float(np.nanmax(np.abs(rel[sel]))) if sel.any() else None
+        rel = np.where(ref > 0, ours / np.where(ref > 0, ref, 1) - 1, np.nan)
+        for limit in (0.01, 0.05):
+            good = (ref > 0) & (ref_err < limit * np.maximum(ref, 1e-300))
+            for name, (a, b) in {"0.05-20": (0.05, 20.0), "0.1-10": (0.1, 10.0), "1-3": (1.0, 3.0)}.items():
+                reduced = centres / mfp  # the older columns' ranges are in reduced mfp
+                sel = good & (
+                    (centres >= a) & (centres <= b) if limit == 0.01 else (reduced >= a) & (reduced <= b)
+                )
+                row[f"profile_{orders}_{name}_se{limit}"] = signed_worst(rel[sel])
+                row[f"bins_{orders}_{name}_se{limit}"] = int(sel.sum())
         row[f"profile_{orders}_rel"] = rel.tolist()
         total = float(np.asarray(bj.profiles.reflectance(m, model, orders))[0])
+        key = (albedo, g, eta)
         if orders == "all":
-            key = (albedo, g, eta)
             row["total_all"] = total
             row["total_exact"] = exact.get(key)
             row["total_all_rel_err"] = None if key not in exact else total / exact[key] - 1
-            row["total_mc"] = float(mc["total"][index].sum())
         else:
             row["total_multiple"] = total
-            row["total_multiple_mc"] = float(mc["total"][index][1])
             row["total_multiple_rel_err"] = total / float(mc["total"][index][1]) - 1
-    row["centers_mfp"] = centers.tolist()
+    if isinstance(model, bj.models.TabulatedHalfSpace):
+        table = bj.models.half_space_table(g, eta, model.settings, progress=False)
+        u = np.sqrt(1 - albedo)
+        k = int(np.argmin(np.abs(np.log(table["u_nodes"]) - np.log(u))))
+        row["table_total_stderr_rel"] = float(table["total_stderr"][k] / table["total"][k])
+        cumulative, stderr = table["cumulative"][k], table["cumulative_stderr"][k]
+        bins = np.diff(cumulative)
+        bin_err = np.sqrt(np.maximum(np.diff(stderr**2), 0))  # cumulative errors are nested: differences
+        radius = np.sqrt(table["radius_edges"][1:] * table["radius_edges"][:-1])
+        sel = (radius >= 0.05) & (radius <= 20) & (bins > 0)
+        row["table_bin_stderr_rel_0.05-20"] = [
+            float(x) for x in np.percentile(bin_err[sel] / bins[sel], [50, 90, 100])
+        ]
     return row
 
 
-def time_profile(model, n=4096, repeats=20):
-    """Steady-state seconds per evaluation of n radii x 3 channels (float64 here), and compile."""
-    m = bj.Material((0.01, 0.02, 0.05), (1.0, 1.0, 1.0), 0.0, 1.3)
-    r = jnp.geomspace(0.01, 50.0, n)
-    orders = "multiple" if bj.profiles.separates_single(model) else "all"
-    fn = jax.jit(lambda m: bj.profiles.radial_profile(r, m, model, orders))
-    t0 = time.perf_counter()
-    fn(m).block_until_ready()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn(m).block_until_ready()
-    return (time.perf_counter() - t0) / repeats, compile_s
+def totals_grid(exact):
+    """Every model's total against adding-doubling, on the reference grid."""
+    rows = []
+    for (albedo, g, eta), value in sorted(exact.items()):
+        row = {"albedo": albedo, "g": g, "eta": eta, "exact": value}
+        for model in MODELS:
+            total = float(
+                np.asarray(bj.profiles.reflectance(material_of(albedo, g, eta), bound(model, g, eta)))[0]
+            )
+            row[model] = total / value - 1
+        rows.append(row)
+    return rows
+
+
+def energy():
+    """Where each model returns more light than entered (albedo -> 1)."""
+    albedos = np.concatenate([1.0 - np.geomspace(1.0, 1e-6, 61)[::-1], [1.0]])
+    out = []
+    for eta in (1.0, 1.3, 1.5):
+        for model in MODELS:
+            m = bound(model, 0.0, eta)
+            totals = np.array(
+                [float(bj.profiles.reflectance(material_of(a, 0.0, eta), m)[0]) for a in albedos]
+            )
+            over = albedos[totals > 1.0]
+            out.append(
+                {
+                    "model": model,
+                    "eta": eta,
+                    "max_total": float(totals.max()),
+                    "albedo_at_max": float(albedos[np.argmax(totals)]),
+                    "exceeds_1_from_albedo": float(over.min()) if over.size else None,
+                }
+            )
+    return out
+
+
+def exit_directions():
+    """The walk's exit radiance over the renderer's assumption T(mu_o) / (pi (1 - F_dr)), by
+    outside exit cosine (16 bins), for orders >= 2: ratio of normalised distributions."""
+    out = []
+    for eta in (1.0, 1.3, 1.5):
+        table = bj.models.half_space_table(0.0, eta, progress=False)
+        u_nodes = table["u_nodes"]
+        mu = (np.arange(16) + 0.5) / 16
+        transmit = 1 - np.asarray(bj.optics.fresnel_reflectance(mu, eta))
+        assumed = transmit * mu  # flux per unit outside cosine of a diffuse inside radiance
+        assumed = assumed / assumed.sum()
+        for albedo in (0.9, 0.99, 0.999):
+            k = int(np.argmin(np.abs(u_nodes - np.sqrt(1 - albedo))))
+            entry = {"eta": eta, "albedo": float(1 - u_nodes[k] ** 2), "radius_classes": {}}
+            for c, name in enumerate(("<0.3 mfp", "0.3-3 mfp", ">3 mfp", "all")):
+                counts = table["exit_cosines"][k].sum(0) if name == "all" else table["exit_cosines"][k][c]
+                if counts.sum() <= 0:
+                    continue
+                ratio = (counts / counts.sum()) / assumed
+                sel = mu >= 0.2
+                entry["radius_classes"][name] = {
+                    "ratio": ratio.tolist(),
+                    "max_deviation_mu_ge_0.2": float(np.max(np.abs(ratio[sel] - 1))),
+                    "normal_over_grazing": float(ratio[-1] / ratio[3]),
+                }
+            out.append(entry)
+    return out
+
+
+def incidence(n_photons):
+    """Total reflectance at 60 and 80 degrees of incidence over normal (the photon tracer)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from reference import photon_tracer
+
+    rng = np.random.default_rng(11)
+    out = []
+    for eta in (1.0, 1.3, 1.5):
+        for albedo in (0.5, 0.9, 0.99):
+            totals = []
+            for degrees in (0.0, 60.0, 80.0):
+                _, tot = photon_tracer.trace(
+                    albedo, 0.0, eta, n_photons, rng, cos_incidence=np.cos(np.radians(degrees))
+                )
+                totals.append(tot.sum() / n_photons)
+            r0 = totals[0]
+            out.append(
+                {
+                    "eta": eta,
+                    "albedo": albedo,
+                    "total_normal": r0,
+                    "rel_change_60": totals[1] / r0 - 1,
+                    "rel_change_80": totals[2] / r0 - 1,
+                    "stderr_rel": float(np.sqrt(r0 * (1 - r0) / n_photons) / r0),
+                }
+            )
+    return out
+
+
+def render_cost(size):
+    """Each model inside a render of the marble cube: binned forward and value + Jacobian (s)."""
+    import data_synth
+
+    with jax.enable_x64(False):
+        marble = bj.materials.get("marble")
+        prepared = bj.prepare(data_synth.scenes.cube(size=size), eta=1.5, n_samples=16384, progress=False)
+        theta = jnp.log(jnp.concatenate([marble.sigma_a, marble.sigma_s]))
+        out = {}
+        for name in MODELS:
+            model = bj.models.resolve_model(name).for_material(marble)
+
+            def pixels(t, model=model):
+                m = bj.Material(jnp.exp(t[:3]), jnp.exp(t[3:]), marble.g, marble.eta)
+                return bj.render_pixels(prepared, m, model=model)
+
+            forward, jacobian = jax.jit(pixels), jax.jit(jax.jacfwd(pixels))
+            timings = {}
+            for label, fn in (("forward", forward), ("value_jacobian", jacobian)):
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(theta))
+                compile_s = time.perf_counter() - t0
+                best = np.inf
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(fn(theta))
+                    best = min(best, time.perf_counter() - t0)
+                timings[f"{label}_s"] = best
+                timings[f"{label}_compile_s"] = compile_s
+            out[name] = timings
+            print(name, timings, flush=True)
+    return {"size": size, "pixels": prepared.n_pixels, "models": out}
+
+
+def _pct(x, digits=1):
+    return "-" if x is None else f"{100 * x:+.{digits}f}%"
 
 
 def write_docs(report):
@@ -113,28 +285,28 @@ def write_docs(report):
     import matplotlib.pyplot as plt
 
     mc, _ = load_references()
-    configs = [tuple(c) for c in mc["configs"]]
+    configs = [tuple(float(v) for v in c) for c in mc["configs"]]
     show = [
         (0.5, 0.0, 1.0),
         (0.9, 0.0, 1.0),
         (0.99, 0.0, 1.0),
         (0.999, 0.0, 1.0),
         (0.99, 0.0, 1.3),
-        (0.9, 0.0, 1.5),
+        (0.9, 0.9, 1.5),
     ]
+    show = [c for c in show if c in configs]
     fig, axes = plt.subplots(2, 3, figsize=(14, 8.5))
     edges = mc["edges"]
-    for ax, config in zip(axes.flat, show, strict=True):
+    for ax, config in zip(axes.flat, show, strict=False):
         i = configs.index(config)
         m = material_of(*config)
         r = np.sqrt(edges[1:] * edges[:-1])
         ref_all = mc["profile"][i].sum(0)
         ax.loglog(r, ref_all * r, "k.", ms=4, label="Monte Carlo, all orders")
         ax.loglog(r, mc["profile"][i][1] * r, ".", color="0.6", ms=4, label="Monte Carlo, orders >= 2")
-        for model, style in zip(bj.profiles.MODELS, ("C3-", "C0-", "C2-"), strict=True):
-            ax.loglog(r, bin_averages(edges, m, model, "all") * r, style, lw=1.2, label=f"{model}")
-            if bj.profiles.separates_single(model):
-                ax.loglog(r, bin_averages(edges, m, model, "multiple") * r, style, lw=0.8, alpha=0.6, ls="--")
+        for name, style in zip(MODELS, ("C3-", "C0-", "C2-", "C1-"), strict=True):
+            model = bound(name, config[1], config[2])
+            ax.loglog(r, bin_averages(edges, m, model, "all") * r, style, lw=1.2, label=name)
         ax.set_xlim(0.03, 30)
         ax.set_ylim(np.nanmax(ref_all * r) * 1e-4, np.nanmax(ref_all * r) * 3)
         ax.set_title(f"albedo {config[0]}, g {config[1]}, eta {config[2]}")
@@ -142,69 +314,186 @@ def write_docs(report):
         ax.set_ylabel("r R(r)")
         ax.grid(True, which="both", alpha=0.2)
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle("Radial profiles vs Monte Carlo (dashed: the model's multiple scattering only)")
+    fig.suptitle("Radial profiles (all orders) vs the photon tracer")
     fig.tight_layout()
     fig.savefig(ROOT / "docs" / "profiles.png", dpi=110)
 
+    m = report["machine"]
     lines = [
         "# Profile models vs exact transport",
         "",
-        "Generated by `python -m benchmarks.profiles` (do not edit by hand).  Machine: "
-        f"{report['machine']['cpu']}, {report['machine']['cores']} cores; jax {report['machine']['jax']}.",
+        f"Generated by `python -m benchmarks.profiles` (do not edit by hand) at commit "
+        f"{(m.get('commit') or 'unknown')[:8]}{' (uncommitted changes)' if m.get('dirty') else ''}; "
+        f"{m['cpu']}, {m['cores']} cores; jax {m['jax']}.",
         "",
-        "Semi-infinite medium, normally incident pencil beam, per unit flux entering.  References: "
-        "adding-doubling total reflectance (`iadpython`, tests/reference/adding_doubling.csv) and a "
-        f"Monte Carlo photon tracer ({int(mc['n_photons']):,} photons per medium, "
-        "tests/reference/photon_tracer.py) for the radial profile by scattering order.  Profile errors are "
-        "the largest |model / Monte Carlo - 1| over the Monte Carlo's radial bins in the stated range "
-        "of reduced mean free paths, where its own standard error is below 5%.",
+        "Semi-infinite medium, normally incident pencil beam, per unit flux entering.  References (tests/reference, "
+        "independent of the package): adding-doubling total reflectance (iadpython, 32 quadrature points) and a "
+        f"photon tracer ({int(mc['n_photons']):,} photons per medium) for the radial profile by scattering order.  "
+        "Errors are signed: the largest |model / reference - 1| with its sign.",
         "",
         "![profiles](profiles.png)",
         "",
+        "## Summary",
+        "",
+        "Worst signed error per model: total reflectance against adding-doubling (albedo 0.3-0.9999), and the "
+        "radial profile (all orders) against the photon tracer over 0.05-20 mfp in every bin where the tracer's "
+        "standard error is below 1%.",
+        "",
+        "| model | g | eta | total, albedo >= 0.3 | total, albedo >= 0.9 | profile 0.05-20 mfp (bins) |",
+        "|---|---|---|---|---|---|",
     ]
-    for model in bj.profiles.MODELS:
+    for name in MODELS:
+        for g in sorted({r["g"] for r in report["totals"]}):
+            for eta in (1.0, 1.3, 1.5):
+                tot = [r for r in report["totals"] if r["g"] == g and r["eta"] == eta and r["albedo"] >= 0.3]
+                if not tot:
+                    continue
+                high = [r for r in tot if r["albedo"] >= 0.9]
+                rows = [
+                    r
+                    for r in report["models"][name]
+                    if r["g"] == g and r["eta"] == eta and r["albedo"] >= 0.3
+                ]
+                prof = [
+                    r["profile_all_0.05-20_se0.01"]
+                    for r in rows
+                    if r["profile_all_0.05-20_se0.01"] is not None
+                ]
+                bins = sum(r["bins_all_0.05-20_se0.01"] for r in rows)
+                lines.append(
+                    f"| {name} | {g} | {eta} | {_pct(signed_worst([r[name] for r in tot]))} | "
+                    f"{_pct(signed_worst([r[name] for r in high]))} | "
+                    f"{_pct(signed_worst(prof)) if prof else '-'} ({bins}) |"
+                )
+    lines += [""]
+    tab = [r for r in report["models"]["tabulated"] if "table_bin_stderr_rel_0.05-20" in r]
+    if tab:
         lines += [
-            f"## `{model}`",
+            "The tabulated model's own Monte Carlo error (its table's walk): relative standard error of the total "
+            f"{100 * min(r['table_total_stderr_rel'] for r in tab):.2f}-{100 * max(r['table_total_stderr_rel'] for r in tab):.2f}%; "
+            "per radius bin over 0.05-20 mfp, median / 90th percentile / worst "
+            + ", ".join(
+                f"{r['albedo']}, g {r['g']}, eta {r['eta']}: "
+                + " / ".join(f"{100 * x:.1f}%" for x in r["table_bin_stderr_rel_0.05-20"])
+                for r in tab
+                if r["g"] == 0.0 and r["albedo"] in (0.9, 0.99)
+            )
+            + ".",
             "",
-            "| albedo | g | eta | total (exact) | total (model) | rel. err | profile 0.1-10 mfp | 1-3 mfp | multiple only 0.1-10 mfp |",
+        ]
+    for name in MODELS:
+        lines += [
+            f"## `{name}` by medium",
+            "",
+            "| albedo | g | eta | total (exact) | total (model) | rel. err | profile 0.05-20 mfp (se < 1%) | "
+            "profile 0.1-10 reduced mfp (se < 5%) | multiple only, 0.1-10 |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
-        for row in report["models"][model]["rows"]:
-
-            def pct(x):
-                return (
-                    "-" if x is None else f"{100 * x:+.1f}%" if isinstance(x, float) and abs(x) < 100 else "-"
-                )
-
+        for row in report["models"][name]:
+            exact = row["total_exact"]
             lines.append(
-                f"| {row['albedo']} | {row['g']} | {row['eta']} | "
-                f"{row['total_exact'] if row['total_exact'] is not None else '-'} | {row['total_all']:.4f} | "
-                f"{pct(row['total_all_rel_err'])} | {pct(row['profile_all_maxabs_0.1-10'])} | "
-                f"{pct(row['profile_all_maxabs_1-3'])} | {pct(row.get('profile_multiple_maxabs_0.1-10'))} |"
+                f"| {row['albedo']} | {row['g']} | {row['eta']} | {'-' if exact is None else f'{exact:.5f}'} | "
+                f"{row['total_all']:.5f} | {_pct(row['total_all_rel_err'], 2)} | "
+                f"{_pct(row['profile_all_0.05-20_se0.01'])} | {_pct(row['profile_all_0.1-10_se0.05'])} | "
+                f"{_pct(row.get('profile_multiple_0.1-10_se0.05'))} |"
             )
-        t = report["models"][model]["timing"]
-        lines += [
-            "",
-            f"One evaluation of 4,096 radii x 3 channels (float64, jit): {1e3 * t['seconds']:.3f} ms "
-            f"(compile {t['compile_s']:.2f} s).",
-            "",
+        lines.append("")
+    lines += [
+        "## Energy",
+        "",
+        "The largest total reflectance per unit entering flux over albedo (g = 0) and the albedo above which a "
+        "model returns more light than entered. jensen2001 and pbd add exact single scattering to a diffusion "
+        "term that already holds some of it.",
+        "",
+        "| model | eta | max total | at albedo | exceeds 1 from albedo |",
+        "|---|---|---|---|---|",
+    ]
+    for e in report["energy"]:
+        above = e["exceeds_1_from_albedo"]
+        lines.append(
+            f"| {e['model']} | {e['eta']} | {e['max_total']:.4f} | {e['albedo_at_max']:.6g} | "
+            + ("never" if above is None else f"{above:.6g}")
+            + " |"
+        )
+    lines += [
+        "",
+        "## Exit directions",
+        "",
+        "The renderer spreads the exitance as a Fresnel-weighted diffuse radiance, T(cos_o) / (pi (1 - F_dr)). "
+        "The tabulated walk records each photon's outside exit cosine (orders >= 2, 16 bins); the ratio of its "
+        "distribution to the assumed one, largest deviation over exit cosines >= 0.2 (view angles up to 78 "
+        "degrees) and the ratio at normal to that at cos 0.2:",
+        "",
+        "| eta | albedo | < 0.3 mfp | 0.3-3 mfp | > 3 mfp | all radii | normal / cos 0.2 (all) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in report["exit_directions"]:
+        rc = e["radius_classes"]
+        cells = [
+            f"{100 * rc[k]['max_deviation_mu_ge_0.2']:.1f}%" if k in rc else "-"
+            for k in ("<0.3 mfp", "0.3-3 mfp", ">3 mfp", "all")
         ]
+        lines.append(
+            f"| {e['eta']} | {e['albedo']:.4f} | "
+            + " | ".join(cells)
+            + f" | {rc['all']['normal_over_grazing']:.2f} |"
+        )
+    lines += [
+        "",
+        "## Incidence angle",
+        "",
+        "Every profile model (the table included) is for a normally incident beam; the renderer uses it for "
+        "light from any direction (times T(cos_i) cos_i). Total reflectance per unit entering flux at 60 and 80 "
+        "degrees over normal incidence (photon tracer):",
+        "",
+        "| eta | albedo | normal | 60 deg | 80 deg | MC rel. stderr |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in report["incidence"]:
+        lines.append(
+            f"| {e['eta']} | {e['albedo']} | {e['total_normal']:.4f} | {_pct(e['rel_change_60'])} | "
+            f"{_pct(e['rel_change_80'])} | {100 * e['stderr_rel']:.2f}% |"
+        )
+    cost = report["render_cost"]
+    lines += [
+        "",
+        "## Cost inside a render",
+        "",
+        f"Marble cube, {cost['size']} px ({cost['pixels']} pixels), 16,384 samples, binned, float32, after compile "
+        "(compile in brackets):",
+        "",
+        "| model | forward ms | value + Jacobian (6 coefficients) ms |",
+        "|---|---|---|",
+    ]
+    for name, t in cost["models"].items():
+        lines.append(
+            f"| {name} | {1e3 * t['forward_s']:.2f} ({t['forward_compile_s']:.1f} s) | "
+            f"{1e3 * t['value_jacobian_s']:.2f} ({t['value_jacobian_compile_s']:.1f} s) |"
+        )
     (ROOT / "docs" / "profiles.md").write_text("\n".join(lines) + "\n")
 
 
 def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer incidence photons, 64 px render")
+    args = parser.parse_args(argv)
     mc, exact = load_references()
-    report = {"machine": machine(), "models": {}}
-    for model in bj.profiles.MODELS:
-        rows = [compare(model, config, mc, exact, i) for i, config in enumerate(mc["configs"])]
-        seconds, compile_s = time_profile(model)
-        report["models"][model] = {"rows": rows, "timing": {"seconds": seconds, "compile_s": compile_s}}
-        for row in rows:
+    report = {"machine": machine(), "settings": vars(args), "models": {}}
+    for name in MODELS:
+        report["models"][name] = [
+            compare(name, config, mc, exact, i) for i, config in enumerate(mc["configs"])
+        ]
+        for row in report["models"][name]:
             print(
-                f"{model:14s} a={row['albedo']:<6} g={row['g']} eta={row['eta']}: total {row['total_all']:.4f} "
-                f"vs {row['total_exact']} ({row['total_all_rel_err']}); profile 0.1-10: "
-                f"{row['profile_all_maxabs_0.1-10']}; ms 0.1-10: {row.get('profile_multiple_maxabs_0.1-10')}"
+                f"{name:14s} a={row['albedo']:<6} g={row['g']} eta={row['eta']}: total {_pct(row['total_all_rel_err'], 2)}; "
+                f"profile 0.05-20 {_pct(row['profile_all_0.05-20_se0.01'])}",
+                flush=True,
             )
+    report["totals"] = totals_grid(exact)
+    report["energy"] = energy()
+    report["exit_directions"] = exit_directions()
+    report["incidence"] = incidence(100_000 if args.quick else 400_000)
+    report["render_cost"] = render_cost(64 if args.quick else 128)
     print(f"wrote {write_json('profiles.json', report)}")
     write_docs(report)
     print("wrote docs/profiles.md, docs/profiles.png")

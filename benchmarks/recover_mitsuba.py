@@ -26,10 +26,10 @@ from benchmarks._common import machine, write_json
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=64)
-    parser.add_argument("--spp", type=int, default=1024)
-    parser.add_argument("--passes", type=int, default=4)
+    parser.add_argument("--spp", type=int, default=256)
+    parser.add_argument("--passes", type=int, default=16)
     parser.add_argument("--steps", type=int, default=3000)
-    parser.add_argument("--models", default="pbd,better_dipole,jensen2001")
+    parser.add_argument("--models", default="tabulated,pbd,better_dipole,jensen2001")
     parser.add_argument("--samples", type=int, default=65536)
     parser.add_argument("--materials", default="marble,skin1")
     args = parser.parse_args(argv)
@@ -84,6 +84,7 @@ def main(argv=None):
             per_model[model] = {
                 **rows,
                 "reduced_chi2": chi2,
+                "adequacy": result.adequacy.to_dict(),
                 "mcmc_s": chain.seconds,
                 "mcmc_likelihood": chain.likelihood,
                 "warnings": sorted({str(w.message) for w in caught}),

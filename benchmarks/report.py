@@ -21,11 +21,16 @@ def _load(*names):
     return None, None
 
 
+def _script(name):
+    """The script that writes a results file (``fit_quick.json`` and ``fit.json``: ``fit``)."""
+    return name.replace(".json", "").replace("_quick", "").replace("_cache", "")
+
+
 def _machine_line(report, name):
     from benchmarks._common import staleness
 
     m = report["machine"]
-    script = name.replace(".json", "").replace("_quick", "")
+    script = _script(name)
     stale = staleness(report, script)
     commit = (m.get("commit") or "unknown")[:8]
     line = (
@@ -43,6 +48,11 @@ def _ms(x):
 
 def _pct(x):
     return "-" if x is None else f"{100 * x:.2f}%"
+
+
+def _spct(x):
+    """A signed percentage (errors whose sign matters)."""
+    return "-" if x is None else f"{100 * x:+.1f}%"
 
 
 def _plots(tradeoff):
@@ -305,6 +315,47 @@ def write_report(quick: bool = False) -> Path:
                 )
             lines.append("")
 
+    for name in ("prepare.json", "prepare_quick.json"):
+        prep, _ = _load(name)
+        if prep:
+            lines += [
+                f"## Where prepare's time goes (`{name}`)",
+                "",
+                _machine_line(prep, name),
+                "",
+                "Stages of `prepare` (s), then the distance histogram three ways on the same pixels and samples: the "
+                "octree walk prepare uses, a compiled brute-force loop over every pair (numba, the same binning: the "
+                "bound for any method that looks at every pair) and the former jitted-JAX scatter.",
+                "",
+                "| px | samples | "
+                + " | ".join(prep["cases"][0]["prepare_stages_s"])
+                + " | tree | brute force | former JAX |",
+                "|---|---|" + "---|" * (len(prep["cases"][0]["prepare_stages_s"]) + 3),
+            ]
+            for c in prep["cases"]:
+                former = (
+                    f"{c['former_jax_s']:.1f} s ({c['former_jax_pairs_per_s'] / 1e6:.0f} M pairs/s)"
+                    if "former_jax_s" in c
+                    else "-"
+                )
+                lines.append(
+                    f"| {c['size']} | {c['samples']} | "
+                    + " | ".join(f"{v:.2f}" for v in c["prepare_stages_s"].values())
+                    + f" | {c['tree_s']:.2f} s ({c['tree_pairs_per_s'] / 1e6:.0f} M pairs/s) | "
+                    f"{c['brute_force_s']:.2f} s ({c['brute_force_pairs_per_s'] / 1e6:.0f} M pairs/s) | {former} |"
+                )
+            lines += [
+                "",
+                "Largest histogram difference (tree vs brute force, over the largest bin): "
+                + ", ".join(
+                    f"{c['samples']} samples {c['tree_vs_brute_force_max_abs_diff_over_max']:.1e}"
+                    for c in prep["cases"]
+                )
+                + " (a sample at a bin edge may land on either side in float rounding).",
+                "",
+            ]
+            break
+
     for name in ("render.json", "render_quick.json"):
         render, _ = _load(name)
         if render:
@@ -410,19 +461,221 @@ def write_report(quick: bool = False) -> Path:
             break
 
     profiles, _ = _load("profiles.json")
-    if profiles:
+    if profiles and "render_cost" in profiles:
+        cost = profiles["render_cost"]
         lines += [
             "## Profile models",
             "",
-            "Accuracy against exact transport, and cost per evaluation: [profiles.md](profiles.md).",
+            _machine_line(profiles, "profiles.json"),
             "",
+            "Accuracy against exact transport: [profiles.md](profiles.md). Cost inside a render (marble cube, "
+            f"{cost['size']} px, binned, after compile; compile in brackets):",
+            "",
+            "| model | forward ms | value + Jacobian ms |",
+            "|---|---|---|",
         ]
-        for model, data in profiles["models"].items():
+        for model, t in cost["models"].items():
             lines.append(
-                f"- `{model}`: {1e3 * data['timing']['seconds']:.3f} ms per 4,096 radii x 3 channels "
-                f"(compile {data['timing']['compile_s']:.2f} s)"
+                f"| {model} | {1e3 * t['forward_s']:.2f} ({t['forward_compile_s']:.1f} s) | "
+                f"{1e3 * t['value_jacobian_s']:.2f} ({t['value_jacobian_compile_s']:.1f} s) |"
             )
         lines.append("")
+    for name, what in (
+        ("halfspace_tables.json", "shipped with the package"),
+        ("halfspace_tables_cache.json", "walked on demand (the default photon count), into the user cache"),
+    ):
+        tables, _ = _load(name)
+        if tables:
+            lines += [
+                f"## Half-space tables {what} (`{name}`)",
+                "",
+                _machine_line(tables, name),
+                "",
+                "| g | eta | photons | walk s | file KB | truncated fraction |",
+                "|---|---|---|---|---|---|",
+            ]
+            for r in tables["tables"]:
+                lines.append(
+                    f"| {r['g']:g} | {r['eta']:g} | {r['photons']:,} | {r['walk_s']:.0f} | {r['bytes'] / 1024:.0f} | "
+                    f"{r['truncated_fraction']:.1e} |"
+                )
+            lines.append("")
+    demo, _ = _load("demo.json")
+    if demo:
+        st = demo["stages_s"]
+        lines += [
+            "## The main job (`demo.json`)",
+            "",
+            _machine_line(demo, "demo.json"),
+            "",
+            f"`bssrdf demo` ({demo['size']} px marble cube) end to end in a fresh process: {demo['wall_s']:.0f} s "
+            "wall ("
+            + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in st.items())
+            + "); worst recovered "
+            f"coefficient {_pct(demo['max_abs_relative_error'])} off, {demo['covered_68']} of "
+            f"{demo['coefficients']} 68% intervals contain the truth.",
+            "",
+        ]
     path = DOCS / "benchmarks.md"
     path.write_text("\n".join(lines) + "\n")
+    write_readme_figures()
     return path
+
+
+README = ROOT / "README.md"
+_BEGIN = "<!-- figures: generated by benchmarks/report.py; do not edit by hand -->"
+_END = "<!-- figures: end -->"
+
+
+def _stamp(report, name):
+    from benchmarks._common import staleness
+
+    commit = (report["machine"].get("commit") or "unknown")[:8]
+    stale = staleness(report, _script(name))
+    return f"`{name}`, commit {commit}" + (f"; **stale: {stale}**" if stale else "")
+
+
+def readme_figures() -> list:
+    """The README's measured figures, each from its results file (with its commit)."""
+    out = []
+    profiles, _ = _load("profiles.json")
+    if profiles and "totals" in profiles:
+        out += [
+            f"**Accuracy against exact half-space transport** ({_stamp(profiles, 'profiles.json')}; "
+            "[docs/profiles.md](docs/profiles.md)): worst signed error of the total reflectance against "
+            "adding-doubling (albedo 0.3-0.9999, g = 0) and of the radial profile against the photon tracer "
+            "(0.05-20 mfp, bins with tracer error < 1%), per eta:",
+            "",
+            "| model | eta = 1 | eta = 1.3 | eta = 1.5 |",
+            "|---|---|---|---|",
+        ]
+        for model in profiles["models"]:
+            cells = []
+            for eta in (1.0, 1.3, 1.5):
+                tot = [
+                    r[model]
+                    for r in profiles["totals"]
+                    if r["g"] == 0.0 and r["eta"] == eta and r["albedo"] >= 0.3
+                ]
+                prof = [
+                    r["profile_all_0.05-20_se0.01"]
+                    for r in profiles["models"][model]
+                    if r["g"] == 0.0
+                    and r["eta"] == eta
+                    and r["albedo"] >= 0.3
+                    and r["profile_all_0.05-20_se0.01"] is not None
+                ]
+                worst = lambda xs: max(xs, key=abs) if xs else None  # noqa: E731
+                cells.append(f"total {_spct(worst(tot))}, profile {_spct(worst(prof))}")
+            out.append(f"| `{model}` | " + " | ".join(cells) + " |")
+        cost = profiles.get("render_cost")
+        if cost:
+            out += [
+                "",
+                f"Cost inside a render ({cost['size']} px marble cube, binned, after compile): "
+                + "; ".join(
+                    f"`{m}` {1e3 * t['forward_s']:.1f} ms forward, {1e3 * t['value_jacobian_s']:.1f} ms value + Jacobian"
+                    for m, t in cost["models"].items()
+                )
+                + ".",
+            ]
+        inc = profiles.get("incidence")
+        if inc:
+            worst60 = max(inc, key=lambda e: abs(e["rel_change_60"]))
+            out += [
+                "",
+                "Not modelled by any profile: the incidence angle (total reflectance at 60 degrees differs from normal "
+                f"incidence by up to {_spct(worst60['rel_change_60'])}, at eta {worst60['eta']}, albedo {worst60['albedo']}) "
+                "and the object's shape.",
+            ]
+        out.append("")
+    versus, _ = _load("versus_mitsuba.json")
+    if versus and "accuracy" in versus.get("forward", {}):
+        acc, same = versus["forward"]["accuracy"], versus["inverse_same_reference"]
+        ratio = "-" if same["speed_ratio"] is None else f"{same['speed_ratio']:.2g}x"
+        out += [
+            f"**Against Mitsuba 3** ({_stamp(versus, 'versus_mitsuba.json')}): at equal accuracy against the same "
+            f"reference, the forward render is {acc['speed_ratio_forward']:.2g}x Mitsuba's speed "
+            f"({acc['speed_ratio_including_prepare']:.2g}x with prepare), the inverse {ratio}; the library's precision "
+            f"(each renderer against its own converged image) is {versus['forward']['speed_ratio_forward']:.2g}x "
+            "Mitsuba's. Details: [docs/benchmarks.md](docs/benchmarks.md).",
+            "",
+        ]
+    fit, name = _load("fit.json", "fit_quick.json")
+    if fit:
+        out += [
+            f"**Fitting** ({_stamp(fit, name)}): {fit['size']} px marble cube, {fit['fit_samples']} samples: least squares "
+            f"{fit['least_squares_steady_s']:.2f} s after compile ({fit['least_squares_iterations']} iterations, first call "
+            f"{fit['least_squares_first_call_s']:.1f} s); MCMC {fit['mcmc_walkers']} walkers x {fit['mcmc_steps']} steps "
+            f"{fit['mcmc_s']:.0f} s ({fit['mcmc_ms_per_step']:.1f} ms per step, {fit['mcmc_likelihood']} likelihood; "
+            f"{fit['mcmc_direct_ms_per_step']:.1f} ms rendering every pixel).",
+            "",
+        ]
+    prep, name = _load("prepare.json", "prepare_quick.json")
+    if prep:
+        out += [
+            f"**Preparation** ({_stamp(prep, name)}): "
+            + "; ".join(
+                f"{c['size']} px, {c['samples']:,} samples: {c['prepare_stages_s']['total']:.1f} s "
+                f"(histogram {c['prepare_stages_s']['histogram']:.1f} s)"
+                for c in prep["cases"]
+            )
+            + ".",
+            "",
+        ]
+    tradeoff, _ = _load("tradeoff.json")
+    if tradeoff and tradeoff.get("forward"):
+        rows = [
+            r
+            for r in tradeoff["forward"]
+            if r["material"] == "marble" and r["size"] == min(x["size"] for x in tradeoff["forward"])
+        ]
+        out += [
+            f"**Knobs** ({_stamp(tradeoff, 'tradeoff.json')}; marble cube, {rows[0]['size']} px; mean relative error "
+            "against this model's converged render, forward time after compile):",
+            "",
+            "| knob | value | error | forward ms |",
+            "|---|---|---|---|",
+        ]
+        for r in rows:
+            if r["knob"] in ("n_samples", "n_bins", "n_single_nodes", "n_depth", "mode"):
+                out.append(
+                    f"| `{r['knob']}` | {r['value']} | {_pct(r['error_vs_converged']['mean_rel'])} | {_ms(r['forward_s'])} |"
+                )
+        out.append("")
+    demo, _ = _load("demo.json")
+    if demo:
+        out += [
+            f"**The main job** ({_stamp(demo, 'demo.json')}): `bssrdf demo` takes {demo['wall_s']:.0f} s end to end "
+            f"(least squares {demo['stages_s']['least_squares_incl_compile']:.1f} s and MCMC "
+            f"{demo['stages_s']['mcmc_incl_compile']:.1f} s, compiles included); worst coefficient "
+            f"{_pct(demo['max_abs_relative_error'])} off.",
+            "",
+        ]
+    tables, _ = _load("halfspace_tables.json")
+    cache, _ = _load("halfspace_tables_cache.json")
+    if tables:
+        rows = tables["tables"]
+        out += [
+            f"**Half-space tables** ({_stamp(tables, 'halfspace_tables.json')}): {len(rows)} shipped, "
+            f"{rows[0]['photons']:,} photons each, {sum(r['bytes'] for r in rows) / 1024:.0f} KB in all"
+            + (
+                f"; an on-demand table walks in {min(r['walk_s'] for r in cache['tables']):.0f}-"
+                f"{max(r['walk_s'] for r in cache['tables']):.0f} s ({_stamp(cache, 'halfspace_tables_cache.json')})"
+                if cache
+                else ""
+            )
+            + ".",
+            "",
+        ]
+    return out or ["(no results yet: run `python -m benchmarks`)", ""]
+
+
+def write_readme_figures() -> Path:
+    text = README.read_text()
+    if _BEGIN not in text or _END not in text:
+        raise ValueError(f"README.md lacks the markers {_BEGIN!r} ... {_END!r}")
+    head, rest = text.split(_BEGIN, 1)
+    _, tail = rest.split(_END, 1)
+    README.write_text(head + _BEGIN + "\n" + "\n".join(readme_figures()) + _END + tail)
+    return README

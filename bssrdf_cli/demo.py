@@ -80,15 +80,21 @@ def run_demo(
         model=model,
     )
     data_synth.save_target(target, out / "target")
+    stages = {"synthesise_target": time.perf_counter() - t_start}
+    t0 = time.perf_counter()
     print("[2/4] preparing the fit's geometry (fixed during the fit)", flush=True)
     prepared = bj.prepare(scene, eta=float(truth.eta), n_samples=fit_samples, n_single_nodes=4, seed=0)
+    stages["prepare"] = time.perf_counter() - t0
     print("[3/4] least squares (Levenberg-Marquardt from the brightness-based initial guess)", flush=True)
     t0 = time.perf_counter()
     result = fitting.fit(target, prepared, model=model)
-    fit_seconds = time.perf_counter() - t0
+    fit_seconds = stages["least_squares_incl_compile"] = time.perf_counter() - t0
     print(f"      {result.iterations} iterations, {fit_seconds:.1f} s (incl. compile)", flush=True)
     print(f"[4/4] MCMC: {walkers} walkers x {steps} steps", flush=True)
+    t0 = time.perf_counter()
     chain = fitting.mcmc(target, prepared, result, n_walkers=walkers, n_steps=steps, seed=1)
+    stages["mcmc_incl_compile"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     chain.save(out / "chain.npz")
     chain.corner_plot(out / "corner.png", truth=truth)
 
@@ -135,6 +141,7 @@ def run_demo(
             "warnings": chain.warnings,
         },
         "table": rows,
+        "stages_seconds": {**stages, "report": time.perf_counter() - t0},
         "total_seconds": time.perf_counter() - t_start,
     }
     io.write_json(out / "report.json", report)
@@ -160,6 +167,8 @@ def run_demo(
         f"{sum(r['covered_68'] for r in rows)} of {len(rows)} 68% intervals contain the truth. The intervals carry "
         "the target's shot noise only: the fit renderer's own surface-sampling error (its samples differ from the "
         "target's) is not in the likelihood, and where it exceeds the posterior width the truth falls outside.",
+        "",
+        f"Goodness of fit ({result.model.name}): {result.adequacy.message}.",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],
         "",
         f"![target, fit, residual z-score and posterior]({figure.name})",

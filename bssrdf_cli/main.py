@@ -285,6 +285,7 @@ def _fit(args) -> int:
     io.write_json(args.out, summary)
     print(json.dumps(summary["material_per_mm"]))
     print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
+    print(f"model {result.model.name}: {result.adequacy.message}")
     return 0
 
 
@@ -298,6 +299,8 @@ def _mcmc(args) -> int:
     chain = fitting.mcmc(target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
     out = Path(args.out)
     chain.save(out / "chain.npz")
+    with io.atomic_path(out / "chain.nc") as tmp:
+        chain.to_inference_data().to_netcdf(tmp)
     chain.corner_plot(out / "corner.png")
     io.write_json(
         out / "summary.json",
@@ -309,9 +312,12 @@ def _mcmc(args) -> int:
             "thin": chain.thin,
             "seconds": chain.seconds,
             "warnings": chain.warnings,
+            "diagnostics": chain.diagnostics(),
+            "adequacy": result.adequacy.to_dict(),
         },
     )
     print(json.dumps(chain.summary))
+    print(f"model {result.model.name}: {result.adequacy.message}")
     return 0
 
 
@@ -361,11 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--backend", default="bssrdf", choices=("bssrdf", "mitsuba"))
     synth.add_argument("--size", type=_positive_int(1, 8192), default=128)
     synth.add_argument("--noise", default="none", help="none | gaussian:STD | shot:PHOTONS[:READ_STD]")
+    synth.add_argument("--spp", type=_positive_int(1), default=256, help="mitsuba samples per pixel per pass")
     synth.add_argument(
-        "--spp", type=_positive_int(1), default=1024, help="mitsuba samples per pixel per pass"
-    )
-    synth.add_argument(
-        "--passes", type=_positive_int(2), default=4, help="mitsuba passes (their spread is the MC error)"
+        "--passes", type=_positive_int(2), default=16, help="mitsuba passes (their spread is the MC error)"
     )
     synth.add_argument(
         "--samples", type=_positive_int(16), default=131072, help="bssrdf backend surface samples"

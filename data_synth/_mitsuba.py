@@ -139,6 +139,12 @@ def render_mitsuba(
     """Render ``scene`` with Mitsuba 3 ``volpath``; returns (mean image (H, W, 3), per-pixel
     standard error of the mean (H, W, 3) estimated from the passes, or None for one pass).
 
+    The error is the spread of independent passes: with p passes it has p - 1 degrees of
+    freedom, so use many short passes (16 gives z-scores within 7% of a normal spread; 4 gave
+    t-distributed z-scores of std 1.7).  Mitsuba's own per-pixel moments would be steadier, but
+    its ``moment`` integrator records them in XYZ in the RGB variants, and the RGB variance needs
+    the cross moments it does not keep.
+
     Args:
         spp: samples per pixel of each pass.
         max_depth: volpath depth (-1: unbounded; 2: single scattering only with a null boundary).

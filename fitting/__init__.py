@@ -7,8 +7,9 @@ an :class:`MCMCResult` (emcee, with acceptance and autocorrelation diagnostics),
 over any log-probability).
 """
 
+from ._adequacy import Adequacy
 from ._batch import fit_batch
-from ._least_squares import SOLVERS, FitResult, IdentifiabilityWarning, fit
+from ._least_squares import SOLVERS, FitResult, IdentifiabilityWarning, InadequateModelWarning, fit
 from ._mcmc import (
     DEFAULT_PRIOR_BOUNDS,
     ChainTooShortWarning,
@@ -22,10 +23,12 @@ from ._problem import default_initial_material
 
 __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
+    "Adequacy",
     "SOLVERS",
     "ChainTooShortWarning",
     "FitResult",
     "IdentifiabilityWarning",
+    "InadequateModelWarning",
     "LogPosterior",
     "MCMCResult",
     "default_initial_material",

@@ -14,6 +14,7 @@ import optimistix as optx
 
 import bssrdf_jax as bj
 
+from ._adequacy import Adequacy, adequacy
 from ._problem import (
     DEFAULT_SINGLE_INTERVALS,
     Problem,
@@ -28,6 +29,10 @@ SOLVERS = ("lm", "gauss_newton", "bfgs")
 
 class IdentifiabilityWarning(UserWarning):
     """The images constrain some parameter combination poorly."""
+
+
+class InadequateModelWarning(UserWarning):
+    """The model does not explain the image (FitResult.adequacy): its error bars are not calibrated."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +56,9 @@ class FitResult:
         noise_known: whether the targets carried a noise model (else ``residual_scale`` stands
             in for the noise variance).
         residual_scale: the variance scale of the likelihood (1 with a noise model).
+        adequacy: whether the model explains the image (:class:`fitting.Adequacy`: reduced chi^2
+            with its expected spread, correlation of neighbouring residuals, a verdict and a
+            message); an inadequate fit also warns, and its error bars are not calibrated.
         model, free, mode, terms, single_intervals: the problem that was fitted
             (:func:`fitting.mcmc` samples that same problem).
     """
@@ -70,6 +78,7 @@ class FitResult:
     warnings: list
     noise_known: bool
     residual_scale: float
+    adequacy: Adequacy
     model: bj.models.ProfileModel
     free: tuple
     mode: str
@@ -92,6 +101,7 @@ class FitResult:
             "seconds": self.seconds,
             "condition_number": self.condition_number,
             "model": self.model.name,
+            "adequacy": self.adequacy.to_dict(),
             "free": list(self.free),
             "warnings": self.warnings,
         }
@@ -154,6 +164,20 @@ def laplace(problem: Problem, theta: np.ndarray):
     if np.any(tiny):
         cov[:, :] = np.where(np.isfinite(cov), cov, np.inf)
     return r, jac, cov, s, vt, scale
+
+
+def residual_images(problem: Problem, r: np.ndarray) -> list:
+    """The flat weighted residuals ``r`` of ``problem`` as one (H, W, 3) image per target (NaN
+    where not fitted)."""
+    images, start = [], 0
+    for prep, select in zip(problem.prepared, problem.select, strict=True):
+        rows = np.asarray(prep.pixel_index)[np.asarray(select)]
+        n = len(rows)
+        image = np.full((prep.height * prep.width, 3), np.nan)
+        image[rows] = r[start : start + 3 * n].reshape(n, 3)
+        images.append(image.reshape(prep.height, prep.width, 3))
+        start += 3 * n
+    return images
 
 
 def _identifiability(names, s, vt, threshold):
@@ -221,7 +245,7 @@ def fit(
     if any(p.eta != eta for p in prepared_list):
         raise ValueError("all prepared scenes of one fit must share one eta")
     # validate everything (shapes, masks, NaN, noise) before any rendering
-    model = bj.models.resolve_model(model)
+    model = bj.models.resolve_model(model).for_material(bj.Material(1.0, 1.0, g, eta))
     build_problem(targets, prepared, free, bj.Material(1.0, 1.0, g, eta), mode, terms, model)
     _solver(solver, rtol, atol)
     check_single_intervals(single_intervals)
@@ -250,6 +274,18 @@ def fit(
         raise FloatingPointError(f"the {solver} solver produced non-finite parameters; try solver='lm'")
     r, jac, cov, s, vt, scale = laplace(problem, theta)
     notes, cond = _identifiability(problem.names, s, vt, condition_threshold)
+    data = np.concatenate(
+        [
+            np.asarray(d, np.float64).reshape(-1) * np.asarray(w).reshape(-1)
+            for d, w in zip(problem.data, problem.weight, strict=True)
+        ]
+    )
+    relative_rms = float(np.sqrt(np.mean(r**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
+    verdict = adequacy(
+        residual_images(problem, r / np.sqrt(scale)), len(theta), problem.noise_known, relative_rms
+    )
+    if verdict.verdict != "consistent":
+        warnings.warn(verdict.message, InadequateModelWarning, stacklevel=2)
     if not bool(converged):
         notes.append(f"the solver did not converge in {int(steps)} steps")
     values, errors = problem.sigma_units(theta, cov)
@@ -278,6 +314,7 @@ def fit(
         warnings=notes,
         noise_known=problem.noise_known,
         residual_scale=scale,
+        adequacy=verdict,
         model=problem.model,
         free=problem.free,
         mode=problem.mode,

@@ -61,6 +61,9 @@ class MCMCResult:
         warnings: human-readable warnings.
         likelihood: ``"compressed"`` (QR-reduced linear form), ``"direct"`` (every pixel
             rendered) or ``"custom"`` (a log-probability of the caller's).
+        adequacy: the least-squares fit's verdict on the model (:class:`fitting.Adequacy`; None
+            for a custom log-probability): when it is ``"inadequate"`` these intervals describe
+            the noise only and are not calibrated.
     """
 
     chain: np.ndarray
@@ -75,6 +78,7 @@ class MCMCResult:
     seconds: float
     warnings: list
     likelihood: str
+    adequacy: object = None
 
     def save(self, path) -> Path:
         """Write the chain and diagnostics to ``path`` (.npz), atomically."""
@@ -91,6 +95,38 @@ class MCMCResult:
                     summary=json.dumps(self.summary),
                 )
         return Path(path)
+
+    def to_inference_data(self):
+        """The chain after burn-in as ArviZ ``InferenceData`` (walkers as chains, in sigma units
+        and in the fit's parameters; ``sample_stats.lp`` the log-posterior): ``.to_netcdf(path)``
+        writes it."""
+        import arviz as az
+
+        kept = self.chain[self.burn_in :].transpose(1, 0, 2)  # (walkers, draws, params)
+        posterior = {}
+        for key, values in _to_sigma_units(self.names, kept.reshape(-1, kept.shape[-1])).items():
+            posterior[key] = values.reshape(kept.shape[0], kept.shape[1], -1)
+        for i, name in enumerate(self.names):
+            posterior[name] = kept[:, :, i]
+        lp = self.log_prob[self.burn_in :].T
+        return az.from_dict(posterior=posterior, sample_stats={"lp": lp})
+
+    def diagnostics(self) -> dict:
+        """Per parameter: ArviZ's bulk and tail effective sample sizes and rank-normalised R-hat
+        (walkers as chains, after burn-in) beside emcee's integrated autocorrelation time."""
+        import arviz as az
+
+        table = az.summary(self.to_inference_data(), var_names=list(self.names), kind="diagnostics")
+        out = {}
+        for i, name in enumerate(self.names):
+            row = table.loc[name]
+            out[name] = {
+                "ess_bulk": float(row["ess_bulk"]),
+                "ess_tail": float(row["ess_tail"]),
+                "r_hat": float(row["r_hat"]),
+                "autocorr_time": float(self.autocorr_time[i]),
+            }
+        return out
 
     def corner_plot(self, path, truth=None) -> Path:
         """A corner plot of the posterior in sigma units (PNG); ``truth``: a Material to mark."""
@@ -332,7 +368,7 @@ def mcmc(
     cov = np.asarray(fit_result.covariance, np.float64)
     std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
     start = center + init_scale * std * rng.standard_normal((n_walkers, ndim))
-    return sample(
+    result = sample(
         posterior,
         start,
         n_steps,
@@ -341,3 +377,4 @@ def mcmc(
         progress=progress,
         likelihood=posterior.likelihood,
     )
+    return dataclasses.replace(result, adequacy=fit_result.adequacy)

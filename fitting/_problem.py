@@ -180,7 +180,7 @@ def build_problem(
             raise ValueError(f"free parameters must be drawn from {FREE_CHOICES}, got {name!r}")
     if not free:
         raise ValueError("at least one parameter must be free")
-    model = bj.models.resolve_model(model)
+    model = bj.models.resolve_model(model).for_material(base)
     if terms is not None:
         terms = bj.rendering.resolve_terms(terms, model)
     selects, data, weights, known = [], [], [], []

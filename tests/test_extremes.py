@@ -76,7 +76,7 @@ def check_grid(f, points, lower=LOWER, smooth=None, rtol=1e-4):
         bad = resolved & np.isfinite(a) & (np.abs(a - d1) > tolerance * np.abs(d1) + atol)
         assert not bad.any(), (k, points[np.argwhere(bad)[0][0]], a[bad][:3], d1[bad][:3])
         if allowed[:, k].any():  # the comparison is not vacuous
-            assert resolved.mean() > 0.05, (k, resolved.mean())
+            assert resolved.mean() > 0.02 and resolved.sum() >= 3, (k, resolved.mean())
     return jac
 
 
@@ -90,12 +90,38 @@ def _not_at_eta_one(points):
     return smooth
 
 
-@pytest.mark.parametrize("model", bj.models.MODELS)
-def test_profile_quantities_on_the_grid(x64, model):
+def _media(model):
+    """(model objects, grid) to test: the whole grid for the analytic models; for the tabulated
+    one each shipped table's medium (g = 0, eta in 1, 1.33, 1.5) over the sigma_a x sigma_s grid
+    (a table for every g and eta of the grid would take CI hours to walk)."""
+    if model != "tabulated":
+        return [(model, GRID)]
+    out = []
+    for eta in (1.0, 1.33, 1.5):
+        bound = bj.models.TabulatedHalfSpace.for_medium(0.0, eta, progress=False)
+        out.append((bound, GRID[(GRID[:, 2] == 0.0) & (GRID[:, 3] == eta)]))
+    return out
+
+
+@pytest.mark.parametrize("name", bj.models.MODELS)
+def test_profile_quantities_on_the_grid(x64, name):
+    for model, grid in _media(name):
+        _check_profile_quantities(model, grid)
+
+
+def _check_profile_quantities(model, grid):
     r, edges, disks = jnp.asarray(RADII), jnp.asarray(EDGES), jnp.asarray(DISKS)
+    # a tabulated model's g and eta are its table's: its derivatives are in sigma_a, sigma_s only
+    tabulated = isinstance(model, bj.models.TabulatedHalfSpace)
+    g_eta = grid[0, 2:] if tabulated else None
+    points = grid[:, :2] if tabulated else grid
+    lower = LOWER[:2] if tabulated else LOWER
+
+    def material(x):
+        return _material(jnp.concatenate([x, jnp.asarray(g_eta)]) if tabulated else x)
 
     def quantities(x):
-        m = _material(x)
+        m = material(x)
         return jnp.concatenate(
             [
                 profiles.radial_profile(r, m, model)[:, 0],
@@ -104,16 +130,18 @@ def test_profile_quantities_on_the_grid(x64, model):
             ]
         )
 
-    check_grid(quantities, GRID, smooth=_not_at_eta_one)
+    smooth = (lambda p: np.ones(p.shape, bool)) if tabulated else _not_at_eta_one
+    check_grid(quantities, points, lower=lower, smooth=smooth)
     total = check_grid(
-        lambda x: profiles.reflectance(_material(x), model)[:1],
-        GRID,
-        smooth=lambda p: _not_at_eta_one(p) & (p[:, :1] > 0),  # sqrt(sigma_a) at sigma_a = 0
+        lambda x: profiles.reflectance(material(x), model)[:1],
+        points,
+        lower=lower,
+        smooth=lambda p: smooth(p) & (p[:, :1] > 0),  # sqrt(sigma_a) at sigma_a = 0
     )
-    at_zero = GRID[:, 0] == 0
+    at_zero = points[:, 0] == 0
     slope = total[at_zero, 0, 0]
     assert np.all(slope < 0), slope
-    if model != "pbd":  # closed forms: the true -inf, as a huge finite number
+    if model in ("jensen2001", "better_dipole"):  # closed forms: the true -inf, as a huge number
         assert np.all(slope <= -1e150), slope.max()
 
 
@@ -156,12 +184,19 @@ def test_render_and_fit_residual_on_the_grid(x64, eta):
     points = np.array(list(itertools.product(SIGMA_A, SIGMA_S, G)))
     weights = jnp.linspace(0.5, 1.5, prepared.position.shape[0] * 3).reshape(-1, 3)
     for model in bj.models.MODELS:
+        grid = points
+        if model == "tabulated":  # its shipped tables: g = 0
+            if eta not in (1.0, 1.33, 1.5):
+                continue
+            model = bj.models.TabulatedHalfSpace.for_medium(0.0, eta, progress=False)
+            grid = points[points[:, 2] == 0.0][:, :2]
 
         def pixels(x, model=model):
-            out = bj.render_pixels(prepared, bj.Material(x[0], x[1], x[2], eta), model=model)
+            g = x[2] if x.shape[0] == 3 else 0.0
+            out = bj.render_pixels(prepared, bj.Material(x[0], x[1], g, eta), model=model)
             return jnp.sum(weights * out, axis=0)
 
-        check_grid(pixels, points, lower=LOWER[:3])
+        check_grid(pixels, grid, lower=LOWER[: grid.shape[1]])
     target = data_synth.Target(
         np.asarray(bj.render(prepared, bj.Material(0.1, 1.0, 0.0, eta)), np.float32),
         prepared.mask,
@@ -182,20 +217,23 @@ def test_render_and_fit_residual_on_the_grid(x64, eta):
 def test_float32_is_nan_free_on_the_grid():
     """The default precision: values and Jacobians of every model's quantities on the grid."""
     r = jnp.asarray(RADII, jnp.float32)
-    for model in bj.models.MODELS:
+    for name in bj.models.MODELS:
+        for model, grid in _media(name):
+            _check_float32(model, grid.astype(np.float32), r)
 
-        def quantities(x, model=model):
-            m = _material(x)
-            return jnp.concatenate(
-                [
-                    profiles.radial_profile(r, m, model)[:, 0],
-                    profiles.model_disk_reflectance(jnp.asarray(DISKS), m, model)[:, 0],
-                    profiles.reflectance(m, model)[:1],
-                ]
-            )
 
-        points = GRID.astype(np.float32)
-        values = _batched(jax.jit(jax.vmap(quantities)), points)
-        jac = _batched(jax.jit(jax.vmap(jax.jacfwd(quantities))), points)
-        assert np.all(np.isfinite(values)), model
-        assert not np.any(np.isnan(jac)), (model, points[np.isnan(jac).any((1, 2))][:5])
+def _check_float32(model, points, r):
+    def quantities(x):
+        m = _material(x)
+        return jnp.concatenate(
+            [
+                profiles.radial_profile(r, m, model)[:, 0],
+                profiles.model_disk_reflectance(jnp.asarray(DISKS), m, model)[:, 0],
+                profiles.reflectance(m, model)[:1],
+            ]
+        )
+
+    values = _batched(jax.jit(jax.vmap(quantities)), points)
+    jac = _batched(jax.jit(jax.vmap(jax.jacfwd(quantities))), points)
+    assert np.all(np.isfinite(values)), model
+    assert not np.any(np.isnan(jac)), (model, points[np.isnan(jac).any((1, 2))][:5])

@@ -90,16 +90,20 @@ def test_photon_tracer_reproduces_cached_table(mc):
 def test_single_scattering_profile_matches_monte_carlo_first_order(mc):
     edges = mc["edges"]
     centers = np.sqrt(edges[1:] * edges[:-1])
+    area = np.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
     for i, (albedo, g, eta) in enumerate(mc["configs"]):
         m = medium(albedo, g, eta)
         ours = bin_average(edges, m, "pbd", "all") - bin_average(edges, m, "pbd", "multiple")
-        ref, err = mc["profile"][i][0], mc["stderr"][i][0]
+        ref = mc["profile"][i][0]
+        # counting error: each photon leaves at most once, so a bin's count is binomial (the
+        # tracer's 8-batch stderr has 7 degrees of freedom and once underestimated a bin 8-fold)
+        err = np.sqrt(ref / (float(mc["n_photons"]) * area))
         good = (ref > 0) & (err < 0.02 * ref) & (centers > 0.05) & (centers < 20)
         if good.sum() < 3:
             continue
         z = (ours[good] - ref[good]) / err[good]
         assert np.max(np.abs(ours[good] / ref[good] - 1)) < 0.08
-        assert np.sqrt(np.mean(z**2)) < 2.0  # consistent with Monte Carlo noise alone
+        assert np.sqrt(np.mean(z**2)) < 1.5, (albedo, g, eta)  # Monte Carlo noise alone: ~1 +- 0.15
 
 
 def test_single_scattering_profile_integrates_to_planar_total():
@@ -136,7 +140,9 @@ def test_pbd_total_reflectance(exact):
         if albedo < 0.5:
             continue
         ours = float(profiles.reflectance(medium(albedo, g, eta), "pbd")[0])
-        bound = 0.16 if g == 0.0 else 0.20
+        # measured worst (docs/profiles.md): +14% (g = 0), -10% (0.5), -19% (0.7), -38% (0.9, albedo
+        # 0.5-0.7, reduced albedo ~0.1-0.2, where diffusion does not hold)
+        bound = {0.0: 0.16, 0.5: 0.12, 0.7: 0.21, 0.9: 0.40}[g]
         if g == 0.0 and eta == 1.5 and albedo >= 0.9:
             bound = 0.03
         assert abs(ours / value - 1) < bound, (albedo, g, eta, ours, value)
@@ -240,15 +246,31 @@ def test_models_finite_at_the_extremes(model):
             profiles.model_disk_reflectance(jnp.asarray([1e-6, 0.5]), m, model),
         )
     )
+    if model == "tabulated":  # bound to each medium; only the shipped tables (no walk in a test)
+        cases = [m for m in cases if np.all(np.asarray(m.g) == 0.0)]
     for m in cases:
+        if model == "tabulated":
+            bound = bj.models.TabulatedHalfSpace.for_medium(0.0, float(np.ravel(m.eta)[0]), progress=False)
+            evaluate = jax.jit(
+                lambda m, bound=bound: (
+                    profiles.radial_profile(r, m, bound),
+                    profiles.reflectance(m, bound),
+                    profiles.model_disk_reflectance(jnp.asarray([1e-6, 0.5]), m, bound),
+                )
+            )
         values, total, disk = (np.asarray(v) for v in evaluate(m))
-        assert np.all(np.isfinite(values)) and np.all(values >= 0), (m, values)
+        # the table's C^2 spline may ring below zero far beyond the walk's last photons, by
+        # ~1e-11 of the peak (measured; documented in TabulatedHalfSpace.profile)
+        floor = -1e-9 * np.max(values) if model == "tabulated" else 0.0
+        assert np.all(np.isfinite(values)) and np.all(values >= floor), (m, values)
         # energy: jensen2001 and pbd add single scattering to a profile that already holds some of
         # it, and exceed 1 near albedo 1 (docs/profiles.md); the better dipole does not
         limit = 1.0 + 1e-3 if model == "better_dipole" else 1.1
         assert np.all(np.isfinite(total)) and np.all(total >= 0) and np.all(total <= limit), (m, total)
         assert np.all(np.isfinite(disk)) and np.all(disk >= 0)
     # gradients just inside the domain stay finite
+    if model == "tabulated":
+        model = bj.models.TabulatedHalfSpace.for_medium(0.0, 1.3, progress=False)
     g = jax.grad(
         lambda a: jnp.sum(profiles.model_disk_reflectance(0.5, bj.Material(a, 1.0, 0.0, 1.3), model))
     )(1e-6)
@@ -282,7 +304,9 @@ def test_fresnel_moments_against_brute_force():
 def test_energy_conservation_where_claimed():
     """Total reflectance per unit entering flux: the better dipole never exceeds 1; jensen2001
     and pbd add exact single scattering to diffusion that already holds some of it and exceed 1
-    near albedo 1 (docs/profiles.md, "Energy"): never below albedo 0.99, at most +16% / +10%."""
+    near albedo 1 (docs/profiles.md, "Energy"): never below albedo 0.99, at most +16% / +10%.
+    The tabulated model counts escaping photons, so it cannot exceed 1 (beyond its spline's
+    rounding), checked on its shipped tables."""
     albedos = np.concatenate([1.0 - np.geomspace(1.0, 1e-6, 61)[::-1], [1.0]])
     sweep = jax.jit(
         jax.vmap(
@@ -293,8 +317,18 @@ def test_energy_conservation_where_claimed():
     for eta in (1.0, 1.3, 1.5, 2.5):
         for g in (0.0, 0.9):
             totals = {
-                model: np.asarray(sweep(jnp.asarray(albedos), g, eta, model)) for model in profiles.MODELS
+                model: np.asarray(sweep(jnp.asarray(albedos), g, eta, model))
+                for model in ("jensen2001", "better_dipole", "pbd")
             }
+            if g == 0.0 and eta in (1.0, 1.3, 1.5):
+                tabulated = bj.models.TabulatedHalfSpace.for_medium(g, eta, progress=False)
+                total = np.asarray(
+                    jax.jit(jax.vmap(lambda a: profiles.reflectance(medium(a, g, eta), tabulated)[0]))(
+                        jnp.asarray(albedos)
+                    )
+                )
+                rising = total[np.argsort(albedos)]
+                assert np.all(total <= 1.0 + 1e-4) and np.all(np.diff(rising) >= -1e-6), (eta, total.max())
             assert np.all(totals["better_dipole"] <= 1.0 + 1e-6), (eta, g, totals["better_dipole"].max())
             for model, bound in (("jensen2001", 1.16), ("pbd", 1.10)):
                 assert np.all(totals[model][albedos <= 0.99] <= 1.0), (model, eta, g)

@@ -252,3 +252,36 @@ def test_two_devices_match_one(tmp_path):
         assert stdout.split()[0] == str(devices)
         results[devices] = np.load(out)
     np.testing.assert_allclose(results[2], results[1], rtol=1e-5, atol=1e-8)
+
+
+def _histogram_brute_force(pixels, samples, power, edges):
+    """Every pixel-sample distance binned by searchsorted (float64 numpy): the reference."""
+    out = np.zeros((len(pixels), len(edges) - 1, 3))
+    for p, x in enumerate(pixels):
+        d = np.linalg.norm(samples - x, axis=1)
+        b = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, len(edges) - 2)
+        for c in range(3):
+            out[p, :, c] = np.bincount(b, weights=power[:, c], minlength=len(edges) - 1)
+    return out
+
+
+@pytest.mark.parametrize("scene_name", ["cube", "torus"])
+def test_tree_histogram_equals_brute_force(scene_name):
+    """The octree histogram of prepare against every distance binned (exact up to float rounding
+    at the bin edges: a sample within 1e-9 of an edge may land on either side)."""
+    import data_synth
+
+    scene = data_synth.scenes.get(scene_name, size=24)
+    prep = bj.prepare(scene, eta=1.3, n_samples=8192, single=False, progress=False)
+    n = prep.n_pixels
+    pixels = np.asarray(prep.position, np.float64)[:n]
+    samples = np.asarray(prep.sample_position, np.float64)
+    power = np.asarray(prep.sample_power, np.float64)
+    edges = np.asarray(prep.bin_edges, np.float64)
+    ours = np.moveaxis(np.asarray(prep.histogram, np.float64), 0, -1)[:n]
+    reference = _histogram_brute_force(pixels, samples, power, edges)
+    np.testing.assert_allclose(ours.sum(1), reference.sum(1), rtol=1e-5)  # every sample counted once
+    moved = np.abs(ours - reference) > 1e-6 * np.abs(reference).max()
+    # float32 storage and edges: only boundary samples may move, one sample's power at a time
+    assert moved.mean() < 1e-3
+    assert np.abs(ours - reference).max() <= 1.01 * power.max(0).max()

@@ -6,20 +6,25 @@ into a model; :mod:`profiles` has the same quantities as plain functions.
 """
 
 from . import profiles
-from ._base import ProfileModel
+from ._base import EXIT_NODES, ProfileModel
 from ._better_dipole import BetterDipole
 from ._dipole import Jensen2001
 from ._pbd import PhotonBeamDiffusion
 from ._registry import DEFAULT_MODEL, MODELS, describe_models, resolve_model
+from ._tabulated import TableSettings, TabulatedHalfSpace, half_space_table
 
 __all__ = [
     "DEFAULT_MODEL",
+    "EXIT_NODES",
     "MODELS",
     "BetterDipole",
     "Jensen2001",
     "PhotonBeamDiffusion",
     "ProfileModel",
+    "TableSettings",
+    "TabulatedHalfSpace",
     "describe_models",
+    "half_space_table",
     "profiles",
     "resolve_model",
 ]

@@ -18,7 +18,20 @@ from ..physics import optics
 from ..physics._material import Material
 from ..physics._numerics import gauss_legendre
 
-__all__ = ["ProfileModel", "diffusion_length"]
+__all__ = ["EXIT_NODES", "ProfileModel", "diffusion_length", "exit_hats"]
+
+# outside exit cosines at which a model may give its exit radiance's angular shape
+EXIT_NODES = np.linspace(0.0, 1.0, 9)
+
+
+def exit_hats(cosine):
+    """(..., M): the hat functions of :data:`EXIT_NODES` at outside cosines (...): the linear
+    interpolation weights of a shape given at the nodes."""
+    cosine = jnp.asarray(cosine)
+    nodes = jnp.asarray(EXIT_NODES, cosine.dtype)
+    step = float(EXIT_NODES[1] - EXIT_NODES[0])
+    return jnp.maximum(0.0, 1.0 - jnp.abs(cosine[..., None] - nodes) / step)
+
 
 # nodes of the default annulus quadrature (in r = inner + (outer - inner) u^2)
 _DISK_NODES = 16
@@ -126,6 +139,21 @@ class ProfileModel(eqx.Module):
         (pbrt-v3's normalised ``S_w``), with ``1 - F_dr,out = eta^2 (1 - F_dr,in)``."""
         f_dr_inside = 2.0 * optics.fresnel_moment(material.eta, 1)
         return 1.0 / (material.eta**2 * (1.0 - f_dr_inside))
+
+    def exit_shape(self, material: Material):
+        """The exit radiance's dependence on the outside exit cosine, relative to the diffuse
+        ``F_t(cos_o) / pi`` that :meth:`exit_scale` normalises: (3, M) values at
+        :data:`EXIT_NODES` (linear between them), or None for a diffuse exit (the default)."""
+        del material
+        return None
+
+    def for_material(self, material: Material) -> ProfileModel:
+        """This model ready for ``material`` (called with concrete values, before tracing).
+
+        Default: itself.  A model whose data depend on the medium (a table per g and eta) loads
+        them here and returns a bound copy."""
+        del material
+        return self
 
     def pointwise(self, material: Material, r_min, r_max) -> eqx.Module:
         """A callable pytree ``d (...) mm -> R(d) (..., 3)`` for the exact pixels x samples sum,

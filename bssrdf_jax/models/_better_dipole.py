@@ -50,7 +50,7 @@ def point_source_exitance(r, z_r, diffusion, s, extrapolation, c_phi, c_e):
     return c_phi * fluence + c_e * flux, d_r
 
 
-def _point_source_disk(radius, z_r, diffusion, s, extrapolation, c_phi, c_e):
+def point_source_disk(radius, z_r, diffusion, s, extrapolation, c_phi, c_e):
     """``int_0^R`` of :func:`point_source_exitance` ``2 pi r dr`` in closed form (R finite).
 
     Fluence: ``(1/(2 D)) [e^{-s_tr z} delta h(s_tr delta)]_{z_v}^{z_r}`` with ``delta = d(R) - z``;
@@ -99,7 +99,7 @@ class BetterDipole(ProfileModel):
         terms = better_dipole_terms(material)
 
         def disk(rad):
-            return material.albedo_reduced * _point_source_disk(rad[..., None], material.z_r, *terms)
+            return material.albedo_reduced * point_source_disk(rad[..., None], material.z_r, *terms)
 
         return disk(radius) - disk(inner)
 

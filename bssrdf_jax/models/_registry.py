@@ -6,6 +6,7 @@ from ._base import ProfileModel
 from ._better_dipole import BetterDipole
 from ._dipole import Jensen2001
 from ._pbd import PhotonBeamDiffusion
+from ._tabulated import TabulatedHalfSpace
 
 __all__ = ["DEFAULT_MODEL", "MODELS", "describe_models", "resolve_model"]
 
@@ -13,6 +14,10 @@ _REGISTRY = {
     "jensen2001": (Jensen2001, "the seed's classical dipole + exact single scattering (counts it twice)"),
     "better_dipole": (BetterDipole, "d'Eon 2012: every order in one closed-form profile"),
     "pbd": (PhotonBeamDiffusion, "photon beam diffusion (Habel et al. 2013) + exact single scattering"),
+    "tabulated": (
+        TabulatedHalfSpace,
+        "exact half-space transport, Monte Carlo table per (g, eta) + exact single scattering",
+    ),
 }
 MODELS = tuple(_REGISTRY)
 DEFAULT_MODEL = "pbd"

@@ -48,8 +48,12 @@ __all__ = [
 ]
 
 
-def _orders(model, orders: str):
-    model = resolve_model(model)
+def _bound(model, material):
+    return resolve_model(model).for_material(material)
+
+
+def _orders(model, orders: str, material):
+    model = _bound(model, material)
     if orders not in ("all", "multiple"):
         raise ValueError(f"orders must be 'all' or 'multiple', got {orders!r}")
     if orders == "multiple" and not model.separates_single:
@@ -73,7 +77,7 @@ def radial_profile(r, material: Material, model=DEFAULT_MODEL, orders: str = "al
     Returns:
         shape (..., 3).
     """
-    model, add_single = _orders(model, orders)
+    model, add_single = _orders(model, orders, material)
     value = model.profile(r, material)
     return value + single_scattering_profile(r, material) if add_single else value
 
@@ -82,13 +86,13 @@ def bin_reflectance(edges, material: Material, model=DEFAULT_MODEL):
     """Integrals ``int R 2 pi r dr`` of the model's diffusion term over the consecutive annuli of
     ``edges`` (B + 1,) mm -> (B, 3): the renderer's radial bins (for ``"pbd"`` 2-point
     Gauss-Legendre per annulus, accurate for thin bins only; closed forms for the dipoles)."""
-    return resolve_model(model).bins(edges, material)
+    return _bound(model, material).bins(edges, material)
 
 
 def model_disk_reflectance(radius, material: Material, model=DEFAULT_MODEL, inner=0.0):
     """``int_inner^radius R 2 pi r dr`` of the model's diffusion term (multiple scattering, or all
     orders for ``better_dipole``) -> (..., 3); radius (...) mm finite, inner broadcastable."""
-    return resolve_model(model).disk(radius, material, inner=inner)
+    return _bound(model, material).disk(radius, material, inner=inner)
 
 
 def reflectance(material: Material, model=DEFAULT_MODEL, orders: str = "all"):
@@ -97,7 +101,7 @@ def reflectance(material: Material, model=DEFAULT_MODEL, orders: str = "all"):
     Single scattering (``orders="all"``, models that separate it) is the exact planar integral
     :func:`single.total_reflectance` at normal incidence, per unit entering flux like the profiles.
     """
-    model, add_single = _orders(model, orders)
+    model, add_single = _orders(model, orders, material)
     value = model.total(material)
     if not add_single:
         return value

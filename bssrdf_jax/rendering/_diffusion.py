@@ -14,10 +14,19 @@ import jax
 import jax.numpy as jnp
 
 from ..models import ProfileModel
+from ..models._base import exit_hats
 from ..physics._material import Material
 from ..scene._prepare import Prepared, pixel_mesh
 
-__all__ = ["diffusion_binned", "diffusion_exact", "diffusion_weights"]
+__all__ = ["diffusion_binned", "diffusion_exact", "diffusion_weights", "exit_factor"]
+
+
+def exit_factor(prepared: Prepared, model: ProfileModel, material: Material):
+    """(P, 3) per-pixel factor of the model's exit shape at the pixel's exit cosine, or 1."""
+    shape = model.exit_shape(material)
+    if shape is None:
+        return 1.0
+    return exit_hats(prepared.exit_cosine) @ shape.T
 
 
 def diffusion_weights(model: ProfileModel, material: Material, bin_edges, near_radius):
@@ -37,7 +46,8 @@ def diffusion_binned(prepared: Prepared, model: ProfileModel, material: Material
     # bin 0 holds the samples inside the near-field disk: weighted 0 and replaced by the disk
     # integral (a zero weight rather than a slice, which would copy the histogram)
     far = jnp.einsum("cpb,cb->pc", prepared.histogram, weights.at[:, 0].set(0.0))
-    return prepared.diffuse_exit[:, None] * (far + prepared.pixel_irradiance * weights[:, 0])
+    exit_ = prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material)
+    return exit_ * (far + prepared.pixel_irradiance * weights[:, 0])
 
 
 def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material, chunk: int):
@@ -67,4 +77,5 @@ def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material,
         )(*args)
     disk = model.disk(jnp.asarray(radius, prepared.position.dtype), material)
     near = prepared.pixel_irradiance * disk
-    return model.exit_scale(material) * prepared.diffuse_exit[:, None] * (summed + near)
+    exit_ = prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material)
+    return model.exit_scale(material) * exit_ * (summed + near)

@@ -5,7 +5,8 @@ vector of material-dependent weights (K = B + 2 J per channel):
 
 - columns 0 .. B-1: :func:`._diffusion.diffusion_weights` (the near-field disk integral, then
   the bin-averaged profile, times the model's exit scale); operator ``diffuse_exit x`` (pixel
-  irradiance, then the radial histogram's bins 1..B-1);
+  irradiance, then the radial histogram's bins 1..B-1); for a model with an exit shape, M such
+  blocks, each times one hat function of the pixels' exit cosines;
 - columns B .. B+2J-1: single scattering through a :class:`SingleScatteringTable` (g fixed).
 
 A fit's likelihood can then be reduced once to K x K numbers per channel (QR of the weighted
@@ -20,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import DEFAULT_MODEL, ProfileModel
+from ..models._base import exit_hats
 from ..physics._material import Material
 from ..scene._prepare import Prepared
 from ._diffusion import diffusion_weights
@@ -65,7 +67,12 @@ def linear_form(prepared: Prepared, model=DEFAULT_MODEL, terms=None, single_tabl
     if "diffusion" in terms:
         exit_factor = prepared.diffuse_exit[None, :, None]
         near = (prepared.diffuse_exit[:, None] * prepared.pixel_irradiance).T[..., None]  # (3, P, 1)
-        columns += [near, exit_factor * prepared.histogram[..., 1:]]
+        block = jnp.concatenate([near, exit_factor * prepared.histogram[..., 1:]], axis=-1)  # (3, P, B)
+        if model.exit_shape(probe) is None:
+            columns.append(block)
+        else:  # one block per exit node: the shape's hat functions at each pixel's exit cosine
+            hats = exit_hats(prepared.exit_cosine)  # (P, M)
+            columns += [block * hats[None, :, m, None] for m in range(hats.shape[-1])]
         bin_edges = prepared.bin_edges
     if "single" in terms and prepared.has_single:
         if single_table is None:
@@ -99,7 +106,12 @@ def linear_weights(form: LinearForm, material: Material):
     material = check_eta(material, form.eta, "the linear form was made for")
     parts = []
     if form.bin_edges is not None:
-        parts.append(diffusion_weights(form.model, material, form.bin_edges, form.near_radius))
+        weights = diffusion_weights(form.model, material, form.bin_edges, form.near_radius)  # (3, B)
+        shape = form.model.exit_shape(material)
+        if shape is None:
+            parts.append(weights)
+        else:  # (3, M x B): the blocks of linear_form, node by node
+            parts.append((shape[:, :, None] * weights[:, None, :]).reshape(3, -1))
     if form.path_nodes is not None:
         material = check_g(material, np.asarray(form.g), "the linear form")
         parts.append(table_weights(form.path_nodes, material))

@@ -87,7 +87,7 @@ def check_render(prepared, material, terms, mode, model, single_table=None):
         raise TypeError(f"prepared must come from bssrdf_jax.prepare, got {type(prepared).__name__}")
     if not isinstance(material, Material):
         raise TypeError(f"material must be a bssrdf_jax.Material, got {type(material).__name__}")
-    model = resolve_model(model)
+    model = resolve_model(model).for_material(material)
     terms = resolve_terms(terms, model)
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")

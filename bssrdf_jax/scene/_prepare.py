@@ -27,6 +27,7 @@ from ._geometry import (
     refract,
     stratified_surface_samples,
 )
+from ._histogram import RadialBins, radial_histogram
 from ._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
 
 __all__ = ["Prepared", "prepare"]
@@ -36,7 +37,8 @@ class Prepared(eqx.Module):
     """Fixed arrays of a prepared scene (a pytree; P = padded count of covered pixels).
 
     Per pixel: ``pixel_index`` (P,) into the flattened image (``height * width`` for padding),
-    ``position`` (P, 3) mm, ``diffuse_exit`` (P,) = F_t(cos_o)/pi.
+    ``position`` (P, 3) mm, ``diffuse_exit`` (P,) = F_t(cos_o)/pi, ``exit_cosine`` (P,) = cos_o
+    (the outside cosine of the view ray at the surface).
     Diffusion: ``bin_edges`` (B + 1,) mm, ``histogram`` (3, P, B) = per channel, the sum over
     samples in each radial bin of E_i dA_i (channel-first: one matrix product per channel) (irradiance x area, mm^2 x radiance units); ``sample_position`` (N, 3),
     ``sample_power`` (N, 3) for the exact sum; ``near_radius`` (mm): samples closer than this to
@@ -54,6 +56,7 @@ class Prepared(eqx.Module):
     pixel_index: jax.Array
     position: jax.Array
     diffuse_exit: jax.Array
+    exit_cosine: jax.Array
     bin_edges: jax.Array
     histogram: jax.Array
     sample_position: jax.Array
@@ -209,18 +212,6 @@ def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_en
     return nodes, path, cos_scatter, weight, exit_factor
 
 
-@jax.jit
-def _histogram_chunk(positions, sample_position, sample_power, edges):
-    """(C, B, 3): per pixel, sum of sample powers falling in each radial bin."""
-    n_bins = edges.shape[0] - 1
-    d = jnp.sqrt(jnp.sum((positions[:, None, :] - sample_position[None, :, :]) ** 2, axis=-1))
-    b = jnp.clip(jnp.searchsorted(edges, d, side="right") - 1, 0, n_bins - 1)
-    c = positions.shape[0]
-    seg = (jnp.arange(c)[:, None] * n_bins + b).reshape(-1)
-    data = jnp.broadcast_to(sample_power[None], (c,) + sample_power.shape).reshape(-1, 3)
-    return jax.ops.segment_sum(data, seg, num_segments=c * n_bins).reshape(c, n_bins, 3)
-
-
 def _is_integer(value) -> bool:
     """An integer, or a float with an integer value (not NaN, inf or bool)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -240,6 +231,7 @@ def prepare(
     near_field: float = 2.0,
     chunk: int = 256,
     progress: bool = True,
+    timings: dict | None = None,
 ) -> Prepared:
     """Do all material-independent work for ``scene`` once.
 
@@ -258,8 +250,11 @@ def prepare(
             of the area, sqrt(area / (pi n_samples)).  Inside it the profile is integrated
             exactly against the pixel's own irradiance (no sample noise, and no bright edges
             from samples just across an edge); outside it the samples are summed.
-        chunk: pixels per chunk of the distance histogram (memory bound).
+        chunk: pixel arrays are padded to a multiple of this (times the devices): the exact
+            mode's chunks.
         progress: show progress.
+        timings: a dict to fill with the seconds of each stage (primary rays, surface samples
+            and their irradiance, pixel irradiance, single scattering, histogram).
     Returns:
         a :class:`Prepared` pytree of fixed arrays; nothing in it depends on sigma_a, sigma_s, g.
     Raises:
@@ -287,6 +282,14 @@ def prepare(
     if not isinstance(near_field, numbers.Real) or not np.isfinite(near_field) or near_field <= 0:
         raise ValueError(f"near_field must be a finite number > 0 (in sample radii), got {near_field!r}")
     t_start = time.perf_counter()
+    timings = {} if timings is None else timings
+    clock = [t_start]
+
+    def stage(name):
+        now = time.perf_counter()
+        timings[name] = now - clock[0]
+        clock[0] = now
+
     rng = np.random.default_rng(seed)
     mesh = scene.mesh
     camera = scene.camera
@@ -304,11 +307,13 @@ def prepare(
     cos_o = np.clip(-np.einsum("ij,ij->i", view, normals), 0.0, 1.0)
     diffuse_exit = np.asarray(optics.fresnel_transmittance(cos_o, eta)) / np.pi
     _log(progress, f"{len(pixel_index)} of {len(hit)} pixels see the object")
+    stage("primary rays")
 
     sample_pos, sample_nrm, sample_area = stratified_surface_samples(mesh, int(n_samples), rng)
     sample_e = _sample_irradiance(scene, sample_pos, sample_nrm, eta, eps, rng, n_env_directions)
     sample_power = sample_e * sample_area
     near_radius = float(near_field * np.sqrt(sample_area / np.pi))
+    stage("surface samples")
     pixel_e = _sample_irradiance(scene, hit_pos, normals, eta, eps, rng, n_env_directions)
     pixel_direct = _sample_irradiance(scene, hit_pos, normals, 1.0, eps, rng, n_env_directions)
 
@@ -321,6 +326,7 @@ def prepare(
         for light in env:
             constant += np.where(blocked, 0.0, reflect)[:, None] * light.radiance
 
+    stage("pixel irradiance")
     ss = (None,) * 5
     if single:
         ss = _single_geometry(scene, hit_pos, normals, view, eta, eps, int(n_single_nodes), n_env_directions)
@@ -344,22 +350,21 @@ def prepare(
     pixel_index = padp(pixel_index, camera.height * camera.width)
     hit_pos_p = padp(hit_pos)
     diameter = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-    edges = np.concatenate(
-        [[0.0], np.geomspace(near_radius, max(diameter, 2 * near_radius) * 1.001, int(n_bins))]
-    )
+    bins = RadialBins(near_radius, max(diameter, 2 * near_radius) * 1.001, int(n_bins))
+    edges = bins.edges
 
     dtype = jnp.result_type(float)
     sp = jnp.asarray(sample_pos, dtype)
     spow = jnp.asarray(sample_power, dtype)
     edges_j = jnp.asarray(edges, dtype)
-    hist = np.zeros((padded, int(n_bins), 3), dtype=np.float32 if dtype == jnp.float32 else np.float64)
-    t_hist = time.perf_counter()
-    for lo in tqdm(range(0, padded, chunk), desc="distance histogram", disable=not progress, leave=False):
-        hist[lo : lo + chunk] = np.asarray(
-            _histogram_chunk(jnp.asarray(hit_pos_p[lo : lo + chunk], dtype), sp, spow, edges_j)
-        )
-    _log(progress, f"histogram of {n_pix} x {n_samples} distances in {time.perf_counter() - t_hist:.1f} s")
+    stage("single scattering")
+    with tqdm(total=n_pix, desc="distance histogram", disable=not progress, leave=False) as bar:
+        hist = radial_histogram(hit_pos, sample_pos, sample_power, bins, progress=bar.update)
+    hist = np.pad(hist, [(0, pad), (0, 0), (0, 0)])
+    stage("histogram")
+    _log(progress, f"histogram of {n_pix} x {n_samples} distances in {timings['histogram']:.1f} s")
     _log(progress, f"prepared in {time.perf_counter() - t_start:.1f} s")
+    timings["total"] = time.perf_counter() - t_start
 
     settings = (
         ("n_samples", int(n_samples)),
@@ -377,6 +382,7 @@ def prepare(
         pixel_index=jnp.asarray(pixel_index, jnp.int32),
         position=as_j(hit_pos_p),
         diffuse_exit=as_j(padp(diffuse_exit)),
+        exit_cosine=as_j(padp(cos_o)),
         bin_edges=edges_j,
         histogram=jnp.asarray(np.moveaxis(hist, -1, 0), dtype),
         sample_position=sp,
@@ -403,6 +409,7 @@ _PIXEL_FIELDS = (
     "pixel_index",
     "position",
     "diffuse_exit",
+    "exit_cosine",
     "histogram",
     "pixel_irradiance",
     "pixel_irradiance_direct",

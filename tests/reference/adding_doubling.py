@@ -19,28 +19,37 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 TABLE = HERE / "adding_doubling.csv"
 
-ALBEDOS = (0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
+ALBEDOS = (0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999, 0.9999)
 ETAS = (1.0, 1.3, 1.5)
-GS = (0.0, 0.7)
+GS = (0.0, 0.5, 0.7, 0.9)
 
 
 def main() -> int:
     import iadpython
 
+    def total(albedo, g, eta, quad_pts):
+        sample = iadpython.Sample(a=albedo, b=float("inf"), g=g, n=eta, n_above=1.0, n_below=1.0)
+        sample.quad_pts = quad_pts
+        ur1 = float(sample.rt()[0])
+        r0 = ((eta - 1.0) / (eta + 1.0)) ** 2
+        return (ur1 - r0) / (1.0 - r0)
+
     rows = []
     for g in GS:
         for eta in ETAS:
             for albedo in ALBEDOS:
-                sample = iadpython.Sample(a=albedo, b=float("inf"), g=g, n=eta, n_above=1.0, n_below=1.0)
-                sample.quad_pts = 16  # 16 and 32 agree to 4e-4; 64 and more overflow in iadpython 0.5.3
-                ur1 = float(sample.rt()[0])
-                r0 = ((eta - 1.0) / (eta + 1.0)) ** 2
-                rows.append((albedo, g, eta, (ur1 - r0) / (1.0 - r0)))
+                # Index-matched, iadpython 0.5.3 breaks down numerically from 32 points up (at
+                # albedo 0.999: 8, 16, 24 points give 0.91285 = Chandrasekhar's exact value, 32 gives
+                # 0.91141, 48 gives -0.19), so 24 points there; with a Fresnel boundary it converges
+                # monotonically up to 48.  The error estimate is the change from the previous rule.
+                fine, coarse = (24, 16) if eta == 1.0 else (48, 32)
+                value = total(albedo, g, eta, fine)
+                rows.append((albedo, g, eta, value, abs(value - total(albedo, g, eta, coarse))))
     with open(TABLE, "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["albedo", "g", "eta", "total_reflectance"])
-        for albedo, g, eta, value in rows:
-            writer.writerow([albedo, g, eta, f"{value:.6f}"])
+        writer.writerow(["albedo", "g", "eta", "total_reflectance", "quadrature_error"])
+        for albedo, g, eta, value, error in rows:
+            writer.writerow([albedo, g, eta, f"{value:.6f}", f"{error:.1e}"])
     print(f"wrote {TABLE} ({len(rows)} rows, iadpython {iadpython.__version__})")
     return 0
 

@@ -62,13 +62,15 @@ def sample_hg(w, g, rng):
     return (sin * np.cos(phi))[:, None] * t1 + (sin * np.sin(phi))[:, None] * t2 + cos[:, None] * w
 
 
-def trace(albedo, g, eta, n_photons, rng, edges=EDGES):
+def trace(albedo, g, eta, n_photons, rng, edges=EDGES, cos_incidence=1.0):
     """Counts of escaping photons per radial bin, orders (1, >=2): shape (2, len(edges) - 1).
 
-    Also returns the total escaped fraction per order (2,), over all radii.
+    Also returns the total escaped fraction per order (2,), over all radii.  ``cos_incidence``:
+    the outside cosine of the incident beam (the photons start along its refracted direction).
     """
     pos = np.zeros((n_photons, 3))
-    w = np.tile([0.0, 0.0, 1.0], (n_photons, 1))
+    sin_t = np.sqrt(1.0 - cos_incidence**2) / eta
+    w = np.tile([sin_t, 0.0, np.sqrt(1.0 - sin_t**2)], (n_photons, 1))
     order = np.zeros(n_photons, np.int64)
     counts = np.zeros((2, len(edges) - 1))
     totals = np.zeros(2)
@@ -105,9 +107,12 @@ def trace(albedo, g, eta, n_photons, rng, edges=EDGES):
     return counts, totals
 
 
-CONFIGS = [
-    (albedo, 0.0, eta) for eta in (1.0, 1.3, 1.5) for albedo in (0.3, 0.5, 0.7, 0.9, 0.95, 0.99, 0.999)
-] + [(0.99, 0.7, 1.0), (0.9, 0.7, 1.3)]
+CONFIGS = (
+    [(albedo, 0.0, eta) for eta in (1.0, 1.3, 1.5) for albedo in (0.3, 0.5, 0.7, 0.9, 0.95, 0.99, 0.999)]
+    + [(0.99, 0.7, 1.0), (0.9, 0.7, 1.3)]
+    # appended (the earlier configs' random streams, and so their tallies, are unchanged)
+    + [(albedo, g, eta) for g in (0.5, 0.9) for eta in (1.0, 1.3, 1.5) for albedo in (0.3, 0.9, 0.99, 0.999)]
+)
 
 
 def main(argv=None) -> int:

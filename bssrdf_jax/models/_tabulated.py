@@ -1,0 +1,464 @@
+"""The exact half-space profile, tabulated by Monte Carlo: ``"tabulated"``.
+
+Every scattering order of a semi-infinite medium with the HG phase and a Fresnel boundary
+(:mod:`._halfspace_mc`), for one (g, eta): the multiple-scattering (orders >= 2) share of the
+entering light that leaves within radius rho, C(u, rho), on a grid of u = sqrt(1 - albedo)
+(log-spaced, dense towards albedo 1) and rho = sigma_t r (mean free paths, log-spaced), filled
+from one walk at the top albedo by reweighting each photon by (albedo / albedo_top)^n.  Evaluated
+with C^2 bicubic splines (interpax ``cubic2``) in (log u, log rho); the similarity relation
+R(r; sigma_t) = sigma_t^2 R(sigma_t r; sigma_t = 1) gives every extinction.  Disk and bin integrals
+are differences of C (exact for the interpolant: no quadrature); the profile is its rho-derivative.
+
+Outside the grid: for albedo above the top albedo (sigma_a -> 0), C is continued by a cubic in u
+(value, slope and curvature matched at the top node, flat at albedo 1: C^2) and the total through the
+exact value at albedo 1 (a conservative half-space returns all the light); radii beyond the last
+node take the better dipole's tail shape, matched at the edge; albedos below the lowest node scale
+as albedo^2 (orders >= 2); radii below the first node as rho^2 (those two edges are C^0).
+
+Tables are cached on disk (``$BSSRDF_JAX_CACHE``, else ``~/.cache/bssrdf-jax``), keyed by g, eta
+and the table settings; the package ships tables for g = 0 and the common indices.  A file that
+does not read back whole, or whose key differs, is refused and regenerated, never used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.resources
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import ClassVar
+
+import equinox as eqx
+import interpax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..physics import optics, single
+from ..physics._material import Material
+from ..physics._numerics import sqrt0
+from ._base import EXIT_NODES, ProfileModel
+from ._better_dipole import BetterDipole, better_dipole_terms, point_source_disk
+from ._halfspace_mc import albedo_weights, trace_half_space
+from ._pbd import LogRadiusTable
+
+__all__ = ["TableSettings", "TabulatedHalfSpace", "half_space_table", "table_path"]
+
+TABLE_FORMAT = "bssrdf-halfspace-table/1"
+SHIPPED_ETAS = (1.0, 1.3, 1.33, 1.4, 1.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class TableSettings:
+    """What a table is made of (its cache key, with g and eta).
+
+    ``albedo_top``: the albedo walked at (the table covers albedo_min .. albedo_top, the diffusion
+    tail beyond); ``n_albedos`` log-spaced nodes in u = sqrt(1 - albedo); ``radius_range`` (mfp)
+    and ``n_radius`` log-spaced radius bins; ``max_order``: the longest walk.  ``n_photons`` is
+    the walk's size (a table with at least as many photons is taken from the cache).
+    """
+
+    albedo_top: float = 0.9999
+    albedo_min: float = 0.01
+    n_albedos: int = 48
+    radius_range: tuple = (1e-3, 1e3)
+    n_radius: int = 96
+    max_order: int = 65536
+    n_photons: int | None = None
+
+    def photons(self, g: float) -> int:
+        """The walk's size: ``n_photons``, or by default 2,000,000 x (1 - |g|) (at least 200,000):
+        a forward-scattering medium needs 1 / (1 - g) times the collisions per photon, so the walk
+        takes about the same 1-2 minutes on 2 cores (and its error grows as 1 / sqrt(1 - |g|))."""
+        if self.n_photons is not None:
+            return int(self.n_photons)
+        return max(200_000, int(2_000_000 * (1.0 - abs(float(g)))))
+
+    def key(self, g: float, eta: float) -> dict:
+        fields = dataclasses.asdict(self)
+        fields.pop("n_photons")
+        fields["radius_range"] = list(fields["radius_range"])
+        return {"format": TABLE_FORMAT, "g": round(float(g), 6), "eta": round(float(eta), 6), **fields}
+
+
+def _cache_root() -> Path:
+    if os.environ.get("BSSRDF_JAX_CACHE"):
+        return Path(os.environ["BSSRDF_JAX_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "bssrdf-jax"
+
+
+def table_path(g: float, eta: float, settings: TableSettings, shipped: bool = False) -> Path:
+    """Where the table of (g, eta, settings) lives: in the cache, or among the shipped tables."""
+    digest = hashlib.sha1(json.dumps(settings.key(g, eta), sort_keys=True).encode()).hexdigest()[:10]
+    name = f"halfspace_g{float(g):g}_eta{float(eta):g}_{digest}.npz"
+    if shipped:
+        return Path(str(importlib.resources.files("bssrdf_jax").joinpath("data", "halfspace", name)))
+    return _cache_root() / "tables" / name
+
+
+def build_table(tallies, settings: TableSettings) -> dict:
+    """Table arrays (numpy, float64) from a walk's tallies (module docstring)."""
+    n = tallies.n_photons
+    u_nodes = np.geomspace(
+        np.sqrt(1.0 - settings.albedo_top), np.sqrt(1.0 - settings.albedo_min), settings.n_albedos
+    )
+    albedos = 1.0 - u_nodes**2
+    weights = albedo_weights(albedos, settings.albedo_top, settings.max_order)  # (K, orders)
+    counts = tallies.radius_counts.astype(np.float64)  # (orders, J + 2)
+    multiple = counts.copy()
+    multiple[:2] = 0.0  # orders 0 and 1: the renderer's exact single scattering
+    # C at the edges: everything that left below edge j (columns 0 .. j)
+    cumulative = np.cumsum(multiple, axis=1)[:, :-1]  # (orders, J + 1)
+    mean = weights @ cumulative / n
+    second = (weights**2) @ cumulative / n
+    total = weights @ multiple.sum(1) / n
+    total_second = (weights**2) @ multiple.sum(1) / n
+    single_total = weights[:, 1] * counts[1].sum() / n  # orders == 1, for validation
+    cosine_counts = tallies.cosine_counts.astype(np.float64)
+    cosine_counts[:2] = 0.0
+    cosines = np.einsum("ko,orm->krm", weights, cosine_counts) / n  # (K, radius class, cosine bin)
+    return {
+        "key": json.dumps(settings.key(tallies.g, tallies.eta), sort_keys=True),
+        "n_photons": np.int64(n),
+        "seconds": np.float64(tallies.seconds),
+        "truncated_fraction": np.float64(tallies.truncated / n),
+        "u_nodes": u_nodes,
+        "radius_edges": tallies.radius_edges,
+        "cumulative": mean,
+        "cumulative_stderr": np.sqrt(np.maximum(second - mean**2, 0.0) / n),
+        "total": total,
+        "total_stderr": np.sqrt(np.maximum(total_second - total**2, 0.0) / n),
+        "single_total": single_total,
+        "exit_cosines": cosines,
+    }
+
+
+_ARRAYS = {
+    "u_nodes": 1,
+    "radius_edges": 1,
+    "cumulative": 2,
+    "cumulative_stderr": 2,
+    "total": 1,
+    "total_stderr": 1,
+    "single_total": 1,
+    "exit_cosines": 3,
+}
+
+
+def save_table(path: Path, table: dict) -> Path:
+    from ..io import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **table)
+    return path
+
+
+def load_table(path: Path, key: dict) -> dict:
+    """The table at ``path``; ValueError naming what is wrong if it is unreadable, truncated, of
+    another key, or not finite and monotone (then it must not be used)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            table = {name: data[name] for name in data.files}
+    except Exception as error:  # zipfile, OSError, EOFError, ValueError ...
+        raise ValueError(f"table {path} cannot be read ({type(error).__name__}: {error})") from None
+    missing = [name for name in (*_ARRAYS, "key", "n_photons") if name not in table]
+    if missing:
+        raise ValueError(f"table {path} lacks {missing}")
+    stored = json.loads(str(table["key"]))
+    if stored != key:
+        raise ValueError(f"table {path} was made for {stored}, not {key}")
+    for name, ndim in _ARRAYS.items():
+        if table[name].ndim != ndim or not np.all(np.isfinite(table[name])):
+            raise ValueError(f"table {path}: {name} has the wrong shape or non-finite values")
+    slack = 1e-12 * max(float(np.max(table["total"])), 1e-300)  # summation order
+    if np.any(np.diff(table["cumulative"], axis=1) < -slack) or np.any(
+        table["cumulative"][:, -1] > table["total"] + slack
+    ):
+        raise ValueError(f"table {path}: the cumulative profile is not monotone")
+    return table
+
+
+def half_space_table(
+    g: float, eta: float, settings: TableSettings | None = None, progress: bool = True, seed: int = 0
+) -> dict:
+    """The table for (g, eta): shipped, cached, or walked now (and cached).
+
+    A cached file that fails to load (truncated, another key, corrupt) is reported, replaced and
+    never used.  Generating takes about 1-2 minutes on 2 cores (:meth:`TableSettings.photons`).
+    """
+    settings = settings or TableSettings()
+    key = settings.key(g, eta)
+    for shipped in (True, False):
+        path = table_path(g, eta, settings, shipped=shipped)
+        if not path.exists():
+            continue
+        try:
+            table = load_table(path, key)
+        except ValueError as error:
+            if shipped:
+                raise
+            warnings.warn(f"{error}; regenerating it", stacklevel=2)
+            continue
+        if int(table["n_photons"]) >= settings.photons(g) or shipped:
+            return table
+    tallies = trace_half_space(
+        g,
+        eta,
+        settings.photons(g),
+        albedo_top=settings.albedo_top,
+        seed=seed,
+        radius_range=settings.radius_range,
+        n_radius=settings.n_radius,
+        max_order=settings.max_order,
+        progress=progress,
+    )
+    table = build_table(tallies, settings)
+    save_table(table_path(g, eta, settings), table)
+    return table
+
+
+def exit_shape_nodes(table: dict, eta: float) -> np.ndarray:
+    """(K, M): per albedo node, the walk's exit radiance over the diffuse Fresnel-weighted one at
+    the exit nodes (:data:`EXIT_NODES`), from its 16 exit-cosine bins (every radius): a least-squares
+    fit of the hat functions, normalised so that the exitance is unchanged."""
+    counts = table["exit_cosines"].sum(axis=1)  # (K, 16): every radius class
+    bins = counts.shape[-1]
+    mu = (np.arange(bins) + 0.5) / bins
+    assumed = (1.0 - np.asarray(optics.fresnel_reflectance(mu, eta), np.float64)) * mu
+    assumed = assumed / assumed.sum()
+    ratio = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1e-300) / assumed
+    hats = np.maximum(0.0, 1.0 - np.abs(mu[:, None] - EXIT_NODES[None, :]) / (EXIT_NODES[1] - EXIT_NODES[0]))
+    shape, *_ = np.linalg.lstsq(hats, ratio.T, rcond=None)  # (M, K)
+    shape = shape.T
+    return shape / ((shape @ hats.T) @ assumed)[:, None]
+
+
+def _safe_ratio(num, den):
+    """num / den with den = 0 mapped to a ratio of 1 (the double-where guard for derivatives)."""
+    ok = den > 0
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 1.0)
+
+
+class TabulatedHalfSpace(ProfileModel):
+    """Exact half-space transport from a Monte Carlo table (module docstring).
+
+    ``TabulatedHalfSpace()`` (the registry's ``"tabulated"``) is unbound: the renderer and the
+    fits bind it to the material's g and eta (:meth:`for_material`) before tracing, loading or
+    generating the table.  ``TabulatedHalfSpace.for_medium(g, eta)`` binds it directly.
+    Differentiable in sigma_a and sigma_s; g and eta are those of the table (a material with
+    others is refused).
+
+    Args:
+        settings: the table's settings (:class:`TableSettings`).
+    """
+
+    settings: TableSettings = eqx.field(static=True, default=TableSettings())
+    g: float | None = eqx.field(static=True, default=None)
+    eta: float | None = eqx.field(static=True, default=None)
+    interpolant: interpax.Interpolator2D | None = None
+    totals: interpax.Interpolator1D | None = None
+    exit_shapes: interpax.Interpolator1D | None = None
+    log_u_range: tuple | None = eqx.field(static=True, default=None)
+    log_rho_range: tuple | None = eqx.field(static=True, default=None)
+    name: ClassVar[str] = "tabulated"
+    separates_single: ClassVar[bool] = True
+
+    @classmethod
+    def for_medium(cls, g: float, eta: float, settings: TableSettings | None = None, progress: bool = True):
+        settings = settings or TableSettings()
+        table = half_space_table(g, eta, settings, progress=progress)
+        log_u = np.log(table["u_nodes"])
+        log_rho = np.log(table["radius_edges"])
+        dtype = jnp.result_type(float)
+        return cls(
+            settings=settings,
+            g=float(g),
+            eta=float(eta),
+            interpolant=interpax.Interpolator2D(
+                jnp.asarray(log_u, dtype),
+                jnp.asarray(log_rho, dtype),
+                jnp.asarray(table["cumulative"], dtype),
+                method="cubic2",
+                extrap=True,
+                even_spacing=True,  # both axes are log-spaced: the cell by arithmetic, no search
+            ),
+            totals=interpax.Interpolator1D(
+                jnp.asarray(log_u, dtype), jnp.asarray(table["total"], dtype), method="cubic2", extrap=True
+            ),
+            exit_shapes=interpax.Interpolator1D(
+                jnp.asarray(log_u, dtype),
+                jnp.asarray(exit_shape_nodes(table, eta), dtype),
+                method="cubic2",
+                extrap=True,
+            ),
+            log_u_range=(float(log_u[0]), float(log_u[-1])),
+            log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
+        )
+
+    def for_material(self, material: Material) -> TabulatedHalfSpace:
+        if isinstance(material.g, jax.core.Tracer) or isinstance(material.eta, jax.core.Tracer):
+            if self.interpolant is None:
+                raise ValueError(
+                    "the tabulated model must be bound to its medium before tracing: "
+                    "bssrdf_jax.models.TabulatedHalfSpace.for_medium(g, eta)"
+                )
+            return self
+        g = np.asarray(material.g, np.float64)
+        eta = float(material.eta)
+        if np.ptp(g) > 1e-9:
+            raise ValueError(f"the tabulated model needs one g for all channels, got {g.tolist()}")
+        if self.interpolant is not None:
+            if abs(g[0] - self.g) > 1e-6 or abs(eta - self.eta) > 1e-6:
+                raise ValueError(
+                    f"this table is for g = {self.g}, eta = {self.eta}; the material has g = {g[0]}, eta = {eta}"
+                )
+            return self
+        return TabulatedHalfSpace.for_medium(float(g[0]), eta, self.settings)
+
+    # --- evaluation -----------------------------------------------------------------------
+
+    def _check(self, material: Material) -> Material:
+        if self.interpolant is None:
+            raise ValueError(
+                "TabulatedHalfSpace is unbound: use .for_material(material) or .for_medium(g, eta)"
+            )
+        bad = (jnp.max(jnp.abs(material.g - self.g)) > 1e-6) | (jnp.abs(material.eta - self.eta) > 1e-6)
+        if not isinstance(bad, jax.core.Tracer):
+            if bool(bad):
+                raise ValueError(f"this table is for g = {self.g}, eta = {self.eta}; the material differs")
+            return material
+        return eqx.error_if(
+            material, bad, f"the tabulated model's table is for g = {self.g}, eta = {self.eta}"
+        )
+
+    def _ranges(self):
+        u_lo, u_hi = np.exp(self.log_u_range[0]), np.exp(self.log_u_range[1])
+        rho_lo, rho_hi = np.exp(self.log_rho_range[0]), np.exp(self.log_rho_range[1])
+        return u_lo, u_hi, rho_lo, rho_hi
+
+    @staticmethod
+    def _optical(material: Material, absorption):
+        """The medium in optical units (sigma_t = 1) with this 1 - albedo, (3,)."""
+        return Material.unchecked(absorption, 1.0 - absorption, material.g, material.eta)
+
+    @staticmethod
+    def _proxy_disk(medium, rho):
+        """The better dipole's disk integral at per-channel radii rho (..., 3), each channel with
+        its own coefficients (one evaluation: the closed form broadcasts over channels)."""
+        terms = better_dipole_terms(medium)
+        return medium.albedo_reduced * point_source_disk(rho, medium.z_r, *terms)
+
+    def _cumulative_optical(self, material: Material, rho):
+        """C(u, rho) (..., 3) at per-channel optical radii rho (..., 3), every region (docstring)."""
+        u_lo, u_hi, rho_lo, rho_hi = self._ranges()
+        absorption = material.sigma_a / material.sigma_t  # 1 - albedo, (3,)
+        u = sqrt0(absorption)
+        # clamped with where, so that at a grid edge itself the in-range branch keeps its full
+        # derivative (jnp.clip would halve it there); clamped before the log: no log(0)
+        u_in = jnp.where(u < u_lo, u_lo, jnp.where(u > u_hi, u_hi, u))
+        rho_in = jnp.where(rho < rho_lo, rho_lo, jnp.where(rho > rho_hi, rho_hi, rho))
+        x = jnp.broadcast_to(jnp.log(u_in), rho.shape).reshape(-1)
+        y = jnp.log(rho_in).reshape(-1)
+        values = self.interpolant(x, y).reshape(rho.shape)
+        # albedo above the top node (sigma_a -> 0): a cubic in u matching value, slope and
+        # curvature at the node (C^2) and flat at u = 0 (C is smooth in the albedo at every radius)
+        edge = jnp.full_like(x, self.log_u_range[0])
+        c_x = self.interpolant(edge, y, dx=1).reshape(rho.shape)  # d/d log u
+        c_xx = self.interpolant(edge, y, dx=2).reshape(rho.shape)
+        slope, curvature = c_x / u_lo, (c_xx - c_x) / u_lo**2
+        cubic = (curvature * u_lo - slope) / (3.0 * u_lo**2)
+        du = jnp.minimum(u, u_lo) - u_lo
+        above = values + du * (slope + du * (0.5 * curvature + du * cubic))
+        values = jnp.where(u < u_lo, above, values)
+        total_edge = jnp.where(
+            u < u_lo, self._total_above_top(material, jnp.minimum(u, u_lo)), self.totals(jnp.log(u_in))
+        )
+        # radii beyond the last node: what is left to leave falls off like the better dipole's
+        inside = self._optical(material, u_in * u_in)
+        proxy_total = BetterDipole().total(inside)
+        left = proxy_total - self._proxy_disk(inside, jnp.maximum(rho, rho_hi))
+        left_edge = proxy_total - self._proxy_disk(inside, jnp.full_like(rho, rho_hi))
+        values = jnp.where(
+            rho > rho_hi, total_edge - (total_edge - values) * _safe_ratio(left, left_edge), values
+        )
+        # radii below the first node: C ~ rho^2
+        values = jnp.where(rho < rho_lo, values * (jnp.minimum(rho, rho_lo) / rho_lo) ** 2, values)
+        # albedo below the lowest node: orders >= 2 scale as albedo^2
+        albedo, albedo_lo = 1.0 - absorption, 1.0 - u_hi**2
+        return jnp.where(u > u_hi, values * (jnp.minimum(albedo, albedo_lo) / albedo_lo) ** 2, values)
+
+    def _total_above_top(self, material: Material, u):
+        """The total for albedo above the top node: the quadratic in u through the table's value
+        and slope at the top node and the exact value at albedo 1 (a conservative half-space
+        returns all the light that entered: multiple = 1 - single)."""
+        u_lo = np.exp(self.log_u_range[0])
+        x_lo = jnp.full_like(u, self.log_u_range[0])
+        value, slope = self.totals(x_lo), self.totals(x_lo, dx=1) / u_lo  # d/du = (d/d log u) / u
+        white = Material.unchecked(jnp.zeros_like(u), jnp.ones_like(u), material.g, material.eta)
+        entering = optics.fresnel_transmittance(jnp.ones((), u.dtype), material.eta)
+        at_one = 1.0 - single.total_reflectance(white, 1.0) / entering
+        curvature = (at_one + slope * u_lo - value) / u_lo**2
+        return at_one + (slope - 2.0 * curvature * u_lo) * u + curvature * u * u
+
+    def _total_optical(self, material: Material):
+        u_lo, u_hi, _, _ = self._ranges()
+        absorption = material.sigma_a / material.sigma_t
+        u = sqrt0(absorption)
+        u_in = jnp.where(u < u_lo, u_lo, jnp.where(u > u_hi, u_hi, u))
+        total = self.totals(jnp.log(u_in))
+        total = jnp.where(u < u_lo, self._total_above_top(material, jnp.minimum(u, u_lo)), total)
+        albedo, albedo_lo = 1.0 - absorption, 1.0 - u_hi**2
+        return jnp.where(u > u_hi, total * (jnp.minimum(albedo, albedo_lo) / albedo_lo) ** 2, total)
+
+    def exit_shape(self, material: Material):
+        """(3, M): the walk's exit radiance shape (every radius) at the material's albedo."""
+        material = self._check(material)
+        u_lo, u_hi, _, _ = self._ranges()
+        u = sqrt0(material.sigma_a / material.sigma_t)
+        return self.exit_shapes(jnp.log(jnp.where(u < u_lo, u_lo, jnp.where(u > u_hi, u_hi, u))))
+
+    def disk(self, radius, material: Material, inner=0.0):
+        material = self._check(material)
+        radius = jnp.asarray(radius, material.sigma_a.dtype)
+        inner = jnp.broadcast_to(jnp.asarray(inner, radius.dtype), radius.shape)
+        both = jnp.stack([radius, inner])[..., None] * material.sigma_t  # (2, ..., 3): one evaluation
+        cumulative = self._cumulative_optical(material, both)
+        return cumulative[0] - cumulative[1]
+
+    def bins(self, edges, material: Material):
+        material = self._check(material)
+        edges = jnp.asarray(edges, material.sigma_a.dtype)
+        cumulative = self._cumulative_optical(material, edges[:, None] * material.sigma_t)  # (B + 1, 3)
+        return cumulative[1:] - cumulative[:-1]
+
+    def total(self, material: Material):
+        return self._total_optical(self._check(material))
+
+    def profile(self, r, material: Material):
+        """R(r) = sigma_t^2 (dC/d log rho) / (2 pi rho^2), rho = sigma_t r (by autodiff of C).
+
+        Far beyond the walk's last photons (e.g. rho > 30 at albedo 0.9) the C^2 spline of the
+        flat cumulative may ring below zero by ~1e-11 of the profile's peak; bins and disks,
+        differences of C, are unaffected at that level."""
+        material = self._check(material)
+        r = jnp.asarray(r, material.sigma_a.dtype)
+        sigma_t = material.sigma_t
+        log_rho = jnp.log(jnp.maximum(r, 1e-30))[..., None] + jnp.log(sigma_t)
+        flat = log_rho.reshape(-1)
+
+        def cumulative(t):
+            return self._cumulative_optical(material, jnp.exp(t).reshape(log_rho.shape)).reshape(-1)
+
+        _, slope = jax.jvp(cumulative, (flat,), (jnp.ones_like(flat),))
+        rho = jnp.exp(log_rho)
+        return sigma_t**2 * slope.reshape(log_rho.shape) / (2.0 * jnp.pi * rho**2)
+
+    def pointwise(self, material: Material, r_min, r_max):
+        dtype = material.sigma_a.dtype
+        log_nodes = jnp.linspace(jnp.log(jnp.asarray(r_min, dtype)), jnp.log(jnp.asarray(r_max, dtype)), 2048)
+        return LogRadiusTable(log_nodes, self.profile(jnp.exp(log_nodes), material))

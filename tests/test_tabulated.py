@@ -1,0 +1,198 @@
+"""The tabulated exact half-space model: its walk, its albedo reweighting, its accuracy against the
+two independent references (adding-doubling totals, the test photon tracer's profiles), its
+derivatives, and its refusal of bad table files."""
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bssrdf_jax as bj
+from bssrdf_jax.models import _tabulated as tab
+from bssrdf_jax.models._halfspace_mc import albedo_weights, trace_half_space
+
+REFERENCE = Path(__file__).parent / "reference"
+# the exact isotropic, index-matched half-space: R = 1 - H(1) sqrt(1 - albedo) (Chandrasekhar)
+CHANDRASEKHAR = {0.9: 0.41495, 0.99: 0.75272, 0.999: 0.91285}
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("BSSRDF_JAX_CACHE", str(tmp_path_factory.getbasetemp() / "bssrdf-cache"))
+
+
+def medium(albedo, g=0.0, eta=1.0):
+    return bj.Material(1.0 - albedo, albedo, g, eta)  # sigma_t = 1 mm^-1: lengths in mfp
+
+
+@pytest.fixture(scope="module")
+def matched():
+    return bj.models.TabulatedHalfSpace.for_medium(0.0, 1.0, progress=False)
+
+
+def test_albedo_reweighting_equals_a_direct_walk():
+    """One walk at albedo 0.9999 reweighted to 0.9 = a walk at 0.9, within Monte Carlo error."""
+    n = 60_000
+    top = trace_half_space(0.0, 1.3, n, albedo_top=0.9999, seed=1, progress=False)
+    direct = trace_half_space(0.0, 1.3, n, albedo_top=0.9, seed=2, progress=False)
+    weights = albedo_weights([0.9], 0.9999, top.max_order)[0]
+    reweighted = weights @ top.radius_counts / n  # (J + 2,) per unit entering flux
+    walked = direct.radius_counts.sum(0) / n
+    # totals of orders >= 1 and a few coarse radius groups, each within 4 combined standard errors
+    groups = [slice(0, 40), slice(40, 60), slice(60, 98)]
+    for cut in [slice(None)] + groups:
+        a, b = reweighted[cut].sum(), walked[cut].sum()
+        spread = np.sqrt(a * (1 - a) / n + b * (1 - b) / n)
+        assert abs(a - b) < 4 * spread, (cut, a, b, spread)
+
+
+def test_total_reflectance_against_chandrasekhar(matched):
+    for albedo, exact in CHANDRASEKHAR.items():
+        total = float(bj.profiles.reflectance(medium(albedo), matched)[0])
+        assert abs(total / exact - 1) < 2e-3, (albedo, total, exact)
+    # a conservative half-space returns all the light: the value the tail is matched to at albedo 1
+    np.testing.assert_allclose(float(bj.profiles.reflectance(medium(1.0), matched)[0]), 1.0, atol=2e-3)
+
+
+def _adding_doubling():
+    with open(REFERENCE / "adding_doubling.csv") as handle:
+        return {
+            (float(r["albedo"]), float(r["g"]), float(r["eta"])): float(r["total_reflectance"])
+            for r in csv.DictReader(handle)
+        }
+
+
+@pytest.mark.parametrize("eta", [1.0, 1.3, 1.5])
+def test_total_reflectance_against_adding_doubling(eta):
+    model = bj.models.TabulatedHalfSpace.for_medium(0.0, eta, progress=False)
+    for (albedo, g, e), exact in _adding_doubling().items():
+        if g == 0.0 and e == eta and albedo >= 0.3:
+            total = float(bj.profiles.reflectance(medium(albedo, 0.0, eta), model)[0])
+            assert abs(total / exact - 1) < 0.01, (albedo, eta, total, exact)
+
+
+@pytest.mark.parametrize("eta", [1.0, 1.3, 1.5])
+def test_radial_profile_against_the_photon_tracer(eta):
+    model = bj.models.TabulatedHalfSpace.for_medium(0.0, eta, progress=False)
+    mc = dict(np.load(REFERENCE / "mc_profiles.npz"))
+    edges = mc["edges"]
+    centres = np.sqrt(edges[1:] * edges[:-1])
+    areas = np.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
+    checked = 0
+    for i, (albedo, g, e) in enumerate(mc["configs"]):
+        if g != 0.0 or e != eta or albedo < 0.3:
+            continue
+        m = medium(albedo, 0.0, eta)
+        ours = np.asarray(model.bins(jnp.asarray(edges), m))[:, 0] / areas
+        ref = mc["profile"][i][1]  # orders >= 2
+        # the tracer's error from its counts (Poisson): its 8-batch estimate has only 7 degrees
+        # of freedom, and selecting bins by it picks the ones whose error it underestimates
+        err = np.sqrt(ref / (float(mc["n_photons"]) * areas))
+        good = (err < 0.01 * ref) & (centres >= 0.05) & (centres <= 20)
+        if good.any():
+            # within 3%, or within four combined standard errors (the table's walk of 10^7
+            # photons at the top albedo has about half the tracer's error)
+            diff = np.abs(ours[good] - ref[good])
+            combined = err[good] * np.sqrt(1 + 0.5**2)
+            assert np.all((diff < 0.03 * ref[good]) | (diff < 4 * combined)), (albedo, eta)
+            assert np.mean(diff < 0.03 * ref[good]) > 0.97, (albedo, eta)
+            checked += int(good.sum())
+    assert checked > 50
+
+
+def test_gradients_match_finite_differences(x64):
+    """d/d(sigma_a, sigma_s) of disk, profile and total at albedo 0.3, 0.99, 0.9999 (the table's
+    top node) and 0.99995 (beyond it: the continuation), float64."""
+    model = bj.models.TabulatedHalfSpace.for_medium(0.0, 1.0, progress=False)  # float64 arrays
+    radii = jnp.asarray([0.05, 0.5, 5.0])
+    for albedo, rtol in ((0.3, 1e-5), (0.99, 1e-5), (0.9999, 1e-5), (0.99995, 1e-5)):
+        x0 = np.array([1.0 - albedo, albedo]) * 2.0
+
+        def f(x):
+            m = bj.Material(x[0], x[1], 0.0, 1.0)
+            return jnp.concatenate(
+                [model.disk(radii, m)[:, 0], model.profile(radii, m)[:, 0], model.total(m)[:1]]
+            )
+
+        jac = np.asarray(jax.jacfwd(f)(jnp.asarray(x0)))
+        for k in range(2):
+            # relative 1e-6 (the profile is the derivative of a C^2 spline: C^1, so a difference
+            # at a knot errs by O(h)), but not below 1e-8 absolute (sigma_a is down to 1e-4)
+            h = 1e-6 * max(x0[k], 0.01)
+            step = np.zeros(2)
+            step[k] = h
+            fd = (np.asarray(f(jnp.asarray(x0 + step))) - np.asarray(f(jnp.asarray(x0 - step)))) / (2 * h)
+            np.testing.assert_allclose(
+                jac[:, k], fd, rtol=rtol, atol=1e-9, err_msg=f"albedo {albedo} d/dx{k}"
+            )
+
+
+def test_forward_scattering_table_and_gradients(x64):
+    """g = 0.9 (a small walk: its derivatives, not its accuracy)."""
+    settings = dataclasses.replace(tab.TableSettings(), n_photons=20_000)
+    model = bj.models.TabulatedHalfSpace.for_medium(0.9, 1.3, settings, progress=False)
+    x0 = np.array([0.02, 2.0])
+
+    def f(x):
+        m = bj.Material(x[0], x[1], 0.9, 1.3)
+        return jnp.concatenate([model.disk(jnp.asarray([0.3, 3.0]), m)[:, 0], model.total(m)[:1]])
+
+    jac = np.asarray(jax.jacfwd(f)(jnp.asarray(x0)))
+    for k in range(2):
+        step = np.zeros(2)
+        step[k] = 1e-6 * x0[k]
+        fd = (np.asarray(f(jnp.asarray(x0 + step))) - np.asarray(f(jnp.asarray(x0 - step)))) / (2 * step[k])
+        np.testing.assert_allclose(jac[:, k], fd, rtol=1e-5, atol=1e-10)
+    with pytest.raises(ValueError, match="table is for g = 0.9"):
+        model.disk(1.0, bj.Material(0.02, 2.0, 0.0, 1.3))
+
+
+def test_bad_table_files_are_refused_and_regenerated(tmp_path, monkeypatch):
+    monkeypatch.setenv("BSSRDF_JAX_CACHE", str(tmp_path))
+    settings = dataclasses.replace(tab.TableSettings(), n_photons=5_000, n_albedos=8, n_radius=24)
+    first = tab.half_space_table(0.3, 1.2, settings, progress=False)
+    path = tab.table_path(0.3, 1.2, settings)
+    good = path.read_bytes()
+    path.write_bytes(good[: len(good) // 2])  # truncated
+    with pytest.raises(ValueError, match="cannot be read"):
+        tab.load_table(path, settings.key(0.3, 1.2))
+    with pytest.warns(UserWarning, match="regenerating"):
+        again = tab.half_space_table(0.3, 1.2, settings, progress=False)
+    np.testing.assert_array_equal(again["u_nodes"], first["u_nodes"])
+    with pytest.raises(ValueError, match="was made for"):
+        tab.load_table(path, settings.key(0.3, 1.25))  # another key
+
+
+def test_renders_linearises_and_fits_like_the_other_models():
+    """The model through the renderer (binned = exact), its linear form (exit-shape blocks
+    included) and a fit of an own-model target of the index-matched cube."""
+    import data_synth
+    import fitting
+
+    scene = data_synth.scenes.cube(size=32)
+    prepared = bj.prepare(scene, eta=1.0, n_samples=4096, n_single_nodes=8, progress=False)
+    truth = bj.Material((0.02, 0.08, 0.3), (1.2, 1.5, 2.0), 0.0, 1.0)
+    model = bj.models.resolve_model("tabulated").for_material(truth)
+    assert model.exit_shape(truth).shape == (3, len(bj.models.EXIT_NODES))
+    binned = np.asarray(bj.render(prepared, truth, model=model))
+    exact = np.asarray(bj.render(prepared, truth, model=model, mode="exact"))
+    b, e = binned[prepared.mask], exact[prepared.mask]
+    rel = np.abs(b - e) / np.maximum(e, 1e-3 * e.max())  # the renderer's stated binned-vs-exact bounds
+    assert np.mean(rel) < 0.005 and np.percentile(rel, 99) < 0.03
+    table = bj.tabulate_single_scattering(prepared, 0.0, 32)
+    form = bj.linear_form(prepared, model, single_table=table)
+    np.testing.assert_allclose(
+        np.asarray(bj.evaluate_linear(form, truth)),
+        np.asarray(bj.render_pixels(prepared, truth, model=model, single_table=table)),
+        rtol=2e-5,
+        atol=1e-6 * binned.max(),
+    )
+    init = bj.Material(np.asarray(truth.sigma_a) * 1.5, np.asarray(truth.sigma_s) / 1.5, 0.0, 1.0)
+    result = fitting.fit(binned, prepared, init=init, model="tabulated")
+    assert result.model.name == "tabulated"
+    np.testing.assert_allclose(np.asarray(result.material.sigma_a), np.asarray(truth.sigma_a), rtol=5e-3)
+    np.testing.assert_allclose(np.asarray(result.material.sigma_s), np.asarray(truth.sigma_s), rtol=5e-3)
