@@ -52,7 +52,10 @@ def provenance() -> dict:
     """The commit that produced a result and whether its sources had uncommitted changes."""
     try:
         commit = _git("rev-parse", "HEAD")
-        dirty = bool(_git("status", "--porcelain", "--", *SOURCES, "benchmarks"))
+        # results and generated docs are outputs, not sources
+        dirty = bool(
+            _git("status", "--porcelain", "--", *SOURCES, "bssrdf_cli", "benchmarks", ":!benchmarks/results")
+        )
     except (OSError, subprocess.CalledProcessError):
         commit, dirty = None, None
     return {"commit": commit, "dirty": dirty}

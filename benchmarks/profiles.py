@@ -327,7 +327,7 @@ def write_docs(report):
         f"{m['cpu']}, {m['cores']} cores; jax {m['jax']}.",
         "",
         "Semi-infinite medium, normally incident pencil beam, per unit flux entering.  References (tests/reference, "
-        "independent of the package): adding-doubling total reflectance (iadpython, 32 quadrature points) and a "
+        "independent of the package): adding-doubling total reflectance (iadpython; 24 quadrature points index-matched, 48 otherwise, its own error <= 5e-5) and a "
         f"photon tracer ({int(mc['n_photons']):,} photons per medium) for the radial profile by scattering order.  "
         "Errors are signed: the largest |model / reference - 1| with its sign.",
         "",
@@ -470,7 +470,76 @@ def write_docs(report):
             f"| {name} | {1e3 * t['forward_s']:.2f} ({t['forward_compile_s']:.1f} s) | "
             f"{1e3 * t['value_jacobian_s']:.2f} ({t['value_jacobian_compile_s']:.1f} s) |"
         )
+    lines += _default_verdict(report)
     (ROOT / "docs" / "profiles.md").write_text("\n".join(lines) + "\n")
+
+
+# the exact isotropic, index-matched totals R = 1 - H(1) sqrt(1 - albedo) (Chandrasekhar)
+CHANDRASEKHAR = {0.9: 0.41495, 0.99: 0.75272, 0.999: 0.91285}
+
+
+def _default_verdict(report):
+    """Whether the tabulated model meets the bar set for making it the default (issue 13)."""
+    sets = [(g, eta) for g in (0.0, 0.5, 0.9) for eta in (1.0, 1.3, 1.5)]
+    totals = [r for r in report["totals"] if (r["g"], r["eta"]) in sets and r["albedo"] >= 0.3]
+    worst_total = signed_worst([r["tabulated"] for r in totals])
+    chandra = [
+        r["tabulated"] * r["exact"] / CHANDRASEKHAR[r["albedo"]] + r["exact"] / CHANDRASEKHAR[r["albedo"]] - 1
+        for r in totals
+        if r["g"] == 0.0 and r["eta"] == 1.0 and r["albedo"] in CHANDRASEKHAR
+    ]
+    rows = [
+        r
+        for r in report["models"]["tabulated"]
+        if (r["g"], r["eta"]) in sets and r["albedo"] >= 0.3 and r["profile_all_0.05-20_se0.01"] is not None
+    ]
+    worst_profile = signed_worst([r["profile_all_0.05-20_se0.01"] for r in rows])
+    cost = report["render_cost"]["models"]
+    ratio = cost["tabulated"]["forward_s"] / cost["pbd"]["forward_s"]
+    ratio_jac = cost["tabulated"]["value_jacobian_s"] / cost["pbd"]["value_jacobian_s"]
+    checks = [
+        (
+            "total within 1% of adding-doubling (albedo 0.3-0.9999, g 0/0.5/0.9, eta 1/1.3/1.5)",
+            abs(worst_total) <= 0.01,
+            _pct(worst_total),
+        ),
+        (
+            "total within 0.2% of Chandrasekhar's exact values (albedo 0.9, 0.99, 0.999)",
+            max(abs(x) for x in chandra) <= 0.002,
+            _pct(signed_worst(chandra)),
+        ),
+        (
+            "profile within 3% of the tracer where its stderr < 1% (0.05-20 mfp, same sets)",
+            abs(worst_profile) <= 0.03,
+            _pct(worst_profile),
+        ),
+        (
+            "render cost no more than pbd's (forward; value + Jacobian)",
+            ratio <= 1.0 and ratio_jac <= 1.0,
+            f"{ratio:.2f}x; {ratio_jac:.2f}x",
+        ),
+        ("incidence angle: tabulated where it changes the total by > 3% (above)", False, "not tabulated"),
+    ]
+    met = all(ok for _, ok, _ in checks)
+    lines = [
+        "",
+        "## Should the table be the default model?",
+        "",
+        "The bar (issue 13), measured above:",
+        "",
+        "| criterion | met | measured |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {what} | {'yes' if ok else 'no'} | {value} |" for what, ok, value in checks]
+    lines += [
+        "",
+        "All met: the tabulated model should be the default."
+        if met
+        else "Not all met, so the default stays `pbd`. The on-demand tables (g != 0: 200,000-1,000,000 photons) "
+        "carry Monte Carlo errors of their own (the stderr line under the summary), which with the tracer's "
+        "decide the profile column; the shipped g = 0 tables have 10,000,000.",
+    ]
+    return lines
 
 
 def main(argv=None) -> int:
