@@ -12,7 +12,7 @@ import optimistix as optx
 
 import bssrdf_jax as bj
 
-from ._least_squares import _solver
+from ._least_squares import _solver, residual_resolution
 from ._problem import (
     DEFAULT_SINGLE_INTERVALS,
     build_problem,
@@ -41,8 +41,9 @@ class BatchFitResult:
 def _solve_batch(theta0, data, weight, problem, solver, max_steps):
     def one(theta0, data, weight):
         p = eqx.tree_at(lambda q: (q.data, q.weight), problem, ((data,), (weight,)))
+        scale = solver.atol / residual_resolution(p.data, p.weight, p.noise_known)
         sol = optx.least_squares(
-            lambda t, args: p.residuals(t), solver, theta0, max_steps=max_steps, throw=False
+            lambda t, args: p.residuals(t) * scale, solver, theta0, max_steps=max_steps, throw=False
         )
         r = p.residuals(sol.value)
         return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], jnp.linalg.norm(r)

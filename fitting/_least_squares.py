@@ -118,6 +118,22 @@ def default_tolerances():
     return 1e-5, 1e-6
 
 
+# The solvers' Cauchy test compares each residual's change with atol + rtol |residual|, element
+# by element, so a residual near zero would demand a change below atol: float32 cannot give that
+# (a fit then alternates between two iterates one ulp apart until max_steps). The solvers therefore
+# see residuals scaled by atol / resolution, so that atol means a resolution below which no change
+# matters: 1e-3 noise std when the noise is known, else 1e-5 of the brightest weighted pixel.
+NOISE_RESOLUTION, RELATIVE_RESOLUTION = 1e-3, 1e-5
+
+
+def residual_resolution(data, weight, noise_known: bool):
+    """The unit the solver measures residuals in (module comment); data and weight as in Problem."""
+    if noise_known:
+        return jnp.asarray(NOISE_RESOLUTION, jnp.result_type(float))
+    brightest = jnp.max(jnp.stack([jnp.max(jnp.abs(d * w)) for d, w in zip(data, weight, strict=True)]))
+    return RELATIVE_RESOLUTION * jnp.maximum(brightest, jnp.finfo(jnp.result_type(float)).tiny)
+
+
 def _solver(name: str, rtol: float | None, atol: float | None):
     default_rtol, default_atol = default_tolerances()
     rtol = default_rtol if rtol is None else rtol
@@ -133,8 +149,13 @@ def _solver(name: str, rtol: float | None, atol: float | None):
 
 @eqx.filter_jit
 def _solve(theta0, problem: Problem, solver, max_steps: int):
+    scale = solver.atol / residual_resolution(problem.data, problem.weight, problem.noise_known)
     sol = optx.least_squares(
-        lambda theta, args: problem.residuals(theta), solver, theta0, max_steps=max_steps, throw=False
+        lambda theta, args: problem.residuals(theta) * scale,
+        solver,
+        theta0,
+        max_steps=max_steps,
+        throw=False,
     )
     return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
 
