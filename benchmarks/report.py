@@ -315,81 +315,75 @@ def write_report(quick: bool = False) -> Path:
                 )
             lines.append("")
 
-    for name in ("prepare.json", "prepare_quick.json"):
-        prep, _ = _load(name)
-        if prep:
-            lines += [
-                f"## Where prepare's time goes (`{name}`)",
-                "",
-                _machine_line(prep, name),
-                "",
-                "Stages of `prepare` (s), then the distance histogram three ways on the same pixels and samples: the "
-                "octree walk prepare uses, a compiled brute-force loop over every pair (numba, the same binning: the "
-                "bound for any method that looks at every pair) and the former jitted-JAX scatter.",
-                "",
-                "| px | samples | "
-                + " | ".join(prep["cases"][0]["prepare_stages_s"])
-                + " | tree | brute force | former JAX |",
-                "|---|---|" + "---|" * (len(prep["cases"][0]["prepare_stages_s"]) + 3),
-            ]
-            for c in prep["cases"]:
-                former = (
-                    f"{c['former_jax_s']:.1f} s ({c['former_jax_pairs_per_s'] / 1e6:.0f} M pairs/s)"
-                    if "former_jax_s" in c
-                    else "-"
-                )
-                lines.append(
-                    f"| {c['size']} | {c['samples']} | "
-                    + " | ".join(f"{v:.2f}" for v in c["prepare_stages_s"].values())
-                    + f" | {c['tree_s']:.2f} s ({c['tree_pairs_per_s'] / 1e6:.0f} M pairs/s) | "
-                    f"{c['brute_force_s']:.2f} s ({c['brute_force_pairs_per_s'] / 1e6:.0f} M pairs/s) | {former} |"
-                )
-            lines += [
-                "",
-                "Largest histogram difference (tree vs brute force, over the largest bin): "
-                + ", ".join(
-                    f"{c['samples']} samples {c['tree_vs_brute_force_max_abs_diff_over_max']:.1e}"
-                    for c in prep["cases"]
-                )
-                + " (a sample at a bin edge may land on either side in float rounding).",
-                "",
-            ]
-            break
+    prep, name = _load("prepare.json", "prepare_quick.json")
+    if prep:
+        lines += [
+            f"## Where prepare's time goes (`{name}`)",
+            "",
+            _machine_line(prep, name),
+            "",
+            "Stages of `prepare` (s), then the distance histogram three ways on the same pixels and samples: the "
+            "octree walk prepare uses, a compiled brute-force loop over every pair (numba, the same binning: the "
+            "bound for any method that looks at every pair) and the former jitted-JAX scatter.",
+            "",
+            "| px | samples | "
+            + " | ".join(prep["cases"][0]["prepare_stages_s"])
+            + " | tree | brute force | former JAX |",
+            "|---|---|" + "---|" * (len(prep["cases"][0]["prepare_stages_s"]) + 3),
+        ]
+        for c in prep["cases"]:
+            former = (
+                f"{c['former_jax_s']:.1f} s ({c['former_jax_pairs_per_s'] / 1e6:.0f} M pairs/s)"
+                if "former_jax_s" in c
+                else "-"
+            )
+            lines.append(
+                f"| {c['size']} | {c['samples']} | "
+                + " | ".join(f"{v:.2f}" for v in c["prepare_stages_s"].values())
+                + f" | {c['tree_s']:.2f} s ({c['tree_pairs_per_s'] / 1e6:.0f} M pairs/s) | "
+                f"{c['brute_force_s']:.2f} s ({c['brute_force_pairs_per_s'] / 1e6:.0f} M pairs/s) | {former} |"
+            )
+        lines += [
+            "",
+            "Largest histogram difference (tree vs brute force, over the largest bin): "
+            + ", ".join(
+                f"{c['samples']} samples {c['tree_vs_brute_force_max_abs_diff_over_max']:.1e}"
+                for c in prep["cases"]
+            )
+            + " (a sample at a bin edge may land on either side in float rounding).",
+            "",
+        ]
 
-    for name in ("render.json", "render_quick.json"):
-        render, _ = _load(name)
-        if render:
-            lines += [
-                f"## Renderer benchmark (`{name}`)",
-                "",
-                _machine_line(render, name),
-                "",
-                "| px | samples | prepare s | binned fwd ms | binned value+Jac s | exact fwd s | binned vs exact | binned err vs converged | peak RSS MB |",
-                "|---|---|---|---|---|---|---|---|---|",
-            ]
-            for c in render["cases"]:
-                lines.append(
-                    f"| {c['size']} | {c['samples']} | {c['prepare_s']:.1f} | {_ms(c['binned_forward_s'])} | "
-                    f"{c['binned_value_jacobian_s']:.3f} | {c['exact_forward_s']:.2f} | {_pct(c['binned_error_vs_exact'])} | "
-                    f"{_pct(c['binned_error_vs_converged'])} | {c['peak_rss_mb']:.0f} |"
-                )
-            lines.append("")
-            break
+    render, name = _load("render.json", "render_quick.json")
+    if render:
+        lines += [
+            f"## Renderer benchmark (`{name}`)",
+            "",
+            _machine_line(render, name),
+            "",
+            "| px | samples | prepare s | binned fwd ms | binned value+Jac s | exact fwd s | binned vs exact | binned err vs converged | peak RSS MB |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for c in render["cases"]:
+            lines.append(
+                f"| {c['size']} | {c['samples']} | {c['prepare_s']:.1f} | {_ms(c['binned_forward_s'])} | "
+                f"{c['binned_value_jacobian_s']:.3f} | {c['exact_forward_s']:.2f} | {_pct(c['binned_error_vs_exact'])} | "
+                f"{_pct(c['binned_error_vs_converged'])} | {c['peak_rss_mb']:.0f} |"
+            )
+        lines.append("")
 
-    for name in ("fit.json", "fit_quick.json"):
-        fit, _ = _load(name)
-        if fit:
-            lines += [
-                f"## Fit and MCMC (`{name}`)",
-                "",
-                _machine_line(fit, name),
-                "",
-                "```json",
-                json.dumps({k: v for k, v in fit.items() if k != "machine"}, indent=1)[:3000],
-                "```",
-                "",
-            ]
-            break
+    fit, name = _load("fit.json", "fit_quick.json")
+    if fit:
+        lines += [
+            f"## Fit and MCMC (`{name}`)",
+            "",
+            _machine_line(fit, name),
+            "",
+            "```json",
+            json.dumps({k: v for k, v in fit.items() if k != "machine"}, indent=1)[:3000],
+            "```",
+            "",
+        ]
 
     recover, _ = _load("recover_mitsuba.json")
     if recover and all("models" in v for v in recover["materials"].values()):
@@ -422,43 +416,41 @@ def write_report(quick: bool = False) -> Path:
                 )
         lines.append("")
 
-    for name in ("single_table.json", "single_table_quick.json"):
-        table, _ = _load(name)
-        if table:
+    table, name = _load("single_table.json", "single_table_quick.json")
+    if table:
+        lines += [
+            f"## Single scattering tabulated over path length (`{name}`)",
+            "",
+            _machine_line(table, name),
+            "",
+            "`single_intervals` (fits with g fixed; default 64) against the direct segment integrals, side "
+            "by side: one batched render of 16 walkers (half an emcee step), errors of the single-scattering "
+            "term (pixels above 1% of its brightest) and of the whole image (pixels above 0.1% of the "
+            "brightest), the least-squares fit, and 1,000 emcee steps of 32 walkers.",
+            "",
+        ]
+        for case in table["cases"]:
             lines += [
-                f"## Single scattering tabulated over path length (`{name}`)",
+                f"{case['material']}, {case['size']} px ({case['pixels']} pixels):",
                 "",
-                _machine_line(table, name),
-                "",
-                "`single_intervals` (fits with g fixed; default 64) against the direct segment integrals, side "
-                "by side: one batched render of 16 walkers (half an emcee step), errors of the single-scattering "
-                "term (pixels above 1% of its brightest) and of the whole image (pixels above 0.1% of the "
-                "brightest), the least-squares fit, and 1,000 emcee steps of 32 walkers.",
-                "",
+                "| intervals | tabulate s | 16-walker render ms | speed-up | single total err | single p99 err "
+                "| single max err | image max err | fit s | fit vs direct | MCMC ms/step |",
+                "|---|---|---|---|---|---|---|---|---|---|---|",
             ]
-            for case in table["cases"]:
-                lines += [
-                    f"{case['material']}, {case['size']} px ({case['pixels']} pixels):",
-                    "",
-                    "| intervals | tabulate s | 16-walker render ms | speed-up | single total err | single p99 err "
-                    "| single max err | image max err | fit s | fit vs direct | MCMC ms/step |",
-                    "|---|---|---|---|---|---|---|---|---|---|---|",
-                ]
-                for r in case["rows"]:
-                    lines.append(
-                        f"| {r['single_intervals'] or 'direct'} | {r['tabulate_s']:.2f} | {r['batched_render_ms']:.2f} | "
-                        f"{r['batched_speedup_vs_direct']:.1f}x | {_pct(r.get('single_total_rel_error'))} | "
-                        f"{_pct(r.get('single_pixel_rel_error_p99'))} | {_pct(r.get('single_pixel_rel_error_max'))} | "
-                        f"{_pct(r.get('image_pixel_rel_error_max'))} | {r['fit_s']:.2f} | "
-                        f"{_pct(r['fit_rel_difference_vs_direct'])} | "
-                        + (
-                            f"{r['mcmc_ms_per_step']:.1f} ({r['mcmc_likelihood']}) |"
-                            if "mcmc_ms_per_step" in r
-                            else "- |"
-                        )
+            for r in case["rows"]:
+                lines.append(
+                    f"| {r['single_intervals'] or 'direct'} | {r['tabulate_s']:.2f} | {r['batched_render_ms']:.2f} | "
+                    f"{r['batched_speedup_vs_direct']:.1f}x | {_pct(r.get('single_total_rel_error'))} | "
+                    f"{_pct(r.get('single_pixel_rel_error_p99'))} | {_pct(r.get('single_pixel_rel_error_max'))} | "
+                    f"{_pct(r.get('image_pixel_rel_error_max'))} | {r['fit_s']:.2f} | "
+                    f"{_pct(r['fit_rel_difference_vs_direct'])} | "
+                    + (
+                        f"{r['mcmc_ms_per_step']:.1f} ({r['mcmc_likelihood']}) |"
+                        if "mcmc_ms_per_step" in r
+                        else "- |"
                     )
-                lines.append("")
-            break
+                )
+            lines.append("")
 
     profiles, _ = _load("profiles.json")
     if profiles and "render_cost" in profiles:
