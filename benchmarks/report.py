@@ -416,6 +416,52 @@ def write_report(quick: bool = False) -> Path:
                 )
         lines.append("")
 
+    own, _ = _load("own_shape.json")
+    if own:
+        lines += [
+            "## Exact transport in the object's own shape (path tables) vs Mitsuba 3",
+            "",
+            _machine_line(own, "own_shape.json"),
+            "",
+            f"Cube {own['settings']['size']} px, index-matched, directional light. Reference: Mitsuba 3 volpath, "
+            f"each channel rendered with a grey medium, {own['settings']['passes']} x {own['settings']['mitsuba_spp']} "
+            f"spp; table: {own['settings']['spp']} paths per pixel and extinction node. Forward: the table at the "
+            "truth against the reference (mean radiance ratio; per-pixel z = difference / combined Monte Carlo "
+            "std). Interpolation: the table against a direct walk at the truth's exact coefficients (same random "
+            "numbers). Inverse: `fitting.fit_own_shape` from the pbd brightness guess, tracing included. "
+            "Goals (issue 14): mean within 1%, z mean within ±0.1, z std 0.8–1.25; σ_s within 5%, σ_a within 10%.",
+            "",
+            "| material | mean ratio (R/G/B) | z mean | z std | interpolation error | σ_a bias | σ_s bias "
+            "| max abs z (σ_a, σ_s) | reduced χ² | fit s (with tracing) | trace s | eval ms |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for material, d in own["materials"].items():
+            f, inv = d["forward"], d["inverse"]
+            lines.append(
+                f"| {material} | {' / '.join(f'{r:.3f}' for r in f['mean_ratio'])} | "
+                f"{' / '.join(f'{z:+.2f}' for z in f['z_mean'])} | {' / '.join(f'{z:.2f}' for z in f['z_std'])} | "
+                f"{' / '.join(f'{100 * e:+.2f}%' for e in d['interpolation']['mean_relative_error'])} | "
+                f"{' / '.join(_spct(b) for b in inv['sigma_a']['relative_bias'])} | "
+                f"{' / '.join(_spct(b) for b in inv['sigma_s']['relative_bias'])} | "
+                f"{max(abs(z) for z in inv['sigma_a']['z']):.1f}, {max(abs(z) for z in inv['sigma_s']['z']):.1f} | "
+                f"{inv['reduced_chi2']:.2f} | {inv['seconds_with_tracing']:.0f} | {d['trace']['seconds']:.1f} | "
+                f"{d['evaluation_ms']:.2f} |"
+            )
+        lines += [
+            "",
+            "The fast models' error on this scene at the fitted material (mean radiance vs the path table, R/G/B): "
+            + "; ".join(
+                f"{material}: "
+                + ", ".join(
+                    f"`{m}` {' / '.join(_spct(v) for v in e['mean'])}"
+                    for m, e in d["inverse"]["fast_model_error"].items()
+                )
+                for material, d in own["materials"].items()
+            )
+            + f". Peak memory {own['peak_rss_mb']:.0f} MiB.",
+            "",
+        ]
+
     table, name = _load("single_table.json", "single_table_quick.json")
     if table:
         lines += [

@@ -8,10 +8,12 @@ Units are mm and mm^-1 throughout.  Layout (each group a subpackage, its public 
   ``profiles``: the same quantities as functions;
 - ``scene``: :class:`Scene`, :class:`Camera`, the lights, and :func:`prepare` (all geometry, once);
 - ``rendering``: :func:`render` and its linear form, tabulated single scattering;
+- ``transport``: exact transport in the object's own shape (:func:`trace_paths` ->
+  :class:`PathTable`, rendered by :func:`render` like a prepared scene);
 - ``io``: images.
 """
 
-from . import io, models
+from . import io, models, transport
 from .models import profiles
 from .physics import Material, materials, optics, single
 from .rendering import (
@@ -35,12 +37,14 @@ from .scene import (
     parse_light,
     prepare,
 )
+from .transport import PathTable, trace_paths
 
 __all__ = [
     "Camera",
     "DirectionalLight",
     "EnvironmentLight",
     "LinearForm",
+    "PathTable",
     "Material",
     "PointLight",
     "Prepared",
@@ -61,5 +65,7 @@ __all__ = [
     "render_pixels",
     "single",
     "tabulate_single_scattering",
+    "trace_paths",
+    "transport",
 ]
 __version__ = "0.1.0"

@@ -135,9 +135,18 @@ def render_mitsuba(
     seed: int = 0,
     variant: str | None = None,
     progress: bool = False,
+    per_channel: bool | None = None,
 ):
     """Render ``scene`` with Mitsuba 3 ``volpath``; returns (mean image (H, W, 3), per-pixel
     standard error of the mean (H, W, 3) estimated from the passes, or None for one pass).
+
+    ``per_channel`` (None: whenever the medium's sigma_t or albedo differ between channels):
+    render each channel with a grey medium of that channel's coefficients.  volpath does no
+    spectral MIS (mitsuba3 issue #1846): with a chromatic medium each path follows one channel's
+    extinction and the others are reweighted, and the estimate is heavy-tailed.  Measured on the
+    32 px marble cube, 8 x 1024 spp: its chromatic render was 1.6% (R) and 2.6% (B) below the
+    grey renders of the same channels, with pass-spread errors of about 1%, and volpathmis
+    differed again by +1.8% (R) and -1.8% (B).
 
     The error is the spread of independent passes: with p passes it has p - 1 degrees of
     freedom, so use many short passes (16 gives z-scores within 7% of a normal spread; 4 gave
@@ -151,6 +160,28 @@ def render_mitsuba(
         passes: independent passes (seeds ``seed .. seed + passes - 1``); their spread gives the
             Monte Carlo error.
     """
+    if isinstance(material, bj.Material):
+        sigma_t = np.asarray(material.sigma_t, float)
+        albedo = np.asarray(material.albedo, float)
+        chromatic = bool(np.ptp(sigma_t) > 0 or np.ptp(albedo) > 0)
+        if per_channel is None:
+            per_channel = chromatic
+        if per_channel:
+            means, errors = [], []
+            for c in range(3):
+                grey = bj.Material(
+                    np.full(3, float(material.sigma_a[c])),
+                    np.full(3, float(material.sigma_s[c])),
+                    float(np.asarray(material.g)[c]),
+                    float(material.eta),
+                )
+                mean, err = render_mitsuba(
+                    scene, grey, spp, max_depth, passes, seed + 7919 * c, variant, progress, per_channel=False
+                )
+                means.append(mean[..., c])
+                errors.append(None if err is None else err[..., c])
+            stderr = None if errors[0] is None else np.stack(errors, -1)
+            return np.stack(means, -1), stderr
     mi = load_mitsuba(variant)
     from tqdm.auto import tqdm
 

@@ -1,15 +1,24 @@
 """fitting: recover sigma_a and sigma_s (mm^-1) from images, by least squares and by MCMC.
 
 ``fit(targets, prepared, ...)`` returns a :class:`FitResult` (optimistix Levenberg-Marquardt by
-default, Laplace covariance, identifiability diagnostics); ``mcmc(targets, prepared, fit_result)``
-an :class:`MCMCResult` (emcee, with acceptance and autocorrelation diagnostics), made of
+default, Laplace covariance, identifiability diagnostics); ``fit_own_shape(targets, scene)``
+fits with exact transport in the object's own shape (path tables, :mod:`bssrdf_jax.transport`);
+``mcmc(targets, prepared, fit_result)`` an :class:`MCMCResult` (emcee, with acceptance and
+autocorrelation diagnostics), made of
 ``log_posterior`` (the fitted problem's flat, vectorised log-probability) and ``sample`` (emcee
 over any log-probability).
 """
 
 from ._adequacy import Adequacy
 from ._batch import fit_batch
-from ._least_squares import SOLVERS, FitResult, IdentifiabilityWarning, InadequateModelWarning, fit
+from ._least_squares import (
+    SOLVERS,
+    FitResult,
+    IdentifiabilityWarning,
+    InadequateModelWarning,
+    OutsideTableError,
+    fit,
+)
 from ._mcmc import (
     DEFAULT_PRIOR_BOUNDS,
     ChainTooShortWarning,
@@ -19,6 +28,7 @@ from ._mcmc import (
     mcmc,
     sample,
 )
+from ._own_shape import OwnShapeFit, fit_own_shape
 from ._problem import default_initial_material
 
 __all__ = [
@@ -30,10 +40,13 @@ __all__ = [
     "IdentifiabilityWarning",
     "InadequateModelWarning",
     "LogPosterior",
+    "OutsideTableError",
+    "OwnShapeFit",
     "MCMCResult",
     "default_initial_material",
     "fit",
     "fit_batch",
+    "fit_own_shape",
     "log_posterior",
     "mcmc",
     "sample",

@@ -29,6 +29,8 @@ def compressible(problem: Problem) -> bool:
     """Whether ``problem``'s renders are linear in fixed-size weights (binned, g fixed, tables)."""
     if problem.mode != "binned" or "g" in problem.free:
         return False
+    if not all(isinstance(prep, bj.Prepared) for prep in problem.prepared):
+        return False  # path tables are not linear in fixed weights
     wants_single = renders_single(problem.terms, problem.model)
     return all(
         not (wants_single and prep.has_single) or table is not None

@@ -13,6 +13,7 @@ import numpy as np
 import optimistix as optx
 
 import bssrdf_jax as bj
+from bssrdf_jax.transport import PathTable
 
 from ._adequacy import Adequacy, adequacy
 from ._problem import (
@@ -29,6 +30,18 @@ SOLVERS = ("lm", "gauss_newton", "bfgs")
 
 class IdentifiabilityWarning(UserWarning):
     """The images constrain some parameter combination poorly."""
+
+
+# least-squares rounds after the first with a path table's variance re-evaluated at the optimum
+_REWEIGHTS = 4
+
+
+class OutsideTableError(ValueError):
+    """A path-table fit converged outside its table; ``material`` is where (trace around it)."""
+
+    def __init__(self, message, material):
+        super().__init__(message)
+        self.material = material
 
 
 class InadequateModelWarning(UserWarning):
@@ -260,8 +273,14 @@ def fit(
     Returns:
         a :class:`FitResult`.
     """
-    prepared_list = as_list(prepared, "prepared", bj.Prepared)
+    prepared_list = as_list(prepared, "prepared", (bj.Prepared, PathTable))
     target_list = list(targets) if isinstance(targets, list | tuple) else [targets]
+    tables = [p for p in prepared_list if isinstance(p, PathTable)]
+    if tables and init is None:
+        raise ValueError(
+            "fitting a PathTable needs init (the table was traced around a guess): pass it, or use "
+            "fitting.fit_own_shape(targets, scene), which traces and refits as needed"
+        )
     eta = prepared_list[0].eta
     if any(p.eta != eta for p in prepared_list):
         raise ValueError("all prepared scenes of one fit must share one eta")
@@ -290,9 +309,28 @@ def fit(
     start = time.perf_counter()
     theta, converged, steps = _solve(theta0, problem, _solver(solver, rtol, atol), max_steps)
     theta = np.asarray(theta, np.float64)
+    # a path table's Monte Carlo variance depends on the material (long paths weigh more as sigma_a
+    # falls): the first solve weighs by the targets' noise alone (the start may be far off), then
+    # the table's variance at the optimum joins it and the solve repeats until it settles (IRLS)
+    for _ in range(_REWEIGHTS if tables else 0):
+        if not np.all(np.isfinite(theta)):
+            break
+        at = problem.material(jnp.asarray(theta))
+        problem = build_problem(targets, prepared, free, at, mode, terms, model, single_intervals, at)
+        previous = theta
+        theta, converged, more = _solve(jnp.asarray(theta, theta0.dtype), problem, _solver(solver, rtol, atol), max_steps)
+        theta = np.asarray(theta, np.float64)
+        steps = int(steps) + int(more)
+        if np.max(np.abs(theta - previous)) < 1e-3:
+            break
     seconds = time.perf_counter() - start
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError(f"the {solver} solver produced non-finite parameters; try solver='lm'")
+    for table in tables:  # trial steps extrapolate; the optimum must lie inside every table
+        try:
+            table.check_material(problem.material(jnp.asarray(theta)))
+        except ValueError as error:
+            raise OutsideTableError(str(error), problem.material(jnp.asarray(theta))) from None
     r, jac, cov, s, vt, scale = laplace(problem, theta)
     notes, cond = _identifiability(problem.names, s, vt, condition_threshold)
     data = np.concatenate(

@@ -247,6 +247,7 @@ def log_posterior(
         fit_result.terms,
         fit_result.model,
         fit_result.single_intervals,
+        table_variance_at=fit_result.material,
     )
     scale = 1.0 if problem.noise_known else fit_result.residual_scale
     return LogPosterior(problem, scale, prior or _log_uniform_prior(problem.names, prior_bounds), compress)

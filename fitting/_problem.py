@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import bssrdf_jax as bj
+from bssrdf_jax.transport import PathTable
 
 CHANNELS = ("R", "G", "B")
 FREE_CHOICES = ("sigma_a", "sigma_s", "g")
@@ -97,9 +98,10 @@ class Problem(eqx.Module):
         """Rendered values at the selected pixels, one (n, 3) array per pair."""
         material = self.material(theta)
         return [
-            bj.render_pixels(p, material, terms=self.terms, mode=self.mode, model=self.model, single_table=t)[
-                s
-            ]
+            # a path table extrapolates a trial step outside it: fit checks the optimum
+            p.render_pixels(material, check=False)[s]
+            if isinstance(p, PathTable)
+            else bj.render_pixels(p, material, terms=self.terms, mode=self.mode, model=self.model, single_table=t)[s]
             for p, s, t in zip(self.prepared, self.select, self.tables, strict=True)
         ]
 
@@ -146,22 +148,34 @@ def check_single_intervals(single_intervals):
 
 
 def as_list(values, what: str, kind) -> list:
-    """``values`` (one, or a non-empty list/tuple) as a list, each an instance of ``kind``."""
+    """``values`` (one, or a non-empty list/tuple) as a list, each an instance of ``kind`` (a
+    class or a tuple of classes)."""
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    label = " or ".join(f"{k.__module__}.{k.__name__}" for k in kinds)
     items = list(values) if isinstance(values, list | tuple) else [values]
     if not items:
-        raise ValueError(f"{what} must be one {kind.__name__} or a non-empty list of them, got an empty list")
+        raise ValueError(f"{what} must be one {label} or a non-empty list of them, got an empty list")
     for k, item in enumerate(items):
-        if not isinstance(item, kind):
-            raise TypeError(
-                f"{what}[{k}] must be a {kind.__module__}.{kind.__name__}, got {type(item).__name__}"
-            )
+        if not isinstance(item, kinds):
+            raise TypeError(f"{what}[{k}] must be a {label}, got {type(item).__name__}")
     return items
 
 
 def build_problem(
-    targets, prepared, free, base, mode, terms, model=bj.models.DEFAULT_MODEL, single_intervals=None
+    targets,
+    prepared,
+    free,
+    base,
+    mode,
+    terms,
+    model=bj.models.DEFAULT_MODEL,
+    single_intervals=None,
+    table_variance_at=None,
 ) -> Problem:
     """Validate and assemble the fixed data (before any tracing).
+
+    ``table_variance_at``: a material at which each path table's Monte Carlo variance joins the
+    targets' noise variance (None: the targets' noise only).
 
     ``single_intervals``: with g fixed and ``mode="binned"``, tabulate each scene's single
     scattering for ``base.g`` over this many path-length intervals (None: evaluate it directly).
@@ -169,7 +183,7 @@ def build_problem(
     targets = list(targets) if isinstance(targets, list | tuple) else [targets]
     if not targets:
         raise ValueError("targets must be one image or target, or a non-empty list of them")
-    prepared = as_list(prepared, "prepared", bj.Prepared)
+    prepared = as_list(prepared, "prepared", (bj.Prepared, PathTable))
     if len(prepared) == 1 and len(targets) > 1:
         prepared = prepared * len(targets)
     if len(targets) != len(prepared):
@@ -180,6 +194,8 @@ def build_problem(
             raise ValueError(f"free parameters must be drawn from {FREE_CHOICES}, got {name!r}")
     if not free:
         raise ValueError("at least one parameter must be free")
+    if "g" in free and any(isinstance(p, PathTable) for p in prepared):
+        raise ValueError("a path table is traced for one g: free may not include 'g' with a PathTable")
     model = bj.models.resolve_model(model).for_material(base)
     if terms is not None:
         terms = bj.rendering.resolve_terms(terms, model)
@@ -210,6 +226,9 @@ def build_problem(
                     "elsewhere; give every fitted pixel a positive std (> 0), or none (all 0: noise "
                     "unknown, estimated from the residuals), or exclude those pixels with the mask"
                 )
+            if isinstance(prep, PathTable) and table_variance_at is not None:  # the table's own error
+                table_var = np.asarray(prep.pixel_variance(table_variance_at), np.float64)[use]
+                pixel_std = np.sqrt(pixel_std**2 + table_var)
             w = 1.0 / pixel_std
             known.append(True)
         else:  # no noise model (None or all 0): unit weights, scale from the residuals
@@ -227,7 +246,7 @@ def build_problem(
     )
     cache = {}  # one table per distinct scene (a list may repeat one)
     for prep in prepared:
-        if tabulate and prep.has_single and id(prep) not in cache:
+        if tabulate and isinstance(prep, bj.Prepared) and prep.has_single and id(prep) not in cache:
             cache[id(prep)] = bj.tabulate_single_scattering(prep, base.g, int(single_intervals))
     tables = [cache.get(id(prep)) for prep in prepared]
     return Problem(

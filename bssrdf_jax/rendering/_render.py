@@ -19,6 +19,7 @@ from ..models import DEFAULT_MODEL, ProfileModel, resolve_model
 from ..physics import single
 from ..physics._material import Material
 from ..scene._prepare import Prepared
+from ..transport import PathTable
 from ._diffusion import diffusion_binned, diffusion_exact
 from ._single_table import check_table, evaluate_table
 
@@ -127,6 +128,8 @@ def render_pixels(
 
     Arguments as for :func:`render`.
     """
+    if isinstance(prepared, PathTable):
+        return _path_table(prepared, material, terms, mode, model, single_table).render_pixels(material)
     terms, model = check_render(prepared, material, terms, mode, model, single_table)
     if mode == "exact" and (int(chunk) != chunk or chunk < 1 or prepared.position.shape[0] % chunk):
         raise ValueError(
@@ -148,7 +151,9 @@ def render(
     """Render the prepared scene with ``material``: linear radiance, (H, W, 3).
 
     Args:
-        prepared: from :func:`prepare` (fixed geometry, samples, irradiance).
+        prepared: from :func:`prepare` (fixed geometry, samples, irradiance), or a
+            :class:`bssrdf_jax.transport.PathTable` (exact transport in the object's own shape,
+            from :func:`bssrdf_jax.transport.trace_paths`; the options below do not apply).
         material: the medium (mm^-1); its eta must equal the prepared eta.
         terms: any of ``"diffusion"`` (the model's diffusion term: multiple scattering, or the
             whole profile for a model that does not separate single scattering) and ``"single"``
@@ -168,8 +173,22 @@ def render(
     Returns:
         (H, W, 3) image in the lights' radiance units; zero where the object is not seen.
     """
+    if isinstance(prepared, PathTable):
+        return _path_table(prepared, material, terms, mode, model, single_table).render(material)
     values = render_pixels(prepared, material, terms, mode, chunk, model, single_table)
     return _to_image(prepared, values)
+
+
+def _path_table(table, material, terms, mode, model, single_table):
+    """A path table is its own model (every order, the object's shape): refuse the options it ignores."""
+    if terms is not None or mode != "binned" or single_table is not None or model != DEFAULT_MODEL:
+        raise ValueError(
+            "a PathTable renders exact transport in the object's own shape: terms, mode, model and "
+            "single_table do not apply (leave them at their defaults)"
+        )
+    if not isinstance(material, Material):
+        raise TypeError(f"material must be a bssrdf_jax.Material, got {type(material).__name__}")
+    return table
 
 
 def _to_image(prepared: Prepared, values):

@@ -1,0 +1,170 @@
+"""Exact transport in the object's own shape (path tables) against Mitsuba 3, forward and inverse.
+
+    python -m benchmarks.own_shape [--size 64] [--spp 256] [--mitsuba-spp 256] [--passes 16]
+                                   [--materials marble,skin1]
+
+The data_synth cube (20 mm) under its directional light, index-matched.  Per material:
+- reference: Mitsuba 3 volpath, each channel rendered with a grey medium (``passes`` x
+  ``mitsuba-spp``), its error from the passes' spread; the target adds shot noise (1e5);
+- forward: the path table traced around the truth, evaluated at the truth, against the
+  reference: mean radiance ratio per channel, per-pixel z-scores (difference over the combined
+  Monte Carlo std) over the pixels where the reference is positive;
+- interpolation: the table at the truth against a direct walk at the truth's exact extinction
+  and albedo with the same random numbers (mean and RMS error over the table's own noise);
+- inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included): bias of
+  every coefficient, Laplace z-score, reduced chi^2, rounds, seconds; the fast models' error on
+  this scene at the fitted material;
+- cost: trace seconds, scattering events per second, steady evaluation ms (compile separately),
+  peak memory.
+Writes benchmarks/results/own_shape.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+
+import numpy as np
+
+from benchmarks._common import machine, peak_rss_mb, timed, write_json
+
+
+def _direct(scene, table, material, spp, seed):
+    """The walk at the material's exact per-channel extinction and albedo (no interpolation)."""
+    from bssrdf_jax.transport._bvh import build_bvh
+    from bssrdf_jax.transport._path_table import _lights
+    from bssrdf_jax.transport._walk import walk_pixels
+
+    bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
+    cam = scene.camera
+    left, up, forward = cam.frame()
+    dirs, points, env, colors = _lights(scene)
+    rows = np.asarray(table.pixel_index).astype(np.int64)
+    values = np.zeros((len(rows), 3))
+    variance = np.zeros((len(rows), 3))
+    for c in range(3):
+        albedo = float(material.albedo[c])
+        sums, squares, *_ = walk_pixels(
+            rows, cam.width, cam.height, cam.origin, left, up, forward,
+            float(np.tan(np.radians(cam.fov_deg) / 2)), spp, seed, float(material.sigma_t[c]),
+            table.alpha0, float(np.asarray(material.g)[0]), np.array([albedo / table.alpha0]),
+            dirs, points, env is not None, 1e-7 * 34.64, 10**6, *bvh.arrays(),
+        )  # fmt: skip
+        m = sums[:, :, 0] / spp
+        values[:, c] = m @ colors[:, c]
+        variance[:, c] = (np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)) @ colors[:, c] ** 2
+    return values, variance
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--size", type=int, default=64)
+    parser.add_argument("--spp", type=int, default=256)
+    parser.add_argument("--mitsuba-spp", type=int, default=256)
+    parser.add_argument("--passes", type=int, default=16)
+    parser.add_argument("--materials", default="marble,skin1")
+    args = parser.parse_args(argv)
+
+    import jax
+
+    import bssrdf_jax as bj
+    import data_synth
+    import fitting
+
+    report = {"machine": machine(), "settings": vars(args), "materials": {}}
+    for name in args.materials.split(","):
+        preset = bj.materials.get(name)
+        truth = bj.Material(preset.sigma_a, preset.sigma_s, preset.g, 1.0)
+        scene = data_synth.scenes.cube(size=args.size)
+        t0 = time.perf_counter()
+        reference, mc_std = data_synth.render_mitsuba(
+            scene, truth, spp=args.mitsuba_spp, passes=args.passes, seed=11
+        )
+        synth_s = time.perf_counter() - t0
+        reference, mc_std = np.asarray(reference, np.float64), np.asarray(mc_std, np.float64)
+        noise = data_synth.parse_noise("shot:1e5")
+        std = np.sqrt(noise.std(reference) ** 2 + mc_std**2)
+        mask = np.all(std > 0, axis=-1)  # pixels no Mitsuba sample reached carry no weight
+        noisy = np.where(mask[..., None], noise.sample(reference, np.random.default_rng(11)), 0.0)
+        target = data_synth.Target(noisy.astype(np.float32), mask, std.astype(np.float32), {})
+
+        table = bj.trace_paths(scene, truth, spp=args.spp, seed=1, progress=False)
+        stats = table.stats_dict()
+        rows = np.asarray(table.pixel_index)
+        image = np.asarray(table.render_pixels(truth), np.float64)
+        table_var = np.asarray(table.pixel_variance(truth), np.float64)
+        ref = reference.reshape(-1, 3)[rows]
+        ref_std = mc_std.reshape(-1, 3)[rows]
+        positive = np.all(ref > 0, axis=1)
+        z = (image - ref)[positive] / np.sqrt(ref_std[positive] ** 2 + table_var[positive])
+        forward = {
+            "mean_ratio": (image.sum(0) / ref.sum(0)).tolist(),
+            "z_mean": z.mean(0).tolist(),
+            "z_std": z.std(0).tolist(),
+            "pixels": int(positive.sum()),
+        }
+        direct, direct_var = _direct(scene, table, truth, args.spp, 1)
+        lit = direct.mean(1) > 0
+        interpolation = {
+            "mean_relative_error": (image.sum(0) / direct.sum(0) - 1).tolist(),
+            "rms_error_over_table_std": (
+                np.sqrt(np.mean((image - direct)[lit] ** 2, 0)) / np.sqrt(np.mean(table_var[lit], 0))
+            ).tolist(),
+        }
+        evaluate = jax.jit(lambda m, t=table: t.render_pixels(m, check=False))
+        t0 = time.perf_counter()
+        evaluate(truth).block_until_ready()
+        compile_s = time.perf_counter() - t0
+        _, eval_s, _ = timed(lambda: evaluate(truth), repeat=20)
+        print(name, "forward", forward, "interpolation", interpolation, flush=True)
+
+        t0 = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            out = fitting.fit_own_shape(target, scene, g=float(np.asarray(truth.g)[0]), spp=args.spp, progress=False)
+        fit_s = time.perf_counter() - t0
+        result = out.result
+        inverse = {"seconds_with_tracing": fit_s, "rounds": out.rounds, "iterations": result.iterations}
+        for key in ("sigma_a", "sigma_s"):
+            true = np.asarray(getattr(truth, key), np.float64)
+            fitted = np.asarray(getattr(result.material, key), np.float64)
+            guess = np.asarray(getattr(out.guess.material, key), np.float64)
+            inverse[key] = {
+                "true": true.tolist(),
+                "fitted": fitted.tolist(),
+                "relative_bias": (fitted / true - 1).tolist(),
+                "guess_relative_bias": (guess / true - 1).tolist(),
+                "z": ((fitted - true) / result.stderr[key]).tolist(),
+            }
+        inverse["reduced_chi2"] = float(result.adequacy.reduced_chi2)
+        inverse["verdict"] = result.adequacy.verdict
+        inverse["fast_model_error"] = out.fast_model_error
+        inverse["warnings"] = sorted({str(w.message)[:200] for w in caught})
+        print(name, "inverse", inverse, flush=True)
+        report["materials"][name] = {
+            "synth_s": synth_s,
+            "trace": {
+                "seconds": stats["trace_seconds"],
+                "sigma_t_nodes": len(stats["sigma_t_nodes"]),
+                "albedo_nodes": stats["n_albedos"],
+                "alpha0": stats["alpha0"],
+                "pixels": table.n_pixels,
+                "paths": stats["paths"],
+                "events_per_second": stats["scattering_events"] / stats["trace_seconds"],
+                "table_mb": float(np.asarray(table.image.f).nbytes * 2 / 2**20),
+            },
+            "forward": forward,
+            "interpolation": interpolation,
+            "evaluation_ms": 1e3 * eval_s,
+            "evaluation_compile_s": compile_s,
+            "inverse": inverse,
+        }
+    report["peak_rss_mb"] = peak_rss_mb()
+    print(f"wrote {write_json('own_shape.json', report)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,9 @@
+"""Exact transport in the object's own shape: camera paths through the mesh, stored per pixel on a
+(sigma_t, albedo) grid, evaluated in JAX (:class:`PathTable`, made by :func:`trace_paths`).
+
+Units: mm, mm^-1.
+"""
+
+from ._path_table import DEFAULT_SIGMA_T_RATIO, PathTable, ladder_nodes, trace_paths
+
+__all__ = ["DEFAULT_SIGMA_T_RATIO", "PathTable", "ladder_nodes", "trace_paths"]

@@ -1,0 +1,353 @@
+"""Exact transport in the object's own shape: per-pixel path tables, evaluated in JAX.
+
+While a material is fitted the mesh, camera and lights are fixed; only sigma_a, sigma_s move
+(g and eta are fixed per table).  :func:`trace_paths` walks camera paths through the mesh
+(:mod:`._walk`: every scattering order, HG phase, next-event connections) once per extinction
+node sigma_t^(j) of a log-spaced ladder, and tallies each pixel on a grid of albedos
+(uniform in s = -ln(1 - albedo) from 0 to the walk's top albedo alpha0) by reweighting each path
+by (albedo / alpha0)^n: exact at every grid point.  :class:`PathTable` is that (sigma_t, s) grid
+of images, with the Monte Carlo variance of every entry, evaluated between nodes by C^2 bicubic
+splines (interpax ``cubic2``) in (ln sigma_t, s): pure JAX, differentiable in sigma_a and
+sigma_s, deterministic (the ladder's nodes share their random numbers, so the noise is smooth in
+sigma_t).  The three channels read the same table (the lights' colours multiply).
+
+Supported: eta = 1 (index-matched: no refraction at the boundary), directional, point and
+environment lights, any closed mesh.  Units: mm, mm^-1.
+"""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import interpax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..physics._material import Material
+from ..scene._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
+from ._bvh import build_bvh, closest_hit
+from ._walk import walk_pixels
+
+__all__ = ["PathTable", "trace_paths", "ladder_nodes"]
+
+DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (benchmarks/own_shape.py measures it)
+DEFAULT_ALBEDO_NODES = 48
+DEFAULT_SPP = 256
+
+
+class PathTable(eqx.Module):
+    """Per-pixel images of one scene on a (sigma_t, albedo) grid (a pytree; P pixels, S light slots).
+
+    Attributes:
+        image: interpax ``Interpolator2D`` over (ln sigma_t, s) of the (J, K, P * S) table.
+        variance: (J, K, P * S) the variance of each entry's Monte Carlo mean.
+        light_color: (S, 3) RGB of each light slot (irradiance, intensity or radiance).
+        pixel_index: (P,) rows of the flattened (height * width) image.
+        background: (3,) radiance of pixels that miss the object (the environment's).
+        log_sigma_t: (J,) ln of the extinction nodes (mm^-1); s_nodes: (K,) albedo nodes in s.
+        alpha0: the top albedo walked; g, eta: the fixed phase asymmetry and index.
+        stats: settings and cost of the trace (spp, events, seconds, leaks, cut paths).
+    """
+
+    image: interpax.Interpolator2D
+    variance: jax.Array
+    light_color: jax.Array
+    pixel_index: jax.Array
+    background: jax.Array
+    log_sigma_t: tuple = eqx.field(static=True)
+    s_nodes: tuple = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+    width: int = eqx.field(static=True)
+    n_pixels: int = eqx.field(static=True)
+    alpha0: float = eqx.field(static=True)
+    g: float = eqx.field(static=True)
+    eta: float = eqx.field(static=True)
+    stats: tuple = eqx.field(static=True)
+
+    @property
+    def sigma_t_range(self) -> tuple[float, float]:
+        """(lowest, highest) extinction node, mm^-1."""
+        return float(np.exp(self.log_sigma_t[0])), float(np.exp(self.log_sigma_t[-1]))
+
+    @property
+    def mask(self) -> np.ndarray:
+        mask = np.zeros(self.height * self.width, bool)
+        mask[np.asarray(self.pixel_index)] = True
+        return mask.reshape(self.height, self.width)
+
+    def stats_dict(self) -> dict:
+        return dict(self.stats)
+
+    def check_material(self, material: Material) -> None:
+        """Raise ``ValueError`` (before any tracing of the evaluation) if ``material`` is outside
+        the table: its sigma_t outside the ladder, its albedo above alpha0, another g or eta."""
+        sigma_t = np.asarray(material.sigma_t, np.float64)
+        albedo = np.asarray(material.albedo, np.float64)
+        lo, hi = self.sigma_t_range
+        if np.any(sigma_t < lo * (1 - 1e-6)) or np.any(sigma_t > hi * (1 + 1e-6)):
+            raise ValueError(
+                f"material sigma_t {sigma_t.tolist()} mm^-1 is outside this path table's ladder "
+                f"[{lo:.4g}, {hi:.4g}] mm^-1: trace a ladder that covers it (trace_paths(..., "
+                "sigma_t_range=...))"
+            )
+        if np.any(albedo > self.alpha0 * (1 + 1e-7)):
+            raise ValueError(
+                f"material albedo {albedo.tolist()} exceeds the table's top albedo alpha0 = "
+                f"{self.alpha0} (sigma_a too small for it): trace with a higher alpha0"
+            )
+        if np.ptp(np.asarray(material.g)) > 0 or abs(float(np.asarray(material.g)[0]) - self.g) > 1e-6:
+            raise ValueError(f"material g {np.asarray(material.g).tolist()} differs from the table's g = {self.g}")
+        if np.any(np.abs(np.asarray(material.eta) - self.eta) > 1e-6):
+            raise ValueError(f"material eta {np.asarray(material.eta).tolist()} differs from the table's eta = {self.eta}")
+
+    def _coordinates(self, material: Material):
+        # s = -ln(1 - albedo) = ln(sigma_t / sigma_a): exact for tiny sigma_a
+        log_sigma_t = jnp.log(material.sigma_t)
+        s = log_sigma_t - jnp.log(material.sigma_a)
+        return log_sigma_t, s
+
+    def _inside(self, log_sigma_t, s):
+        tol = 1e-6
+        return (
+            (log_sigma_t >= self.log_sigma_t[0] - tol)
+            & (log_sigma_t <= self.log_sigma_t[-1] + tol)
+            & (s <= self.s_nodes[-1] + tol)
+        )
+
+    def render_pixels(self, material: Material, check: bool = True):
+        """Radiance of the table's pixels, (P, 3).
+
+        Args:
+            material: sigma_a, sigma_s (mm^-1); its g and eta must be the table's.
+            check: refuse a material outside the table (a ``ValueError`` when its values are
+                concrete, a runtime error under ``jit``).  ``False`` extrapolates the splines
+                (what a solver's trial steps may need; check the optimum afterwards).
+        """
+        if check and not isinstance(material.sigma_t, jax.core.Tracer):
+            self.check_material(material)
+        log_sigma_t, s = self._coordinates(material)
+        if check:
+            log_sigma_t = eqx.error_if(
+                log_sigma_t,
+                ~jnp.all(self._inside(log_sigma_t, s)),
+                "material outside the path table (sigma_t outside the ladder or albedo above alpha0)",
+            )
+        n_slots = self.light_color.shape[0]
+        channels = []
+        for c in range(3):
+            values = self.image(log_sigma_t[c], s[c]).reshape(-1, n_slots)  # (P, S)
+            channels.append(values @ self.light_color[:, c])
+        return jnp.stack(channels, axis=-1)
+
+    def pixel_variance(self, material: Material):
+        """Monte Carlo variance of :meth:`render_pixels` (P, 3).
+
+        The spline in ln sigma_t is a linear combination sum_j c_j f_j of the nodes' values,
+        whose paths differ from node to node (a flight that left the object at one extinction
+        scatters at the next), so its variance is sum_j c_j^2 var_j, with var_j linear in s (the
+        albedo nodes reweight the same paths).  The channels' errors are correlated (they share
+        paths) and so are the light slots'; both are treated as independent here.
+        """
+        log_sigma_t, s = self._coordinates(material)
+        x = jnp.asarray(self.log_sigma_t, log_sigma_t.dtype)
+        y = jnp.asarray(self.s_nodes, log_sigma_t.dtype)
+        identity = jnp.eye(len(self.log_sigma_t), dtype=log_sigma_t.dtype)
+        n_slots = self.light_color.shape[0]
+        channels = []
+        for c in range(3):
+            weights = interpax.interp1d(log_sigma_t[c], x, identity, method="cubic2", extrap=True)  # (J,)
+            per_node = interpax.interp1d(s[c], y, jnp.moveaxis(self.variance, 1, 0), method="linear", extrap=True)
+            var = jnp.maximum(jnp.tensordot(weights**2, per_node, axes=1), 0.0).reshape(-1, n_slots)
+            channels.append(var @ (self.light_color[:, c] ** 2))
+        return jnp.stack(channels, axis=-1)
+
+    def render(self, material: Material, check: bool = True):
+        """The image (H, W, 3): the table's pixels, the background elsewhere."""
+        values = self.render_pixels(material, check)
+        flat = jnp.broadcast_to(self.background.astype(values.dtype), (self.height * self.width, 3))
+        flat = flat.at[self.pixel_index].set(values)
+        return flat.reshape(self.height, self.width, 3)
+
+
+def ladder_nodes(low: float, high: float, ratio: float) -> np.ndarray:
+    """Log-spaced extinction nodes (mm^-1) covering [low, high], neighbours at most ``ratio`` apart
+    (at least 4 nodes: the C^2 spline needs them)."""
+    if not (0 < low < high) or not ratio > 1:
+        raise ValueError(f"a sigma_t ladder needs 0 < low < high and ratio > 1, got {low}, {high}, {ratio}")
+    count = max(4, int(np.ceil(np.log(high / low) / np.log(ratio) - 1e-9)) + 1)
+    return np.geomspace(low, high, count)
+
+
+def _pixels_of_object(scene: Scene, bvh) -> np.ndarray:
+    """Rows of the pixels whose footprint may see the object: centre-ray hits and their neighbours."""
+    origins, directions = scene.camera.rays()
+    arrays = bvh.arrays()
+    hit = np.array([np.isfinite(closest_hit(*o, *d, *arrays)) for o, d in zip(origins, directions, strict=True)])
+    hit = hit.reshape(scene.camera.height, scene.camera.width)
+    grown = hit.copy()
+    grown[1:] |= hit[:-1]
+    grown[:-1] |= hit[1:]
+    grown[:, 1:] |= grown[:, :-1].copy()
+    grown[:, :-1] |= grown[:, 1:].copy()
+    return np.flatnonzero(grown.reshape(-1))
+
+
+def _lights(scene: Scene):
+    dirs, points, colors, env = [], [], [], None
+    for light in scene.lights:
+        if isinstance(light, DirectionalLight):
+            dirs.append(light.direction)
+        elif isinstance(light, PointLight):
+            points.append(light.position)
+        elif isinstance(light, EnvironmentLight):
+            if env is not None:
+                raise ValueError("a scene may have at most one EnvironmentLight")
+            env = light
+        else:
+            raise TypeError(f"unsupported light {type(light).__name__}")
+    for light in scene.lights:
+        if isinstance(light, DirectionalLight):
+            colors.append(light.irradiance)
+    for light in scene.lights:
+        if isinstance(light, PointLight):
+            colors.append(light.intensity)
+    if env is not None:
+        colors.append(env.radiance)
+    return (
+        np.asarray(dirs, np.float64).reshape(-1, 3),
+        np.asarray(points, np.float64).reshape(-1, 3),
+        env,
+        np.asarray(colors, np.float64).reshape(-1, 3),
+    )
+
+
+def trace_paths(
+    scene: Scene,
+    around: Material,
+    sigma_t_range: tuple[float, float] | None = None,
+    sigma_t_ratio: float = DEFAULT_SIGMA_T_RATIO,
+    alpha0: float | None = None,
+    n_albedos: int = DEFAULT_ALBEDO_NODES,
+    spp: int = DEFAULT_SPP,
+    seed: int = 0,
+    max_scatter: int = 10**6,
+    progress: bool = True,
+) -> PathTable:
+    """Trace the path table of ``scene`` for materials near ``around``.
+
+    Args:
+        scene: closed mesh (mm), camera, lights (directional, point, at most one environment).
+        around: a material guess (mm^-1): its g and eta are the table's (eta must be 1); its
+            extinctions set the default ladder and its albedos the default alpha0.
+        sigma_t_range: (low, high) extinction covered, mm^-1 (default: the guess's lowest sigma_t
+            / 2 to its highest x 2).
+        sigma_t_ratio: largest ratio of neighbouring extinction nodes (> 1).
+        alpha0: the top albedo (default: 1 - (1 - highest albedo) / 1000, within [0.999, 0.999999]);
+            the table covers albedos 0 .. alpha0.
+        n_albedos: albedo nodes (>= 4), uniform in s = -ln(1 - albedo).
+        spp: camera paths per pixel and extinction node.
+        max_scatter: a path is cut after this many scatterings (counted in ``stats``).
+    Raises:
+        ValueError: naming the argument, for eta != 1, a non-uniform g, or values out of range.
+    """
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a bssrdf_jax.Scene, got {type(scene).__name__}")
+    if not isinstance(around, Material):
+        raise TypeError(f"around must be a bssrdf_jax.Material, got {type(around).__name__}")
+    eta = np.asarray(around.eta, np.float64)
+    if np.any(np.abs(eta - 1.0) > 1e-6):
+        raise ValueError(
+            f"own-shape path tables support eta = 1 (index-matched) only so far, got eta = {eta.tolist()}"
+        )
+    g = np.asarray(around.g, np.float64)
+    if np.ptp(g) > 0:
+        raise ValueError(f"a path table has one g for all channels, got g = {g.tolist()}")
+    for name, value, low in (("n_albedos", n_albedos, 4), ("spp", spp, 2), ("max_scatter", max_scatter, 1)):
+        if int(value) != value or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value}")
+    if not sigma_t_ratio > 1:
+        raise ValueError(f"sigma_t_ratio must be > 1, got {sigma_t_ratio}")
+    sigma_t = np.asarray(around.sigma_t, np.float64)
+    albedo = np.asarray(around.albedo, np.float64)
+    if sigma_t_range is None:
+        sigma_t_range = (float(sigma_t.min()) / 2, float(sigma_t.max()) * 2)
+    low, high = (float(v) for v in sigma_t_range)
+    if not (0 < low < high and np.isfinite(high)):
+        raise ValueError(f"sigma_t_range must be (low, high) with 0 < low < high (mm^-1), got {sigma_t_range}")
+    if alpha0 is None:
+        # far above the guess (a fast model's sigma_a can be 30x off): in a finite object paths
+        # end by escaping, so a high alpha0 costs little
+        alpha0 = float(np.clip(1 - (1 - albedo.max()) / 1000, 0.999, 0.999999))
+    if not 0 < alpha0 < 1:
+        raise ValueError(f"alpha0 must lie in (0, 1), got {alpha0}")
+    nodes = ladder_nodes(low, high, sigma_t_ratio)
+    s_nodes = np.linspace(0.0, -np.log1p(-alpha0), int(n_albedos))
+    ratios = -np.expm1(-s_nodes) / alpha0
+    ratios[-1] = 1.0
+
+    bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
+    rows = _pixels_of_object(scene, bvh).astype(np.int64)
+    dirs, points, env, colors = _lights(scene)
+    cam = scene.camera
+    left, up, forward = cam.frame()
+    tan_half = float(np.tan(np.radians(cam.fov_deg) / 2))
+    eps = 1e-7 * float(np.linalg.norm(scene.mesh.bounds[1] - scene.mesh.bounds[0]))
+    from tqdm.auto import tqdm
+
+    n_slots = len(colors)
+    mean = np.zeros((len(nodes), len(s_nodes), len(rows), n_slots))
+    var = np.zeros_like(mean)
+    events = truncated = leaks = 0
+    chunks = np.array_split(np.arange(len(rows)), max(1, min(8, len(rows) // 64)))
+    start = time.perf_counter()
+    with tqdm(total=len(nodes) * len(chunks), desc="tracing paths", disable=not progress, leave=False) as bar:
+        for j, sigma_t_node in enumerate(nodes):
+            for chunk in chunks:
+                sums, squares, ev, cut, lost = walk_pixels(
+                    rows[chunk], cam.width, cam.height, cam.origin, left, up, forward, tan_half,
+                    int(spp), int(seed), float(sigma_t_node), float(alpha0), float(g[0]), ratios,
+                    dirs, points, env is not None, eps, int(max_scatter), *bvh.arrays(),
+                )  # fmt: skip
+                m = sums / spp  # (pixels, slots, nodes)
+                part = slice(chunk[0], chunk[-1] + 1)
+                mean[j, :, part] = m.transpose(2, 0, 1)
+                var[j, :, part] = (np.maximum(squares / spp - m * m, 0.0) / (spp - 1)).transpose(2, 0, 1)
+                events += int(ev.sum())
+                truncated += int(cut.sum())
+                leaks += int(lost.sum())
+                bar.update()
+    seconds = time.perf_counter() - start
+    dtype = jnp.result_type(float)
+    x = jnp.asarray(np.log(nodes), dtype)
+    y = jnp.asarray(s_nodes, dtype)
+    flat = mean.reshape(len(nodes), len(s_nodes), -1)
+    stats = (
+        ("spp", int(spp)),
+        ("seed", int(seed)),
+        ("sigma_t_nodes", [float(v) for v in nodes]),
+        ("n_albedos", int(n_albedos)),
+        ("alpha0", float(alpha0)),
+        ("paths", int(spp) * len(rows) * len(nodes)),
+        ("scattering_events", events),
+        ("cut_paths", truncated),
+        ("leaked_paths", leaks),
+        ("trace_seconds", seconds),
+    )
+    return PathTable(
+        interpax.Interpolator2D(x, y, jnp.asarray(flat, dtype), method="cubic2", extrap=True),
+        jnp.asarray(var.reshape(flat.shape), dtype),
+        jnp.asarray(colors, dtype),
+        jnp.asarray(rows, jnp.int32),
+        jnp.asarray(env.radiance if env is not None else np.zeros(3), dtype),
+        tuple(float(v) for v in np.log(nodes)),
+        tuple(float(v) for v in s_nodes),
+        int(cam.height),
+        int(cam.width),
+        len(rows),
+        float(alpha0),
+        float(g[0]),
+        1.0,
+        stats,
+    )

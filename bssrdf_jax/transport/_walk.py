@@ -1,0 +1,234 @@
+"""Camera random walks through a closed, index-matched mesh, tallied on a grid of albedos.
+
+One walk per (pixel, sample), in optical length ``sigma_t`` (mm^-1) and at the top albedo
+``alpha0``: free flights ``-ln(u) / sigma_t``, the boundary crossed without refraction (eta = 1),
+Henyey-Greenstein scattering, Russian roulette with survival ``alpha0`` at every scattering, and a
+next-event connection to every delta light at every scattering vertex (the transmittance along
+the shadow ray counts every in-mesh segment).  A path of n scatterings that a medium of albedo
+alpha would weight alpha^n is drawn with probability alpha0^(n-1) (or alpha0^n for an escape), so
+its contribution at alpha is exactly (alpha / alpha0)^n times the tallied one: the walk keeps
+w_k = (alpha_k / alpha0)^n for every albedo node k and adds each contribution to all of them at
+once.  Weights never exceed 1, so no node's variance blows up.
+
+Per pixel and light slot it returns the sum and the sum of squares over the pixel's samples of
+each path's total, per albedo node.  Random numbers are a splitmix64 stream seeded by (seed,
+pixel, sample): two calls that differ only in ``sigma_t`` walk the same (scaled) paths, so the
+images at neighbouring extinctions share their noise and interpolate smoothly between them.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ._bvh import closest_hit
+
+__all__ = ["walk_pixels"]
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_INV53 = 1.0 / 9007199254740992.0
+
+
+@numba.njit(cache=True, inline="always")
+def _mix(z):
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@numba.njit(cache=True, inline="always")
+def _uniform(state):
+    """A uniform in (0, 1] and the next state."""
+    state = state + _GOLDEN
+    return ((_mix(state) >> _S11) + np.uint64(1)) * _INV53, state
+
+
+@numba.njit(cache=True, inline="always")
+def _hg(cos_theta, g):
+    """Henyey-Greenstein phase function (1/sr)."""
+    denom = 1.0 + g * g - 2.0 * g * cos_theta
+    return (1.0 - g * g) / (4.0 * np.pi * denom * np.sqrt(denom))
+
+
+@numba.njit(cache=True, inline="always")
+def _sample_hg(dx, dy, dz, g, u1, u2):
+    """A direction about (dx, dy, dz) with HG-distributed cosine."""
+    if abs(g) < 1e-4:
+        mu = 1.0 - 2.0 * u1
+    else:
+        s = (1.0 - g * g) / (1.0 - g + 2.0 * g * u1)
+        mu = (1.0 + g * g - s * s) / (2.0 * g)
+    mu = min(max(mu, -1.0), 1.0)
+    sin_t = np.sqrt(max(0.0, 1.0 - mu * mu))
+    phi = 2.0 * np.pi * u2
+    # orthonormal frame (Duff et al. 2017)
+    sign = 1.0 if dz >= 0.0 else -1.0
+    a = -1.0 / (sign + dz)
+    b = dx * dy * a
+    tx, ty, tz = 1.0 + sign * dx * dx * a, sign * b, -sign * dx
+    bx, by, bz = b, sign + dy * dy * a, -dy
+    c, s_ = sin_t * np.cos(phi), sin_t * np.sin(phi)
+    nx = c * tx + s_ * bx + mu * dx
+    ny = c * ty + s_ * by + mu * dy
+    nz = c * tz + s_ * bz + mu * dz
+    norm = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    return nx * norm, ny * norm, nz * norm
+
+
+@numba.njit(cache=True)
+def _inside_length(x, y, z, dx, dy, dz, t_stop, sigma_t, eps, lower, upper, first, count, v0, e1, e2):
+    """In-mesh length along the ray from an interior point up to distance t_stop (inf: to
+    infinity); stops early once the optical depth exceeds 40 (transmittance < 5e-18)."""
+    length = 0.0
+    travelled = 0.0
+    inside = True
+    while True:
+        t = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+        if t == np.inf:
+            return length  # leaves (or a leak inside: counts as open)
+        if travelled + t >= t_stop:
+            if inside:
+                length += t_stop - travelled
+            return length
+        if inside:
+            length += t
+            if length * sigma_t > 40.0:
+                return length
+        travelled += t + eps
+        x, y, z = x + (t + eps) * dx, y + (t + eps) * dy, z + (t + eps) * dz
+        inside = not inside
+
+
+@numba.njit(parallel=True, cache=True)
+def walk_pixels(
+    pixel_rows,
+    width,
+    height,
+    origin,
+    left,
+    up,
+    forward,
+    tan_half,
+    spp,
+    seed,
+    sigma_t,
+    alpha0,
+    g,
+    ratios,
+    light_dirs,
+    point_positions,
+    has_env,
+    eps,
+    max_scatter,
+    lower,
+    upper,
+    first,
+    count,
+    v0,
+    e1,
+    e2,
+):
+    """Sums and sums of squares (P, slots, K) of the paths' totals per light slot and albedo node.
+
+    Slots: the directional lights (unit irradiance), then the point lights (unit intensity), then
+    the environment (unit radiance) if ``has_env``.  Also returns per pixel the number of
+    scattering events, of paths cut at ``max_scatter`` and of paths that lost the mesh (leaks).
+    """
+    n_pixels = pixel_rows.shape[0]
+    n_nodes = ratios.shape[0]
+    n_dir = light_dirs.shape[0]
+    n_point = point_positions.shape[0]
+    n_slots = n_dir + n_point + (1 if has_env else 0)
+    sums = np.zeros((n_pixels, n_slots, n_nodes))
+    squares = np.zeros((n_pixels, n_slots, n_nodes))
+    events = np.zeros(n_pixels, np.int64)
+    truncated = np.zeros(n_pixels, np.int64)
+    leaks = np.zeros(n_pixels, np.int64)
+    aspect = width / height
+    for ip in numba.prange(n_pixels):
+        row = pixel_rows[ip] // width
+        col = pixel_rows[ip] % width
+        acc = np.zeros((n_slots, n_nodes))
+        w = np.empty(n_nodes)
+        for s in range(spp):
+            state = _mix(np.uint64(seed) * _GOLDEN ^ _mix(np.uint64(pixel_rows[ip]) + np.uint64(s) * _M1))
+            acc[:] = 0.0
+            w[:] = 1.0
+            u1, state = _uniform(state)
+            u2, state = _uniform(state)
+            px = (1.0 - 2.0 * (col + u1) / width) * tan_half
+            py = (1.0 - 2.0 * (row + u2) / height) * tan_half / aspect
+            dx = px * left[0] + py * up[0] + forward[0]
+            dy = px * left[1] + py * up[1] + forward[1]
+            dz = px * left[2] + py * up[2] + forward[2]
+            norm = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = dx * norm, dy * norm, dz * norm
+            x, y, z = origin[0], origin[1], origin[2]
+            inside = False
+            n = 0
+            while True:
+                t_hit = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+                if not inside:
+                    if t_hit == np.inf:  # escapes: the environment, weighted (alpha/alpha0)^n
+                        if has_env:
+                            for k in range(n_nodes):
+                                acc[n_slots - 1, k] += w[k]
+                        break
+                    step = t_hit + eps
+                    x, y, z = x + step * dx, y + step * dy, z + step * dz
+                    inside = True
+                    continue
+                if t_hit == np.inf:  # lost the mesh from inside (a crack): drop the path
+                    leaks[ip] += 1
+                    break
+                u, state = _uniform(state)
+                t = -np.log(u) / sigma_t
+                if t >= t_hit:
+                    step = t_hit + eps
+                    x, y, z = x + step * dx, y + step * dy, z + step * dz
+                    inside = False
+                    continue
+                x, y, z = x + t * dx, y + t * dy, z + t * dz
+                n += 1
+                for k in range(n_nodes):
+                    w[k] *= ratios[k]
+                events[ip] += 1
+                for j in range(n_dir):
+                    lx, ly, lz = light_dirs[j, 0], light_dirs[j, 1], light_dirs[j, 2]
+                    length = _inside_length(
+                        x, y, z, -lx, -ly, -lz, np.inf, sigma_t, eps, lower, upper, first, count, v0, e1, e2
+                    )
+                    if length * sigma_t <= 40.0:
+                        c = alpha0 * _hg(-(lx * dx + ly * dy + lz * dz), g) * np.exp(-sigma_t * length)
+                        for k in range(n_nodes):
+                            acc[j, k] += c * w[k]
+                for j in range(n_point):
+                    lx = x - point_positions[j, 0]
+                    ly = y - point_positions[j, 1]
+                    lz = z - point_positions[j, 2]
+                    r = np.sqrt(lx * lx + ly * ly + lz * lz)
+                    lx, ly, lz = lx / r, ly / r, lz / r
+                    length = _inside_length(
+                        x, y, z, -lx, -ly, -lz, r, sigma_t, eps, lower, upper, first, count, v0, e1, e2
+                    )
+                    if length * sigma_t <= 40.0:
+                        c = alpha0 * _hg(-(lx * dx + ly * dy + lz * dz), g) * np.exp(-sigma_t * length) / (r * r)
+                        for k in range(n_nodes):
+                            acc[n_dir + j, k] += c * w[k]
+                u, state = _uniform(state)
+                if u > alpha0:
+                    break
+                if n >= max_scatter:
+                    truncated[ip] += 1
+                    break
+                u1, state = _uniform(state)
+                u2, state = _uniform(state)
+                dx, dy, dz = _sample_hg(dx, dy, dz, g, u1, u2)
+            for j in range(n_slots):
+                for k in range(n_nodes):
+                    sums[ip, j, k] += acc[j, k]
+                    squares[ip, j, k] += acc[j, k] * acc[j, k]
+    return sums, squares, events, truncated, leaks

@@ -1,0 +1,156 @@
+"""Exact transport in the object's own shape (bssrdf_jax.transport): path tables.
+
+Independent expectations: a pure absorber's image is the mean of exp(-sigma_t x chord) over the
+pixel's footprint, with chords from trimesh's Embree ray casting (not this package's BVH); the albedo
+reweighting equals a walk run at that albedo (Monte Carlo); gradients equal finite differences.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bssrdf_jax as bj
+import data_synth
+import fitting
+from bssrdf_jax.transport import ladder_nodes
+
+
+def _env_scene(name, size):
+    mesh = data_synth.scenes.mesh(name)
+    camera = data_synth.scenes.framing_camera(mesh, size)
+    return bj.Scene(mesh, camera, [bj.EnvironmentLight(1.0)])
+
+
+def _footprint_chords(scene, rows, n_rays, rng):
+    """(rows, n_rays) in-mesh chord lengths of jittered rays through each pixel (trimesh/Embree)."""
+    cam = scene.camera
+    left, up, forward = cam.frame()
+    tan_half = np.tan(np.radians(cam.fov_deg) / 2)
+    r, c = np.divmod(np.repeat(rows, n_rays), cam.width)
+    x = (1 - 2 * (c + rng.random(len(c))) / cam.width) * tan_half
+    y = (1 - 2 * (r + rng.random(len(r))) / cam.height) * tan_half * cam.height / cam.width
+    d = x[:, None] * left + y[:, None] * up + forward
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(cam.origin, d.shape)
+    locations, index_ray, _ = scene.mesh.ray.intersects_location(  # Embree, through trimesh
+        o, d, multiple_hits=True
+    )
+    t = np.einsum("ij,ij->i", locations - o[index_ray], d[index_ray])
+    chord = np.zeros(len(d))
+    for k in np.unique(index_ray):  # convex: the chord is the span of the hits
+        hits = t[index_ray == k]
+        chord[k] = hits.max() - hits.min()
+    return chord.reshape(len(rows), n_rays)
+
+
+@pytest.mark.parametrize("name", ["cube", "sphere"])
+def test_pure_absorber_against_trimesh_chords(name):
+    """albedo 0 under a constant environment: L = E[exp(-sigma_t chord)] over the footprint."""
+    scene = _env_scene(name, 12)
+    sigma_t = 0.1  # mm^-1: a 20 mm chord transmits 14%
+    material = bj.Material(sigma_t, 0.0, 0.0, 1.0)
+    table = bj.trace_paths(scene, material, sigma_t_range=(sigma_t, 4 * sigma_t), spp=400, progress=False)
+    image = np.asarray(table.render_pixels(material))[:, 0]
+    rows = np.asarray(table.pixel_index)
+    chords = _footprint_chords(scene, rows, 400, np.random.default_rng(0))
+    expected = np.exp(-sigma_t * chords).mean(1)
+    # both are means of 400 draws of a value in [0, 1]; compare the totals (stderr of each ~ 1e-2)
+    spread = np.sqrt(np.var(np.exp(-sigma_t * chords), axis=1).sum() / 400 * 2)
+    assert abs(image.sum() - expected.sum()) < 4 * spread + 1e-3 * expected.sum()
+    assert np.mean(np.abs(image - expected)) < 0.05
+
+
+def test_albedo_reweighting_equals_a_walk_at_that_albedo():
+    scene = data_synth.scenes.cube(size=12)
+    albedo_index, n_albedos, alpha0 = 30, 41, 0.9999
+    s = np.linspace(0, -np.log1p(-alpha0), n_albedos)[albedo_index]
+    albedo = float(-np.expm1(-s))
+    sigma_t = 1.5
+    material = bj.Material(sigma_t * (1 - albedo), sigma_t * albedo, 0.0, 1.0)
+    ladder = (sigma_t, 2 * sigma_t)
+    reweighted = bj.trace_paths(
+        scene, material, ladder, alpha0=alpha0, n_albedos=n_albedos, spp=256, seed=1, progress=False
+    )
+    # a walk whose top albedo is the albedo itself: no reweighting (different roulette draws)
+    direct = bj.trace_paths(
+        scene, material, ladder, alpha0=albedo, n_albedos=4, spp=256, seed=2, progress=False
+    )
+    a = np.asarray(reweighted.render_pixels(material))[:, 0]
+    b = np.asarray(direct.render_pixels(material))[:, 0]
+    var = np.asarray(reweighted.pixel_variance(material))[:, 0] + np.asarray(direct.pixel_variance(material))[:, 0]
+    assert abs(a.sum() - b.sum()) < 4 * np.sqrt(var.sum())
+    z = (a - b)[var > 0] / np.sqrt(var[var > 0])
+    assert abs(z.mean()) < 0.3 and 0.6 < z.std() < 1.5
+
+
+def test_gradients_match_finite_differences(x64):
+    scene = data_synth.scenes.cube(size=10)
+    guess = bj.Material([0.05, 0.1, 0.2], [1.0, 1.2, 1.5], 0.0, 1.0)
+    table = bj.trace_paths(scene, guess, spp=32, progress=False)
+
+    def total(sigma_a, sigma_s):
+        return jnp.sum(table.render_pixels(bj.Material(sigma_a, sigma_s, 0.0, 1.0)))
+
+    grad_a, grad_s = jax.grad(total, argnums=(0, 1))(guess.sigma_a, guess.sigma_s)
+    for c in range(3):
+        for grad, which in ((grad_a, 0), (grad_s, 1)):
+            h = 1e-6
+            plus = [np.array(guess.sigma_a), np.array(guess.sigma_s)]
+            minus = [np.array(guess.sigma_a), np.array(guess.sigma_s)]
+            plus[which][c] += h
+            minus[which][c] -= h
+            fd = (total(*plus) - total(*minus)) / (2 * h)
+            assert np.isfinite(float(grad[c]))
+            assert float(grad[c]) == pytest.approx(float(fd), rel=1e-5, abs=1e-9)
+
+
+def test_bad_input_is_refused_clearly():
+    scene = data_synth.scenes.cube(size=8)
+    material = bj.Material(0.05, 1.0, 0.0, 1.0)
+    with pytest.raises(ValueError, match="eta = 1"):
+        bj.trace_paths(scene, bj.Material(0.05, 1.0, 0.0, 1.3), progress=False)
+    with pytest.raises(ValueError, match="spp"):
+        bj.trace_paths(scene, material, spp=1, progress=False)
+    with pytest.raises(ValueError, match="sigma_t_range"):
+        bj.trace_paths(scene, material, sigma_t_range=(2.0, 1.0), progress=False)
+    table = bj.trace_paths(scene, material, spp=4, alpha0=0.99, progress=False)
+    with pytest.raises(ValueError, match="top albedo"):
+        bj.render(table, bj.Material(1e-4, 1.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="outside this path table"):
+        bj.render(table, bj.Material(0.05, 10.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="g"):
+        bj.render(table, bj.Material(0.05, 1.0, 0.5, 1.0))
+    with pytest.raises(ValueError, match="do not apply"):
+        bj.render(table, material, model="jensen2001")
+    with pytest.raises(Exception, match="outside the path table"):  # under jit: a runtime error
+        jax.jit(lambda m: table.render_pixels(m))(bj.Material(1e-4, 1.0, 0.0, 1.0)).block_until_ready()
+    image = np.zeros((8, 8, 3), np.float32)
+    with pytest.raises(ValueError, match="needs init"):
+        fitting.fit(image, table)
+    with pytest.raises(ValueError, match="'g'"):
+        fitting.fit(image, table, init=material, free=("sigma_a", "sigma_s", "g"))
+    assert len(ladder_nodes(1.0, 2.0, 1.25)) >= 4
+
+
+def test_fit_recovers_its_own_transport():
+    """A target walked at the truth (another seed, more paths) is fitted back within its errors."""
+    scene = data_synth.scenes.cube(size=24)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)  # skin1 (Jensen et al.)
+    reference = bj.trace_paths(scene, truth, spp=512, seed=9, progress=False)
+    clean = np.asarray(reference.render(truth), np.float64)
+    var = np.zeros((24 * 24, 3))
+    var[np.asarray(reference.pixel_index)] = np.asarray(reference.pixel_variance(truth))
+    std = np.sqrt(var.reshape(24, 24, 3) + np.maximum(clean, 0) / 1e5 + 1e-14)
+    target = data_synth.Target(clean.astype(np.float32), reference.mask, std.astype(np.float32), {})
+    start = bj.Material([0.05, 0.12, 0.6], [0.6, 1.0, 0.9], 0.0, 1.0)
+    out = fitting.fit_own_shape(target, scene, init=start, spp=256, progress=False)
+    for key in ("sigma_a", "sigma_s"):
+        fitted = np.asarray(getattr(out.result.material, key))
+        true = np.asarray(getattr(truth, key))
+        # measured: within 2.9%, |z| up to 5.0 (sigma_a B): the Laplace errors are too narrow by up to
+        # ~2x here (the table's channels and nodes share paths; their correlation is not modelled)
+        z = (fitted - true) / out.result.stderr[key]
+        assert np.all(np.abs(z) < 6), (key, fitted, true, z)
+        assert np.all(np.abs(fitted / true - 1) < 0.06), (key, fitted, true)
+    assert set(out.fast_model_error) >= {"pbd", "jensen2001"}
