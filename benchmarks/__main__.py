@@ -28,6 +28,7 @@ SCRIPTS = [
     ("benchmarks.single_table", ["--quick"], []),
     ("benchmarks.fit", ["--quick"], []),
     ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),
+    ("benchmarks.own_shape", ["--size", "32", "--passes", "8"], []),
     ("benchmarks.demo", [], []),
 ]
 # Not run here (slow, and they write package data): python -m benchmarks.halfspace_tables, which walks

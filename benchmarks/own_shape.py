@@ -31,33 +31,6 @@ import numpy as np
 from benchmarks._common import machine, peak_rss_mb, timed, write_json
 
 
-def _direct(scene, table, material, spp, seed):
-    """The walk at the material's exact per-channel extinction and albedo (no interpolation)."""
-    from bssrdf_jax.transport._bvh import build_bvh
-    from bssrdf_jax.transport._path_table import _lights
-    from bssrdf_jax.transport._walk import walk_pixels
-
-    bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
-    cam = scene.camera
-    left, up, forward = cam.frame()
-    dirs, points, env, colors = _lights(scene)
-    rows = np.asarray(table.pixel_index).astype(np.int64)
-    values = np.zeros((len(rows), 3))
-    variance = np.zeros((len(rows), 3))
-    for c in range(3):
-        albedo = float(material.albedo[c])
-        sums, squares, *_ = walk_pixels(
-            rows, cam.width, cam.height, cam.origin, left, up, forward,
-            float(np.tan(np.radians(cam.fov_deg) / 2)), spp, seed, float(material.sigma_t[c]),
-            table.alpha0, float(np.asarray(material.g)[0]), np.array([albedo / table.alpha0]),
-            dirs, points, env is not None, 1e-7 * 34.64, 10**6, *bvh.arrays(),
-        )  # fmt: skip
-        m = sums[:, :, 0] / spp
-        values[:, c] = m @ colors[:, c]
-        variance[:, c] = (np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)) @ colors[:, c] ** 2
-    return values, variance
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=64)
@@ -105,7 +78,7 @@ def main(argv=None):
             "z_std": z.std(0).tolist(),
             "pixels": int(positive.sum()),
         }
-        direct, direct_var = _direct(scene, table, truth, args.spp, 1)
+        direct, _ = bj.transport.walk_direct(scene, truth, spp=args.spp, seed=1)
         lit = direct.mean(1) > 0
         interpolation = {
             "mean_relative_error": (image.sum(0) / direct.sum(0) - 1).tolist(),
@@ -123,7 +96,9 @@ def main(argv=None):
         t0 = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            out = fitting.fit_own_shape(target, scene, g=float(np.asarray(truth.g)[0]), spp=args.spp, progress=False)
+            out = fitting.fit_own_shape(
+                target, scene, g=float(np.asarray(truth.g)[0]), spp=args.spp, progress=False
+            )
         fit_s = time.perf_counter() - t0
         result = out.result
         inverse = {"seconds_with_tracing": fit_s, "rounds": out.rounds, "iterations": result.iterations}

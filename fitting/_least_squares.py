@@ -318,7 +318,9 @@ def fit(
         at = problem.material(jnp.asarray(theta))
         problem = build_problem(targets, prepared, free, at, mode, terms, model, single_intervals, at)
         previous = theta
-        theta, converged, more = _solve(jnp.asarray(theta, theta0.dtype), problem, _solver(solver, rtol, atol), max_steps)
+        theta, converged, more = _solve(
+            jnp.asarray(theta, theta0.dtype), problem, _solver(solver, rtol, atol), max_steps
+        )
         theta = np.asarray(theta, np.float64)
         steps = int(steps) + int(more)
         if np.max(np.abs(theta - previous)) < 1e-3:
@@ -326,11 +328,12 @@ def fit(
     seconds = time.perf_counter() - start
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError(f"the {solver} solver produced non-finite parameters; try solver='lm'")
+    optimum = problem.material(jnp.asarray(theta))
     for table in tables:  # trial steps extrapolate; the optimum must lie inside every table
         try:
-            table.check_material(problem.material(jnp.asarray(theta)))
+            table.check_material(optimum)
         except ValueError as error:
-            raise OutsideTableError(str(error), problem.material(jnp.asarray(theta))) from None
+            raise OutsideTableError(str(error), optimum) from None
     r, jac, cov, s, vt, scale = laplace(problem, theta)
     notes, cond = _identifiability(problem.names, s, vt, condition_threshold)
     data = np.concatenate(
@@ -358,7 +361,7 @@ def fit(
     for message in notes:
         warnings.warn(message, IdentifiabilityWarning, stacklevel=2)
     return FitResult(
-        material=problem.material(jnp.asarray(theta)),
+        material=optimum,
         params=theta,
         names=problem.names,
         residual_norm=float(np.linalg.norm(r)),

@@ -61,7 +61,7 @@ def fit_own_shape(
 ) -> OwnShapeFit:
     """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene (eta = 1).
 
-    1. Without ``init``: a fast fit with ``fast_model`` on :func:`bssrdf_jax.prepare` d scenes.
+    1. Without ``init``: a fast fit with ``fast_model`` on the :func:`bssrdf_jax.prepare`-d scenes.
     2. A path table per scene (:func:`bssrdf_jax.trace_paths`, ``spp`` paths per pixel and
        extinction node) covering the guess's extinctions / ``spread`` to x ``spread``.
     3. A least-squares fit on the tables (their Monte Carlo variance joins the targets' noise).
@@ -86,12 +86,16 @@ def fit_own_shape(
     if not spread > 1:
         raise ValueError(f"spread must be > 1, got {spread}")
     if "g" in fit_options.get("free", ()):
-        raise ValueError("fit_own_shape fits sigma_a and sigma_s with g fixed (the table is traced for one g)")
+        raise ValueError(
+            "fit_own_shape fits sigma_a and sigma_s with g fixed (the table is traced for one g)"
+        )
     unique = {id(s): s for s in scene_list}
     guess = None
     prepared = None
     if init is None:
-        prepared = {k: bj.prepare(s, eta=1.0, n_samples=n_samples, progress=progress) for k, s in unique.items()}
+        prepared = {
+            k: bj.prepare(s, eta=1.0, n_samples=n_samples, progress=progress) for k, s in unique.items()
+        }
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", InadequateModelWarning)  # the fast model is only the start
             guess = fit(target_list, [prepared[id(s)] for s in scene_list], g=g, model=fast_model)
@@ -106,9 +110,8 @@ def fit_own_shape(
             for k, s in unique.items()
         }
         table_list = [tables[id(s)] for s in scene_list]
-        start = bj.Material(around.sigma_a, around.sigma_s, around.g, around.eta)
         try:
-            result = fit(target_list, table_list, init=start, **fit_options)
+            result = fit(target_list, table_list, init=around, **fit_options)
             break
         except OutsideTableError as error:
             if round_ == max_rounds:

@@ -101,7 +101,9 @@ class Problem(eqx.Module):
             # a path table extrapolates a trial step outside it: fit checks the optimum
             p.render_pixels(material, check=False)[s]
             if isinstance(p, PathTable)
-            else bj.render_pixels(p, material, terms=self.terms, mode=self.mode, model=self.model, single_table=t)[s]
+            else bj.render_pixels(
+                p, material, terms=self.terms, mode=self.mode, model=self.model, single_table=t
+            )[s]
             for p, s, t in zip(self.prepared, self.select, self.tables, strict=True)
         ]
 

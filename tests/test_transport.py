@@ -78,7 +78,10 @@ def test_albedo_reweighting_equals_a_walk_at_that_albedo():
     )
     a = np.asarray(reweighted.render_pixels(material))[:, 0]
     b = np.asarray(direct.render_pixels(material))[:, 0]
-    var = np.asarray(reweighted.pixel_variance(material))[:, 0] + np.asarray(direct.pixel_variance(material))[:, 0]
+    var = (
+        np.asarray(reweighted.pixel_variance(material))[:, 0]
+        + np.asarray(direct.pixel_variance(material))[:, 0]
+    )
     assert abs(a.sum() - b.sum()) < 4 * np.sqrt(var.sum())
     z = (a - b)[var > 0] / np.sqrt(var[var > 0])
     assert abs(z.mean()) < 0.3 and 0.6 < z.std() < 1.5
@@ -130,7 +133,8 @@ def test_bad_input_is_refused_clearly():
         fitting.fit(image, table)
     with pytest.raises(ValueError, match="'g'"):
         fitting.fit(image, table, init=material, free=("sigma_a", "sigma_s", "g"))
-    assert len(ladder_nodes(1.0, 2.0, 1.25)) >= 4
+    # ceil(ln 2 / ln 1.25) = 4 intervals: 5 nodes 2^(1/4) apart, from 1 to 2
+    np.testing.assert_allclose(ladder_nodes(1.0, 2.0, 1.25), 2.0 ** (np.arange(5) / 4), rtol=1e-12)
 
 
 def test_fit_recovers_its_own_transport():

@@ -4,6 +4,6 @@
 Units: mm, mm^-1.
 """
 
-from ._path_table import DEFAULT_SIGMA_T_RATIO, PathTable, ladder_nodes, trace_paths
+from ._path_table import DEFAULT_SIGMA_T_RATIO, PathTable, ladder_nodes, trace_paths, walk_direct
 
-__all__ = ["DEFAULT_SIGMA_T_RATIO", "PathTable", "ladder_nodes", "trace_paths"]
+__all__ = ["DEFAULT_SIGMA_T_RATIO", "PathTable", "ladder_nodes", "trace_paths", "walk_direct"]

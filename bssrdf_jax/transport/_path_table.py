@@ -25,12 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..physics._material import Material
+from ..physics._material import Material, _is_traced
 from ..scene._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
-from ._bvh import build_bvh, closest_hit
+from ._bvh import build_bvh
 from ._walk import walk_pixels
 
-__all__ = ["PathTable", "trace_paths", "ladder_nodes"]
+__all__ = ["PathTable", "ladder_nodes", "trace_paths", "walk_direct"]
 
 DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (benchmarks/own_shape.py measures it)
 DEFAULT_ALBEDO_NODES = 48
@@ -98,9 +98,13 @@ class PathTable(eqx.Module):
                 f"{self.alpha0} (sigma_a too small for it): trace with a higher alpha0"
             )
         if np.ptp(np.asarray(material.g)) > 0 or abs(float(np.asarray(material.g)[0]) - self.g) > 1e-6:
-            raise ValueError(f"material g {np.asarray(material.g).tolist()} differs from the table's g = {self.g}")
+            raise ValueError(
+                f"material g {np.asarray(material.g).tolist()} differs from the table's g = {self.g}"
+            )
         if np.any(np.abs(np.asarray(material.eta) - self.eta) > 1e-6):
-            raise ValueError(f"material eta {np.asarray(material.eta).tolist()} differs from the table's eta = {self.eta}")
+            raise ValueError(
+                f"material eta {np.asarray(material.eta).tolist()} differs from the table's eta = {self.eta}"
+            )
 
     def _coordinates(self, material: Material):
         # s = -ln(1 - albedo) = ln(sigma_t / sigma_a): exact for tiny sigma_a
@@ -125,7 +129,7 @@ class PathTable(eqx.Module):
                 concrete, a runtime error under ``jit``).  ``False`` extrapolates the splines
                 (what a solver's trial steps may need; check the optimum afterwards).
         """
-        if check and not isinstance(material.sigma_t, jax.core.Tracer):
+        if check and not _is_traced(material.sigma_a):
             self.check_material(material)
         log_sigma_t, s = self._coordinates(material)
         if check:
@@ -158,7 +162,9 @@ class PathTable(eqx.Module):
         channels = []
         for c in range(3):
             weights = interpax.interp1d(log_sigma_t[c], x, identity, method="cubic2", extrap=True)  # (J,)
-            per_node = interpax.interp1d(s[c], y, jnp.moveaxis(self.variance, 1, 0), method="linear", extrap=True)
+            per_node = interpax.interp1d(
+                s[c], y, jnp.moveaxis(self.variance, 1, 0), method="linear", extrap=True
+            )
             var = jnp.maximum(jnp.tensordot(weights**2, per_node, axes=1), 0.0).reshape(-1, n_slots)
             channels.append(var @ (self.light_color[:, c] ** 2))
         return jnp.stack(channels, axis=-1)
@@ -180,12 +186,10 @@ def ladder_nodes(low: float, high: float, ratio: float) -> np.ndarray:
     return np.geomspace(low, high, count)
 
 
-def _pixels_of_object(scene: Scene, bvh) -> np.ndarray:
+def _pixels_of_object(scene: Scene) -> np.ndarray:
     """Rows of the pixels whose footprint may see the object: centre-ray hits and their neighbours."""
     origins, directions = scene.camera.rays()
-    arrays = bvh.arrays()
-    hit = np.array([np.isfinite(closest_hit(*o, *d, *arrays)) for o, d in zip(origins, directions, strict=True)])
-    hit = hit.reshape(scene.camera.height, scene.camera.width)
+    hit = scene.mesh.ray.intersects_any(origins, directions).reshape(scene.camera.height, scene.camera.width)
     grown = hit.copy()
     grown[1:] |= hit[:-1]
     grown[:-1] |= hit[1:]
@@ -195,32 +199,86 @@ def _pixels_of_object(scene: Scene, bvh) -> np.ndarray:
 
 
 def _lights(scene: Scene):
-    dirs, points, colors, env = [], [], [], None
-    for light in scene.lights:
-        if isinstance(light, DirectionalLight):
-            dirs.append(light.direction)
-        elif isinstance(light, PointLight):
-            points.append(light.position)
-        elif isinstance(light, EnvironmentLight):
-            if env is not None:
-                raise ValueError("a scene may have at most one EnvironmentLight")
-            env = light
-        else:
-            raise TypeError(f"unsupported light {type(light).__name__}")
-    for light in scene.lights:
-        if isinstance(light, DirectionalLight):
-            colors.append(light.irradiance)
-    for light in scene.lights:
-        if isinstance(light, PointLight):
-            colors.append(light.intensity)
-    if env is not None:
-        colors.append(env.radiance)
+    """(directions (D, 3), positions (Q, 3), has_env, colours (S, 3)): slots in the walk's order."""
+    directional = [x for x in scene.lights if isinstance(x, DirectionalLight)]
+    point = [x for x in scene.lights if isinstance(x, PointLight)]
+    env = [x for x in scene.lights if isinstance(x, EnvironmentLight)]
+    if len(env) > 1:
+        raise ValueError("a scene may have at most one EnvironmentLight")
+    if len(directional) + len(point) + len(env) != len(scene.lights):
+        raise TypeError("scene lights must be DirectionalLight, PointLight or EnvironmentLight")
+    colors = [x.irradiance for x in directional] + [x.intensity for x in point] + [x.radiance for x in env]
     return (
-        np.asarray(dirs, np.float64).reshape(-1, 3),
-        np.asarray(points, np.float64).reshape(-1, 3),
-        env,
+        np.asarray([x.direction for x in directional], np.float64).reshape(-1, 3),
+        np.asarray([x.position for x in point], np.float64).reshape(-1, 3),
+        bool(env),
         np.asarray(colors, np.float64).reshape(-1, 3),
     )
+
+
+class _Walker:
+    """The material-independent set-up of a scene's walks: BVH, pixels, camera frame, lights."""
+
+    def __init__(self, scene: Scene):
+        self.bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
+        self.rows = _pixels_of_object(scene).astype(np.int64)
+        self.dirs, self.points, self.has_env, self.colors = _lights(scene)
+        cam = scene.camera
+        self.camera = (
+            cam.width,
+            cam.height,
+            cam.origin,
+            *cam.frame(),
+            float(np.tan(np.radians(cam.fov_deg) / 2)),
+        )
+        # the step past a crossed surface, far below any feature of the mesh
+        self.eps = 1e-7 * float(np.linalg.norm(scene.mesh.bounds[1] - scene.mesh.bounds[0]))
+
+    def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter):
+        return walk_pixels(
+            rows, *self.camera, int(spp), int(seed), float(sigma_t), float(alpha0), float(g), ratios,
+            self.dirs, self.points, self.has_env, self.eps, int(max_scatter), *self.bvh.arrays(),
+        )  # fmt: skip
+
+
+def _check_material(around) -> np.ndarray:
+    if not isinstance(around, Material):
+        raise TypeError(f"around must be a bssrdf_jax.Material, got {type(around).__name__}")
+    eta = np.asarray(around.eta, np.float64)
+    if np.any(np.abs(eta - 1.0) > 1e-6):
+        raise ValueError(
+            f"own-shape path tables support eta = 1 (index-matched) only so far, got eta = {eta.tolist()}"
+        )
+    g = np.asarray(around.g, np.float64)
+    if np.ptp(g) > 0:
+        raise ValueError(f"a path table has one g for all channels, got g = {g.tolist()}")
+    return g
+
+
+def walk_direct(
+    scene: Scene, material: Material, spp: int = DEFAULT_SPP, seed: int = 0, max_scatter: int = 10**6
+):
+    """The walk at ``material``'s exact per-channel extinction and albedo, no table: (values (P,
+    3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order).
+
+    What a :class:`PathTable` interpolates, for checking it (the same random numbers as
+    :func:`trace_paths` with the same ``seed`` and ``spp``).
+    """
+    g = _check_material(material)
+    walker = _Walker(scene)
+    values = np.zeros((len(walker.rows), 3))
+    variance = np.zeros_like(values)
+    for c in range(3):
+        albedo = float(material.albedo[c])
+        sums, squares, *_ = walker.walk(
+            walker.rows, spp, seed, material.sigma_t[c], albedo, g[0], np.ones(1), max_scatter
+        )
+        m = sums[:, :, 0] / spp
+        values[:, c] = m @ walker.colors[:, c]
+        variance[:, c] = (np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)) @ walker.colors[
+            :, c
+        ] ** 2
+    return values, variance
 
 
 def trace_paths(
@@ -254,16 +312,7 @@ def trace_paths(
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a bssrdf_jax.Scene, got {type(scene).__name__}")
-    if not isinstance(around, Material):
-        raise TypeError(f"around must be a bssrdf_jax.Material, got {type(around).__name__}")
-    eta = np.asarray(around.eta, np.float64)
-    if np.any(np.abs(eta - 1.0) > 1e-6):
-        raise ValueError(
-            f"own-shape path tables support eta = 1 (index-matched) only so far, got eta = {eta.tolist()}"
-        )
-    g = np.asarray(around.g, np.float64)
-    if np.ptp(g) > 0:
-        raise ValueError(f"a path table has one g for all channels, got g = {g.tolist()}")
+    g = _check_material(around)
     for name, value, low in (("n_albedos", n_albedos, 4), ("spp", spp, 2), ("max_scatter", max_scatter, 1)):
         if int(value) != value or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value}")
@@ -275,7 +324,9 @@ def trace_paths(
         sigma_t_range = (float(sigma_t.min()) / 2, float(sigma_t.max()) * 2)
     low, high = (float(v) for v in sigma_t_range)
     if not (0 < low < high and np.isfinite(high)):
-        raise ValueError(f"sigma_t_range must be (low, high) with 0 < low < high (mm^-1), got {sigma_t_range}")
+        raise ValueError(
+            f"sigma_t_range must be (low, high) with 0 < low < high (mm^-1), got {sigma_t_range}"
+        )
     if alpha0 is None:
         # far above the guess (a fast model's sigma_a can be 30x off): in a finite object paths
         # end by escaping, so a high alpha0 costs little
@@ -287,13 +338,8 @@ def trace_paths(
     ratios = -np.expm1(-s_nodes) / alpha0
     ratios[-1] = 1.0
 
-    bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
-    rows = _pixels_of_object(scene, bvh).astype(np.int64)
-    dirs, points, env, colors = _lights(scene)
-    cam = scene.camera
-    left, up, forward = cam.frame()
-    tan_half = float(np.tan(np.radians(cam.fov_deg) / 2))
-    eps = 1e-7 * float(np.linalg.norm(scene.mesh.bounds[1] - scene.mesh.bounds[0]))
+    walker = _Walker(scene)
+    rows, colors = walker.rows, walker.colors
     from tqdm.auto import tqdm
 
     n_slots = len(colors)
@@ -305,11 +351,9 @@ def trace_paths(
     with tqdm(total=len(nodes) * len(chunks), desc="tracing paths", disable=not progress, leave=False) as bar:
         for j, sigma_t_node in enumerate(nodes):
             for chunk in chunks:
-                sums, squares, ev, cut, lost = walk_pixels(
-                    rows[chunk], cam.width, cam.height, cam.origin, left, up, forward, tan_half,
-                    int(spp), int(seed), float(sigma_t_node), float(alpha0), float(g[0]), ratios,
-                    dirs, points, env is not None, eps, int(max_scatter), *bvh.arrays(),
-                )  # fmt: skip
+                sums, squares, ev, cut, lost = walker.walk(
+                    rows[chunk], spp, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter
+                )
                 m = sums / spp  # (pixels, slots, nodes)
                 part = slice(chunk[0], chunk[-1] + 1)
                 mean[j, :, part] = m.transpose(2, 0, 1)
@@ -340,11 +384,11 @@ def trace_paths(
         jnp.asarray(var.reshape(flat.shape), dtype),
         jnp.asarray(colors, dtype),
         jnp.asarray(rows, jnp.int32),
-        jnp.asarray(env.radiance if env is not None else np.zeros(3), dtype),
+        jnp.asarray(colors[-1] if walker.has_env else np.zeros(3), dtype),
         tuple(float(v) for v in np.log(nodes)),
         tuple(float(v) for v in s_nodes),
-        int(cam.height),
-        int(cam.width),
+        int(scene.camera.height),
+        int(scene.camera.width),
         len(rows),
         float(alpha0),
         float(g[0]),

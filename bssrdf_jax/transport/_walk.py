@@ -215,7 +215,12 @@ def walk_pixels(
                         x, y, z, -lx, -ly, -lz, r, sigma_t, eps, lower, upper, first, count, v0, e1, e2
                     )
                     if length * sigma_t <= 40.0:
-                        c = alpha0 * _hg(-(lx * dx + ly * dy + lz * dz), g) * np.exp(-sigma_t * length) / (r * r)
+                        c = (
+                            alpha0
+                            * _hg(-(lx * dx + ly * dy + lz * dz), g)
+                            * np.exp(-sigma_t * length)
+                            / (r * r)
+                        )
                         for k in range(n_nodes):
                             acc[n_dir + j, k] += c * w[k]
                 u, state = _uniform(state)
