@@ -78,7 +78,7 @@ def main(argv=None):
             "z_std": z.std(0).tolist(),
             "pixels": int(positive.sum()),
         }
-        direct, _ = bj.transport.walk_direct(scene, truth, spp=args.spp, seed=1)
+        direct, _ = bj.transport.walk_direct(scene, truth, spp=args.spp, seed=1, alpha0=table.alpha0)
         lit = direct.mean(1) > 0
         interpolation = {
             "mean_relative_error": (image.sum(0) / direct.sum(0) - 1).tolist(),

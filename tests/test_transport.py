@@ -1,6 +1,7 @@
 """Exact transport in the object's own shape (bssrdf_jax.transport): path tables.
 
-Independent expectations: a pure absorber's image is the mean of exp(-sigma_t x chord) over the
+Independent expectations: Chandrasekhar's exact reflection of a half-space (a cube far larger
+than the diffusion length); a pure absorber's image is the mean of exp(-sigma_t x chord) over the
 pixel's footprint, with chords from trimesh's Embree ray casting (not this package's BVH); the albedo
 reweighting equals a walk run at that albedo (Monte Carlo); gradients equal finite differences.
 """
@@ -9,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import trimesh
 
 import bssrdf_jax as bj
 import data_synth
@@ -59,6 +61,44 @@ def test_pure_absorber_against_trimesh_chords(name):
     spread = np.sqrt(np.var(np.exp(-sigma_t * chords), axis=1).sum() / 400 * 2)
     assert abs(image.sum() - expected.sum()) < 4 * spread + 1e-3 * expected.sum()
     assert np.mean(np.abs(image - expected)) < 0.05
+
+
+def _chandrasekhar_h(albedo, mu):
+    """Chandrasekhar's H function of isotropic scattering, by iterating
+    1/H(mu) = sqrt(1 - albedo) + albedo/2 int_0^1 mu' H(mu') / (mu + mu') dmu' (200 Gauss nodes)."""
+    x, w = np.polynomial.legendre.leggauss(200)
+    nodes, weights = 0.5 * (x + 1), 0.5 * w
+
+    def inverse(m, h):
+        return np.sqrt(1 - albedo) + albedo / 2 * np.sum(
+            weights * nodes * h / (np.asarray(m)[..., None] + nodes), -1
+        )
+
+    h = np.ones_like(nodes)
+    for _ in range(2000):
+        h = 1 / inverse(nodes, h)
+    return 1 / inverse(mu, h)
+
+
+@pytest.mark.parametrize("view_deg", [0.0, 30.0, 60.0])
+def test_half_space_reflection_against_chandrasekhar(view_deg):
+    """The centre of the lit face of a 400 mfp cube (the diffusion length is 5.8 mfp) under a
+    normal beam: L(mu) = E albedo H(mu) H(1) / (4 pi (mu + 1)) (Chandrasekhar 1960, isotropic
+    scattering, index-matched)."""
+    albedo, edge = 0.99, 400.0
+    assert 1 - _chandrasekhar_h(albedo, 1.0) * np.sqrt(1 - albedo) == pytest.approx(0.75272, abs=1e-5)
+    t = np.radians(view_deg)
+    top = np.array([0.0, edge / 2, 0.0])
+    camera = bj.Camera(top + 50 * np.array([np.sin(t), np.cos(t), 0]), top, (0, 0, 1), 1.0, 8, 8)
+    mesh = trimesh.creation.box(extents=(edge,) * 3)
+    scene = bj.Scene(mesh, camera, [bj.DirectionalLight((0, -1, 0), 1.0)])
+    values, variance = bj.transport.walk_direct(
+        scene, bj.Material(1 - albedo, albedo, 0.0, 1.0), spp=2000, seed=3
+    )
+    mu = np.cos(t)
+    exact = albedo * _chandrasekhar_h(albedo, mu) * _chandrasekhar_h(albedo, 1.0) / (4 * np.pi * (mu + 1))
+    stderr = np.sqrt(variance[:, 0].sum()) / len(values)  # ~0.26% here
+    assert abs(values[:, 0].mean() - exact) < 4 * stderr, (values[:, 0].mean(), exact, stderr)
 
 
 def test_albedo_reweighting_equals_a_walk_at_that_albedo():

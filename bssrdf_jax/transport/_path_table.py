@@ -256,13 +256,20 @@ def _check_material(around) -> np.ndarray:
 
 
 def walk_direct(
-    scene: Scene, material: Material, spp: int = DEFAULT_SPP, seed: int = 0, max_scatter: int = 10**6
+    scene: Scene,
+    material: Material,
+    spp: int = DEFAULT_SPP,
+    seed: int = 0,
+    alpha0: float | None = None,
+    max_scatter: int = 10**6,
 ):
     """The walk at ``material``'s exact per-channel extinction and albedo, no table: (values (P,
     3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order).
 
-    What a :class:`PathTable` interpolates, for checking it (the same random numbers as
-    :func:`trace_paths` with the same ``seed`` and ``spp``).
+    What a :class:`PathTable` interpolates, for checking it.  ``alpha0``: the top albedo walked
+    (default: each channel's albedo itself, no reweighting); with a table's ``alpha0``, ``seed``
+    and ``spp`` the walks are the table's own, so the two differ only by the interpolation in
+    sigma_t.
     """
     g = _check_material(material)
     walker = _Walker(scene)
@@ -270,8 +277,11 @@ def walk_direct(
     variance = np.zeros_like(values)
     for c in range(3):
         albedo = float(material.albedo[c])
+        top = albedo if alpha0 is None else float(alpha0)
+        if albedo > top:
+            raise ValueError(f"alpha0 = {top} is below the material's albedo {albedo} (channel {c})")
         sums, squares, *_ = walker.walk(
-            walker.rows, spp, seed, material.sigma_t[c], albedo, g[0], np.ones(1), max_scatter
+            walker.rows, spp, seed, material.sigma_t[c], top, g[0], np.array([albedo / top]), max_scatter
         )
         m = sums[:, :, 0] / spp
         values[:, c] = m @ walker.colors[:, c]
