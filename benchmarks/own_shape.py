@@ -106,11 +106,13 @@ def main(argv=None):
             true = np.asarray(getattr(truth, key), np.float64)
             fitted = np.asarray(getattr(result.material, key), np.float64)
             guess = np.asarray(getattr(out.guess.material, key), np.float64)
+            start = np.asarray(getattr(out.start, key), np.float64)
             inverse[key] = {
                 "true": true.tolist(),
                 "fitted": fitted.tolist(),
                 "relative_bias": (fitted / true - 1).tolist(),
                 "guess_relative_bias": (guess / true - 1).tolist(),
+                "start_relative_bias": (start / true - 1).tolist(),
                 "z": ((fitted - true) / result.stderr[key]).tolist(),
             }
         inverse["reduced_chi2"] = float(result.adequacy.reduced_chi2)

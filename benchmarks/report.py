@@ -423,12 +423,14 @@ def write_report(quick: bool = False) -> Path:
             "",
             _machine_line(own, "own_shape.json"),
             "",
-            f"Cube {own['settings']['size']} px, index-matched, directional light. Reference: Mitsuba 3 volpath, "
+            f"Cube {own['settings']['size']} px, index-matched, directional light. Reference: Mitsuba 3 volpath "
+            "without Russian roulette (with it, volpath is several % low at albedo 0.999: data_synth/_mitsuba.py), "
             f"each channel rendered with a grey medium, {own['settings']['passes']} x {own['settings']['mitsuba_spp']} "
             f"spp; table: {own['settings']['spp']} paths per pixel and extinction node. Forward: the table at the "
             "truth against the reference (mean radiance ratio; per-pixel z = difference / combined Monte Carlo "
             "std). Interpolation: the table against a direct walk at the truth's exact coefficients (same random "
-            "numbers). Inverse: `fitting.fit_own_shape` from the pbd brightness guess, tracing included. "
+            "numbers). Inverse: `fitting.fit_own_shape` (a pbd fit as the start, or the brightness guess when "
+            "that fit runs off), tracing included. "
             "Goals (issue 14): mean within 1%, z mean within ±0.1, z std 0.8–1.25; σ_s within 5%, σ_a within 10%.",
             "",
             "| material | mean ratio (R/G/B) | z mean | z std | interpolation error | σ_a bias | σ_s bias "

@@ -23,6 +23,17 @@ INSTALL_HINT = (
 )
 
 
+# volpath's Russian roulette (by default from depth 5) survives with min(max(throughput), 0.95): in
+# a medium of albedo ~1 the survivors' weights grow by albedo / 0.95 per scattering and the estimate
+# is so heavy-tailed that it converges from below.  Measured against Chandrasekhar's exact
+# reflection of a 400 mfp cube at albedo 0.999 (tests/test_transport.py's set-up, 16 x 8192 spp):
+# 4.8% and 2.6% low at views of 30 and 60 degrees, with pass-spread errors of 0.6% and 1.6%; with
+# roulette off, +0.6% and +0.7% (16 x 256 spp, errors 0.2%).  On the 20 mm marble cube (G, 32 px,
+# 8 x 1024 spp) roulette off costs 5.3x the time for a 6x smaller error.  So roulette stays off:
+# paths end by absorption weights and escape, and their weights never exceed 1.
+RR_DEPTH = 2**30
+
+
 def _find_llvm() -> str | None:
     path = os.environ.get("DRJIT_LIBLLVM_PATH")
     if path and os.path.exists(path):
@@ -87,7 +98,7 @@ def scene_dict(
         shape_extra = {"bsdf": {"type": "diffuse", "reflectance": _rgb(material)}}
     d = {
         "type": "scene",
-        "integrator": {"type": "volpath", "max_depth": int(max_depth)},
+        "integrator": {"type": "volpath", "max_depth": int(max_depth), "rr_depth": int(RR_DEPTH)},
         "sensor": {
             "type": "perspective",
             "fov": float(cam.fov_deg),
@@ -144,9 +155,10 @@ def render_mitsuba(
     render each channel with a grey medium of that channel's coefficients.  volpath does no
     spectral MIS (mitsuba3 issue #1846): with a chromatic medium each path follows one channel's
     extinction and the others are reweighted, and the estimate is heavy-tailed.  Measured on the
-    32 px marble cube, 8 x 1024 spp: its chromatic render was 1.6% (R) and 2.6% (B) below the
-    grey renders of the same channels, with pass-spread errors of about 1%, and volpathmis
-    differed again by +1.8% (R) and -1.8% (B).
+    32 px marble cube, 8 x 1024 spp (with volpath's default roulette): its chromatic render was
+    1.6% (R) and 2.6% (B) below the grey renders of the same channels, with pass-spread errors
+    of about 1%, and volpathmis differed again by +1.8% (R) and -1.8% (B).  Roulette is off
+    here (``RR_DEPTH``).
 
     The error is the spread of independent passes: with p passes it has p - 1 degrees of
     freedom, so use many short passes (16 gives z-scores within 7% of a normal spread; 4 gave

@@ -11,8 +11,11 @@ import numpy as np
 
 import bssrdf_jax as bj
 
-from ._least_squares import FitResult, InadequateModelWarning, OutsideTableError, fit
-from ._problem import as_list
+from ._least_squares import FitResult, IdentifiabilityWarning, InadequateModelWarning, OutsideTableError, fit
+from ._problem import as_list, default_initial_material
+
+# a fast fit further than this factor from the brightness guess in any coefficient is not used
+_GUESS_RANGE = 30.0
 
 __all__ = ["OwnShapeFit", "fit_own_shape"]
 
@@ -25,7 +28,9 @@ class OwnShapeFit:
         result: the :class:`FitResult` of the path-table fit (pass ``tables`` with it to
             :func:`fitting.mcmc`).
         tables: the :class:`bssrdf_jax.PathTable` of each target's scene it was fitted with.
-        guess: the fast model's fit it started from (a :class:`FitResult`), or None with ``init``.
+        guess: the fast model's fit (a :class:`FitResult`), or None with ``init``.
+        start: the material the first table was traced around and the fit started from (``init``,
+            the fast fit's, or the brightness guess when the fast fit ran off).
         rounds: tables traced (1 when the first ladder held the optimum).
         fast_model_error: per fast model name, for the fitted material on the first scene: the
             relative error of its mean radiance per channel (``mean``) and the RMS over pixels of
@@ -36,6 +41,7 @@ class OwnShapeFit:
     result: FitResult
     tables: list
     guess: FitResult | None
+    start: bj.Material
     rounds: int
     fast_model_error: dict
 
@@ -43,6 +49,25 @@ class OwnShapeFit:
 def _ladder_around(material: bj.Material, spread: float):
     sigma_t = np.asarray(material.sigma_t, np.float64)
     return float(sigma_t.min()) / spread, float(sigma_t.max()) * spread
+
+
+_EDGE_STEPS = 2
+
+
+def _near_edge(material: bj.Material, table: bj.PathTable) -> str | None:
+    """Why the optimum should get a new table (within two node steps of the ladder's ends: the
+    splines' natural end conditions and a truth beyond the end both pull it there; measured on the
+    64 px marble cube, a fit started at the truth 1.1 steps from the end moved sigma_s 10%), or
+    None."""
+    sigma_t = np.asarray(material.sigma_t, np.float64)
+    low, high = table.sigma_t_range
+    step = float(np.exp(_EDGE_STEPS * np.max(np.diff(table.log_sigma_t))))
+    if np.any(sigma_t < low * step) or np.any(sigma_t > high / step):
+        return (
+            f"the optimum's sigma_t {np.round(sigma_t, 4).tolist()} mm^-1 lies within {_EDGE_STEPS} node steps of the "
+            f"ladder's ends [{low:.4g}, {high:.4g}]"
+        )
+    return None
 
 
 def fit_own_shape(
@@ -61,12 +86,14 @@ def fit_own_shape(
 ) -> OwnShapeFit:
     """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene (eta = 1).
 
-    1. Without ``init``: a fast fit with ``fast_model`` on the :func:`bssrdf_jax.prepare`-d scenes.
+    1. Without ``init``: a fast fit with ``fast_model`` (from the brightness guess; the brightness
+       guess itself if the fit runs more than 30x away from it) on the :func:`bssrdf_jax.prepare`-d scenes.
     2. A path table per scene (:func:`bssrdf_jax.trace_paths`, ``spp`` paths per pixel and
        extinction node) covering the guess's extinctions / ``spread`` to x ``spread``.
     3. A least-squares fit on the tables (their Monte Carlo variance joins the targets' noise).
-       If it converges outside a table, a new one is traced around that point (a message says
-       so), up to ``max_rounds`` tables.
+       If it converges outside a table, or within two node steps of its sigma_t ladder's ends, a
+       new one is traced around that point (a message says so), up to ``max_rounds`` tables
+       (then: an :class:`OutsideTableError`, or a warning for an optimum near the edge).
 
     Args:
         targets: one target (image or ``data_synth`` target) or a list.
@@ -96,13 +123,32 @@ def fit_own_shape(
         prepared = {
             k: bj.prepare(s, eta=1.0, n_samples=n_samples, progress=progress) for k, s in unique.items()
         }
+        prepared_list = [prepared[id(s)] for s in scene_list]
+        brightness = default_initial_material(target_list, prepared_list, g=g, eta=1.0, model=fast_model)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", InadequateModelWarning)  # the fast model is only the start
-            guess = fit(target_list, [prepared[id(s)] for s in scene_list], g=g, model=fast_model)
+            warnings.simplefilter(
+                "ignore", (InadequateModelWarning, IdentifiabilityWarning)
+            )  # only the start
+            guess = fit(target_list, prepared_list, init=brightness, g=g, model=fast_model)
         init = guess.material
+        # a fast model far from the image can run off to a degenerate optimum (measured: skin1 on
+        # a 64 px Mitsuba target, sigma_s[B] -> 1e-12): then start from the brightness guess
+        ratios = np.concatenate(
+            [
+                np.asarray(init.sigma_a, np.float64) / np.asarray(brightness.sigma_a, np.float64),
+                np.asarray(init.sigma_s, np.float64) / np.asarray(brightness.sigma_s, np.float64),
+            ]
+        )
+        if not guess.converged or not np.all((ratios > 1 / _GUESS_RANGE) & (ratios < _GUESS_RANGE)):
+            warnings.warn(
+                f"fit_own_shape: the {fast_model} fit ran {np.round(ratios, 3).tolist()} x from the "
+                "brightness guess (or did not converge); the path table starts from the brightness guess",
+                stacklevel=2,
+            )
+            init = brightness
     elif not isinstance(init, bj.Material):
         raise TypeError(f"init must be a bssrdf_jax.Material, got {type(init).__name__}")
-    around = init
+    around = start = init
     for round_ in range(1, int(max_rounds) + 1):
         ladder = _ladder_around(around, spread)
         tables = {
@@ -112,16 +158,21 @@ def fit_own_shape(
         table_list = [tables[id(s)] for s in scene_list]
         try:
             result = fit(target_list, table_list, init=around, **fit_options)
-            break
+            reason = _near_edge(result.material, table_list[0])
         except OutsideTableError as error:
-            if round_ == max_rounds:
-                raise
-            around = bj.Material(error.material.sigma_a, error.material.sigma_s, around.g, 1.0)
-            print(
-                f"fit_own_shape: the optimum left the path table ({error}); tracing round {round_ + 1} "
-                "around it",
-                file=sys.stderr,
-            )
+            result, reason = None, str(error)
+            optimum = error.material
+        else:
+            optimum = result.material
+        if reason is None:
+            break
+        if round_ == max_rounds:
+            if result is None:
+                raise OutsideTableError(reason, optimum)
+            warnings.warn(f"fit_own_shape: after {round_} tables, {reason}", stacklevel=2)
+            break
+        around = bj.Material(optimum.sigma_a, optimum.sigma_s, around.g, 1.0)
+        print(f"fit_own_shape: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
     fast_error = {}
     first = scene_list[0]
     if prepared is None:
@@ -138,4 +189,4 @@ def fit_own_shape(
             "mean": (image[mask].mean(0) / mean_exact - 1).tolist(),
             "rms": (np.sqrt(np.mean((image[mask] - exact[mask]) ** 2, axis=0)) / mean_exact).tolist(),
         }
-    return OwnShapeFit(result, table_list, guess, round_, fast_error)
+    return OwnShapeFit(result, table_list, guess, start, round_, fast_error)
