@@ -8,7 +8,8 @@ The data_synth cube (20 mm) under its directional light, index-matched.  Per mat
   ``mitsuba-spp``), its error from the passes' spread; the target adds shot noise (1e5);
 - forward: the path table traced around the truth, evaluated at the truth, against the
   reference: mean radiance ratio per channel, per-pixel z-scores (difference over the combined
-  Monte Carlo std) over the pixels where the reference is positive;
+  Monte Carlo std) over the pixels where the reference is positive, and over those of them a fit
+  keeps (table relative std <= fitting.TABLE_RELATIVE_STD);
 - interpolation: the table at the truth against a direct walk at the truth's exact extinction
   and albedo with the same random numbers (mean and RMS error over the table's own noise);
 - inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included): bias of
@@ -72,11 +73,21 @@ def main(argv=None):
         ref_std = mc_std.reshape(-1, 3)[rows]
         positive = np.all(ref > 0, axis=1)
         z = (image - ref)[positive] / np.sqrt(ref_std[positive] ** 2 + table_var[positive])
+        # the pixels a fit keeps (table relative std <= fitting.TABLE_RELATIVE_STD): elsewhere the
+        # table's estimate is heavy-tailed and its z-scores are not normal
+        reliable = np.all(np.sqrt(table_var) <= fitting.TABLE_RELATIVE_STD * np.abs(image), axis=1)
+        z_reliable = ((image - ref) / np.sqrt(ref_std**2 + table_var))[positive & reliable]
         forward = {
             "mean_ratio": (image.sum(0) / ref.sum(0)).tolist(),
             "z_mean": z.mean(0).tolist(),
             "z_std": z.std(0).tolist(),
             "pixels": int(positive.sum()),
+            "reliable_pixels": int((positive & reliable).sum()),
+            "reliable_mean_ratio": (
+                image[positive & reliable].sum(0) / ref[positive & reliable].sum(0)
+            ).tolist(),
+            "reliable_z_mean": z_reliable.mean(0).tolist(),
+            "reliable_z_std": z_reliable.std(0).tolist(),
         }
         direct, _ = bj.transport.walk_direct(scene, truth, spp=args.spp, seed=1, alpha0=table.alpha0)
         lit = direct.mean(1) > 0

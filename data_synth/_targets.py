@@ -41,12 +41,18 @@ class NoiseModel:
             raise ValueError("NoiseModel.read_std must be > 0 for gaussian noise")
 
     def std(self, clean: np.ndarray) -> np.ndarray:
-        """Per-pixel standard deviation of the noise around a clean image."""
+        """Per-pixel standard deviation of the noise around a clean image, as the likelihood
+        uses it.  Shot noise: sqrt(counts) / photons with counts floored at one.  Below one
+        expected photon the Gaussian approximation fails: the pixel reads 0 (or 1) counts whether
+        it expects 0.3 counts or 1e-30, so a std of sqrt(1e-30) counts would give a zero reading
+        an absurd weight (measured: Mitsuba's estimate of a deep skin1 pixel was 1.7e-39, the
+        exact value ~1e-9, a residual of 1e13 sigma that decided the fit)."""
         if self.kind == "none":
             return np.zeros_like(clean)
         if self.kind == "gaussian":
             return np.full_like(clean, self.read_std)
-        return np.sqrt(np.maximum(clean, 0.0) / self.photons + self.read_std**2)
+        counts = np.maximum(np.asarray(clean) * self.photons, 1.0)
+        return np.sqrt(counts / self.photons**2 + self.read_std**2)
 
     def sample(self, clean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self.kind == "none":

@@ -13,6 +13,7 @@ from ._adequacy import Adequacy
 from ._batch import fit_batch
 from ._least_squares import (
     SOLVERS,
+    TABLE_RELATIVE_STD,
     FitResult,
     IdentifiabilityWarning,
     InadequateModelWarning,
@@ -35,6 +36,7 @@ __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
     "Adequacy",
     "SOLVERS",
+    "TABLE_RELATIVE_STD",
     "ChainTooShortWarning",
     "FitResult",
     "IdentifiabilityWarning",

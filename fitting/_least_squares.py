@@ -35,6 +35,15 @@ class IdentifiabilityWarning(UserWarning):
 # least-squares rounds after the first with a path table's variance re-evaluated at the optimum
 _REWEIGHTS = 4
 
+# A path table's pixel whose relative Monte Carlo std exceeds this is left out of a fit.  Such a
+# pixel (an unlit face far from the light: a camera path rarely reaches the lit region) has a
+# heavy-tailed estimate: its typical value lies below its mean and its variance estimate is too
+# small, so a Gaussian likelihood pulls the fit.  Measured on the 64 px marble cube against
+# Mitsuba (256 spp table, fit from the truth): all pixels sigma_a +60/+18/+4% (z = 8.0/4.5/1.4),
+# reduced chi^2 1.60; pixels under 10%: sigma_a -6/+6/+1% (|z| <= 0.5), sigma_s +1/+5/+3%,
+# reduced chi^2 0.94 (benchmarks/own_shape.py).
+TABLE_RELATIVE_STD = 0.1
+
 
 class OutsideTableError(ValueError):
     """A path-table fit converged outside its table; ``material`` is where (trace around it)."""
@@ -72,8 +81,8 @@ class FitResult:
         adequacy: whether the model explains the image (:class:`fitting.Adequacy`: reduced chi^2
             with its expected spread, correlation of neighbouring residuals, a verdict and a
             message); an inadequate fit also warns, and its error bars are not calibrated.
-        model, free, mode, terms, single_intervals: the problem that was fitted
-            (:func:`fitting.mcmc` samples that same problem).
+        model, free, mode, terms, single_intervals, max_table_relative_std: the problem that
+            was fitted (:func:`fitting.mcmc` samples that same problem).
     """
 
     material: bj.Material
@@ -97,6 +106,7 @@ class FitResult:
     mode: str
     terms: tuple | None
     single_intervals: int | None
+    max_table_relative_std: float | None = None
 
     def summary(self) -> dict:
         values = {
@@ -242,6 +252,7 @@ def fit(
     g: float = 0.0,
     condition_threshold: float = 50.0,
     single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
+    max_table_relative_std: float | None = TABLE_RELATIVE_STD,
 ) -> FitResult:
     """Fit a material's coefficients to one or several images of known geometry and lighting.
 
@@ -270,6 +281,9 @@ def fit(
             default 64 the fitted coefficients match the direct evaluation's within 0.03% on the
             128 px marble and skin cubes; benchmarks/single_table.py measures the table's error
             and cost per interval count); None evaluates it directly.
+        max_table_relative_std: with path tables, the pixels whose table estimate has a larger
+            relative Monte Carlo std at the current material are left out (chosen again at each
+            reweighting; see :data:`fitting.TABLE_RELATIVE_STD`); None keeps every pixel.
     Returns:
         a :class:`FitResult`.
     """
@@ -300,7 +314,12 @@ def fit(
         if len(prepared_list) == 1 and len(target_list) > 1:
             prepared_list = prepared_list * len(target_list)
         init = default_initial_material(target_list, prepared_list, g=g, eta=eta, model=model)
-    problem = build_problem(targets, prepared, free, init, mode, terms, model, single_intervals)
+    if max_table_relative_std is not None and not max_table_relative_std > 0:
+        raise ValueError(f"max_table_relative_std must be > 0 or None, got {max_table_relative_std}")
+    screen = max_table_relative_std if tables else None
+    problem = build_problem(
+        targets, prepared, free, init, mode, terms, model, single_intervals, init if screen else None, screen
+    )
     theta0 = jnp.asarray(problem.theta_of(init), jnp.result_type(float))
     if not np.all(np.isfinite(np.asarray(theta0))):
         raise ValueError(
@@ -310,13 +329,15 @@ def fit(
     theta, converged, steps = _solve(theta0, problem, _solver(solver, rtol, atol), max_steps)
     theta = np.asarray(theta, np.float64)
     # a path table's Monte Carlo variance depends on the material (long paths weigh more as sigma_a
-    # falls): the first solve weighs by the targets' noise alone (the start may be far off), then
-    # the table's variance at the optimum joins it and the solve repeats until it settles (IRLS)
+    # falls, and so does which pixels are reliable): the first solve weighs by the targets' noise
+    # and the table's variance at the start, then the variance (and the screen) at the optimum
+    # and the solve repeats until it settles (IRLS); without the screen the first solve weighs
+    # by the targets' noise alone
     for _ in range(_REWEIGHTS if tables else 0):
         if not np.all(np.isfinite(theta)):
             break
         at = problem.material(jnp.asarray(theta))
-        problem = build_problem(targets, prepared, free, at, mode, terms, model, single_intervals, at)
+        problem = build_problem(targets, prepared, free, at, mode, terms, model, single_intervals, at, screen)
         previous = theta
         theta, converged, more = _solve(
             jnp.asarray(theta, theta0.dtype), problem, _solver(solver, rtol, atol), max_steps
@@ -350,6 +371,14 @@ def fit(
         warnings.warn(verdict.message, InadequateModelWarning, stacklevel=2)
     if not bool(converged):
         notes.append(f"the solver did not converge in {int(steps)} steps")
+    if screen:
+        fitted = sum(int(sel.shape[0]) for sel in problem.select)
+        offered = sum(int(p.n_pixels) for p in problem.prepared)
+        if fitted < offered:
+            notes.append(
+                f"fitted {fitted} of the path tables' {offered} pixels: the others' table estimates have "
+                f"a relative Monte Carlo std above {screen:g} at the optimum (or lie outside the mask)"
+            )
     values, errors = problem.sigma_units(theta, cov)
     if "sigma_a" in free:
         for c, name in enumerate("RGB"):
@@ -382,4 +411,5 @@ def fit(
         mode=problem.mode,
         terms=problem.terms,
         single_intervals=single_intervals,
+        max_table_relative_std=screen,
     )

@@ -173,11 +173,14 @@ def build_problem(
     model=bj.models.DEFAULT_MODEL,
     single_intervals=None,
     table_variance_at=None,
+    max_table_relative_std=None,
 ) -> Problem:
     """Validate and assemble the fixed data (before any tracing).
 
     ``table_variance_at``: a material at which each path table's Monte Carlo variance joins the
-    targets' noise variance (None: the targets' noise only).
+    targets' noise variance (None: the targets' noise only).  ``max_table_relative_std``: with
+    it, the pixels whose table estimate at that material has a larger relative Monte Carlo std
+    (in any channel) are left out (see :data:`fitting.TABLE_RELATIVE_STD`).
 
     ``single_intervals``: with g fixed and ``mode="binned"``, tabulate each scene's single
     scattering for ``base.g`` over this many path-length intervals (None: evaluate it directly).
@@ -216,6 +219,17 @@ def build_problem(
             use &= mask.reshape(-1)[rows]
         if not np.any(use):
             raise ValueError(f"target {k}: no pixel is both in its mask and covered by the object")
+        if isinstance(prep, PathTable) and table_variance_at is not None and max_table_relative_std:
+            value = np.abs(np.asarray(prep.render_pixels(table_variance_at, check=False), np.float64))
+            spread = np.sqrt(np.asarray(prep.pixel_variance(table_variance_at), np.float64))
+            reliable = np.all(spread <= max_table_relative_std * value, axis=1)
+            if not np.any(use & reliable):
+                raise ValueError(
+                    f"target {k}: no fitted pixel's path-table estimate has a relative std <= "
+                    f"{max_table_relative_std} at sigma_a = {np.asarray(table_variance_at.sigma_a).tolist()}, "
+                    f"sigma_s = {np.asarray(table_variance_at.sigma_s).tolist()}: trace with more spp"
+                )
+            use &= reliable
         values = image.reshape(-1, 3)[rows[use]]
         if not np.all(np.isfinite(values)):
             raise ValueError(f"target {k} has NaN or inf pixels inside the object")

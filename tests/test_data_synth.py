@@ -25,6 +25,18 @@ def test_noise_statistics():
     assert np.all(NoiseModel().sample(clean, rng) == clean)
 
 
+def test_shot_noise_std_is_floored_at_one_count():
+    """Below one expected photon a pixel reads 0 or 1 counts: its error is one count, not
+    sqrt(counts) (which would give a zero reading of a 1e-30 signal a weight of 1e15)."""
+    model = NoiseModel("shot", photons=1e4)
+    clean = np.array([0.0, 1e-30, 2e-5, 1e-4, 1e-2])
+    np.testing.assert_allclose(model.std(clean), [1e-4, 1e-4, 1e-4, 1e-4, 1e-3])
+    draws = model.sample(np.broadcast_to(clean[:4], (100_000, 4)), np.random.default_rng(1))
+    # Poisson(0.2 counts): P(count >= 3) = 0.1%, so 99.9% of readings lie within 2 stds (2 counts)
+    assert np.mean(np.abs(draws[:, 2] - clean[2]) <= 2 * model.std(clean)[2]) > 0.98
+    assert np.all(draws[:, :2] == 0)
+
+
 def test_parse_noise():
     assert parse_noise("shot:1e4") == NoiseModel("shot", photons=1e4)
     assert parse_noise("shot:1e4:0.01") == NoiseModel("shot", photons=1e4, read_std=0.01)

@@ -16,6 +16,7 @@ import bssrdf_jax as bj
 import data_synth
 import fitting
 from bssrdf_jax.transport import ladder_nodes
+from fitting._problem import build_problem
 
 
 def _env_scene(name, size):
@@ -127,6 +128,28 @@ def test_albedo_reweighting_equals_a_walk_at_that_albedo():
     assert abs(z.mean()) < 0.3 and 0.6 < z.std() < 1.5
 
 
+def test_more_paths_for_noisy_pixels():
+    """max_spp adds new paths (not repeats) where the first pass is noisy: the refined table agrees
+    with an independent plain one within their errors, and its noisy pixels' variance falls as
+    1/paths."""
+    scene = data_synth.scenes.cube(size=12)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    plain = bj.trace_paths(scene, truth, spp=32, seed=4, progress=False)
+    refined = bj.trace_paths(scene, truth, spp=32, seed=4, max_spp=128, relative_std=0.1, progress=False)
+    other = bj.trace_paths(scene, truth, spp=128, seed=8, sigma_t_range=plain.sigma_t_range, progress=False)
+    more = dict(refined.stats_dict()["pixels_with_more_paths"])
+    assert more and max(more) == 128
+    a, va = (np.asarray(f(truth), np.float64) for f in (refined.render_pixels, refined.pixel_variance))
+    b, vb = (np.asarray(f(truth), np.float64) for f in (other.render_pixels, other.pixel_variance))
+    p0, v0 = (np.asarray(f(truth), np.float64) for f in (plain.render_pixels, plain.pixel_variance))
+    assert abs(a.sum() - b.sum()) < 4 * np.sqrt((va + vb).sum())
+    # the pixels that got 4x the paths: variance ~1/4 of the plain pass's (a ratio of estimates)
+    changed = np.any(np.abs(a - p0) > 0, axis=1) & np.all(v0 > 0, axis=1)
+    assert 0.15 < np.median(va[changed] / v0[changed]) < 0.45
+    with pytest.raises(ValueError, match="max_spp"):
+        bj.trace_paths(scene, truth, spp=32, max_spp=16, progress=False)
+
+
 def test_gradients_match_finite_differences(x64):
     scene = data_synth.scenes.cube(size=10)
     guess = bj.Material([0.05, 0.1, 0.2], [1.0, 1.2, 1.5], 0.0, 1.0)
@@ -175,6 +198,36 @@ def test_bad_input_is_refused_clearly():
         fitting.fit(image, table, init=material, free=("sigma_a", "sigma_s", "g"))
     # ceil(ln 2 / ln 1.25) = 4 intervals: 5 nodes 2^(1/4) apart, from 1 to 2
     np.testing.assert_allclose(ladder_nodes(1.0, 2.0, 1.25), 2.0 ** (np.arange(5) / 4), rtol=1e-12)
+
+
+def test_fit_leaves_out_unreliable_table_pixels():
+    """The pixels whose table estimate has a relative std above the screen are the ones left out
+    (counted from the table's own variance), and the fit still recovers the truth."""
+    scene = data_synth.scenes.cube(size=16)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    table = bj.trace_paths(scene, truth, spp=64, seed=3, progress=False)
+    value = np.asarray(table.render_pixels(truth), np.float64)
+    spread = np.sqrt(np.asarray(table.pixel_variance(truth), np.float64))
+    reliable = np.all(spread <= 0.1 * np.abs(value), axis=1)
+    assert 0 < reliable.sum() < table.n_pixels  # the test needs both kinds
+    clean = np.asarray(table.render(truth), np.float64)
+    target = data_synth.Target(
+        clean.astype(np.float32), table.mask, np.full_like(clean, 1e-3, np.float32), {}
+    )
+    problem = build_problem(
+        target, table, ("sigma_a", "sigma_s"), truth, "binned", None, "pbd", None, truth, 0.1
+    )
+    assert problem.select[0].shape[0] == reliable.sum()
+    everything = build_problem(
+        target, table, ("sigma_a", "sigma_s"), truth, "binned", None, "pbd", None, truth
+    )
+    assert everything.select[0].shape[0] == table.n_pixels
+    with pytest.warns(UserWarning, match=f"fitted \\d+ of the path tables' {table.n_pixels} pixels"):
+        result = fitting.fit(target, table, init=bj.Material([0.035, 0.15, 0.5], [0.7, 0.9, 1.05], 0.0, 1.0))
+    for key in ("sigma_a", "sigma_s"):  # the table is its own target: exact up to float32
+        np.testing.assert_allclose(getattr(result.material, key), getattr(truth, key), rtol=2e-3)
+    with pytest.raises(ValueError, match="max_table_relative_std"):
+        fitting.fit(target, table, init=truth, max_table_relative_std=-1.0)
 
 
 def test_fit_recovers_its_own_transport():

@@ -35,6 +35,7 @@ __all__ = ["PathTable", "ladder_nodes", "trace_paths", "walk_direct"]
 DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (benchmarks/own_shape.py measures it)
 DEFAULT_ALBEDO_NODES = 48
 DEFAULT_SPP = 256
+DEFAULT_RELATIVE_STD = 0.05  # what max_spp refines a pixel's estimate towards
 
 
 class PathTable(eqx.Module):
@@ -234,9 +235,10 @@ class _Walker:
         # the step past a crossed surface, far below any feature of the mesh
         self.eps = 1e-7 * float(np.linalg.norm(scene.mesh.bounds[1] - scene.mesh.bounds[0]))
 
-    def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter):
+    def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0):
         return walk_pixels(
-            rows, *self.camera, int(spp), int(seed), float(sigma_t), float(alpha0), float(g), ratios,
+            rows, *self.camera, int(spp), int(first_sample), int(seed), float(sigma_t), float(alpha0),
+            float(g), ratios,
             self.dirs, self.points, self.has_env, self.eps, int(max_scatter), *self.bvh.arrays(),
         )  # fmt: skip
 
@@ -302,6 +304,8 @@ def trace_paths(
     seed: int = 0,
     max_scatter: int = 10**6,
     progress: bool = True,
+    max_spp: int | None = None,
+    relative_std: float = DEFAULT_RELATIVE_STD,
 ) -> PathTable:
     """Trace the path table of ``scene`` for materials near ``around``.
 
@@ -317,6 +321,12 @@ def trace_paths(
         n_albedos: albedo nodes (>= 4), uniform in s = -ln(1 - albedo).
         spp: camera paths per pixel and extinction node.
         max_scatter: a path is cut after this many scatterings (counted in ``stats``).
+        max_spp: with it, a pixel whose estimate after ``spp`` paths has a relative Monte Carlo
+            std above ``relative_std`` (at ``around``'s albedos, median over the extinction
+            nodes, worst channel) gets more paths, up to ``max_spp``, at every node (the same
+            paths at every node, so the interpolation stays smooth).  Dim pixels far from the
+            light need them: there a camera path rarely reaches the lit region and the estimate
+            is heavy-tailed (see benchmarks/own_shape.py).
     Raises:
         ValueError: naming the argument, for eta != 1, a non-uniform g, or values out of range.
     """
@@ -328,6 +338,10 @@ def trace_paths(
             raise ValueError(f"{name} must be an integer >= {low}, got {value}")
     if not sigma_t_ratio > 1:
         raise ValueError(f"sigma_t_ratio must be > 1, got {sigma_t_ratio}")
+    if max_spp is not None and (int(max_spp) != max_spp or max_spp < spp):
+        raise ValueError(f"max_spp must be an integer >= spp ({spp}) or None, got {max_spp}")
+    if not relative_std > 0:
+        raise ValueError(f"relative_std must be > 0, got {relative_std}")
     sigma_t = np.asarray(around.sigma_t, np.float64)
     albedo = np.asarray(around.albedo, np.float64)
     if sigma_t_range is None:
@@ -353,26 +367,54 @@ def trace_paths(
     from tqdm.auto import tqdm
 
     n_slots = len(colors)
-    mean = np.zeros((len(nodes), len(s_nodes), len(rows), n_slots))
-    var = np.zeros_like(mean)
-    events = truncated = leaks = 0
-    chunks = np.array_split(np.arange(len(rows)), max(1, min(8, len(rows) // 64)))
-    start = time.perf_counter()
-    with tqdm(total=len(nodes) * len(chunks), desc="tracing paths", disable=not progress, leave=False) as bar:
+    sums = np.zeros((len(nodes), len(s_nodes), len(rows), n_slots))
+    squares = np.zeros_like(sums)
+    counts = np.full(len(rows), int(spp))
+    tally = {"events": 0, "cut": 0, "lost": 0}
+
+    def walk(select, n, first, bar):
+        chunks = np.array_split(select, max(1, min(8, len(select) // 64)))
         for j, sigma_t_node in enumerate(nodes):
             for chunk in chunks:
-                sums, squares, ev, cut, lost = walker.walk(
-                    rows[chunk], spp, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter
+                part, part_sq, ev, cut, lost = walker.walk(
+                    rows[chunk], n, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter, first
                 )
-                m = sums / spp  # (pixels, slots, nodes)
-                part = slice(chunk[0], chunk[-1] + 1)
-                mean[j, :, part] = m.transpose(2, 0, 1)
-                var[j, :, part] = (np.maximum(squares / spp - m * m, 0.0) / (spp - 1)).transpose(2, 0, 1)
-                events += int(ev.sum())
-                truncated += int(cut.sum())
-                leaks += int(lost.sum())
+                sums[j, :, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
+                squares[j, :, chunk] += part_sq.transpose(0, 2, 1)
+                tally["events"] += int(ev.sum())
+                tally["cut"] += int(cut.sum())
+                tally["lost"] += int(lost.sum())
                 bar.update()
+
+    start = time.perf_counter()
+    with tqdm(total=len(nodes), desc="tracing paths", disable=not progress, leave=False) as bar:
+        bar.total = len(nodes) * max(1, min(8, len(rows) // 64))
+        walk(np.arange(len(rows)), int(spp), 0, bar)
+    refined = {}
+    if max_spp is not None and max_spp > spp:
+        # each pixel's relative std at the guess's albedos (median over nodes, worst channel)
+        m = sums / spp
+        v = np.maximum(squares / spp - m * m, 0.0) / (spp - 1)
+        k = np.clip(np.searchsorted(s_nodes, -np.log1p(-np.minimum(albedo, alpha0))), 0, len(s_nodes) - 1)
+        value = np.abs(m[:, k].sum(-1))  # (nodes, channels, pixels)
+        spread = np.sqrt(v[:, k].sum(-1))
+        # a pixel no path lit (off the object, or beyond any light) has nothing to refine
+        rel = np.median(np.where(value > 0, spread / np.maximum(value, 1e-300), 0.0), axis=0).max(0)
+        wanted = np.minimum(spp * (rel / relative_std) ** 2, max_spp)
+        level = np.where(wanted > spp, 2 ** np.ceil(np.log2(np.maximum(wanted, spp) / spp)), 1)
+        level = np.minimum(level * spp, max_spp).astype(np.int64)
+        groups = [(int(n), np.flatnonzero(level == n)) for n in np.unique(level) if n > spp]
+        with tqdm(total=0, desc="more paths", disable=not progress, leave=False) as bar:
+            bar.total = sum(len(nodes) * max(1, min(8, len(sel) // 64)) for _, sel in groups)
+            for n, select in groups:
+                walk(select, n - int(spp), int(spp), bar)
+                counts[select] = n
+                refined[n] = len(select)
     seconds = time.perf_counter() - start
+    n = counts[None, None, :, None]
+    mean = sums / n
+    var = np.maximum(squares / n - mean * mean, 0.0) / (n - 1)
+    events, truncated, leaks = tally["events"], tally["cut"], tally["lost"]
     dtype = jnp.result_type(float)
     x = jnp.asarray(np.log(nodes), dtype)
     y = jnp.asarray(s_nodes, dtype)
@@ -383,7 +425,10 @@ def trace_paths(
         ("sigma_t_nodes", [float(v) for v in nodes]),
         ("n_albedos", int(n_albedos)),
         ("alpha0", float(alpha0)),
-        ("paths", int(spp) * len(rows) * len(nodes)),
+        ("paths", int(counts.sum()) * len(nodes)),
+        ("max_spp", None if max_spp is None else int(max_spp)),
+        ("relative_std", float(relative_std)),
+        ("pixels_with_more_paths", tuple((int(k), int(v)) for k, v in sorted(refined.items()))),
         ("scattering_events", events),
         ("cut_paths", truncated),
         ("leaked_paths", leaks),

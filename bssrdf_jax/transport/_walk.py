@@ -113,6 +113,7 @@ def walk_pixels(
     forward,
     tan_half,
     spp,
+    first_sample,
     seed,
     sigma_t,
     alpha0,
@@ -131,7 +132,8 @@ def walk_pixels(
     e1,
     e2,
 ):
-    """Sums and sums of squares (P, slots, K) of the paths' totals per light slot and albedo node.
+    """Sums and sums of squares (P, slots, K) of the paths' totals per light slot and albedo node,
+    over samples ``first_sample .. first_sample + spp - 1`` of each pixel.
 
     Slots: the directional lights (unit irradiance), then the point lights (unit intensity), then
     the environment (unit radiance) if ``has_env``.  Also returns per pixel the number of
@@ -154,7 +156,8 @@ def walk_pixels(
         acc = np.zeros((n_slots, n_nodes))
         w = np.empty(n_nodes)
         for s in range(spp):
-            state = _mix(np.uint64(seed) * _GOLDEN ^ _mix(np.uint64(pixel_rows[ip]) + np.uint64(s) * _M1))
+            sample = np.uint64(first_sample + s)  # a later call continues the pixel's samples
+            state = _mix(np.uint64(seed) * _GOLDEN ^ _mix(np.uint64(pixel_rows[ip]) + sample * _M1))
             acc[:] = 0.0
             w[:] = 1.0
             u1, state = _uniform(state)
