@@ -1,9 +1,12 @@
 """Exact transport in the object's own shape (path tables) against Mitsuba 3, forward and inverse.
 
     python -m benchmarks.own_shape [--size 64] [--spp 256] [--mitsuba-spp 256] [--passes 16]
+                                   [--dielectric marble] [--dielectric-mitsuba-spp 64]
                                    [--materials marble,skin1]
 
-The data_synth cube (20 mm) under its directional light, index-matched.  Per material:
+The data_synth cube (20 mm) under its directional light, index-matched; and (``--dielectric``)
+behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a dielectric BSDF,
+``--dielectric-mitsuba-spp`` per pass).  Per case:
 - reference: Mitsuba 3 volpath, each channel rendered with a grey medium (``passes`` x
   ``mitsuba-spp``), its error from the passes' spread; the target adds shot noise (1e5);
 - forward: the path table traced around the truth, evaluated at the truth, against the
@@ -39,6 +42,12 @@ def main(argv=None):
     parser.add_argument("--mitsuba-spp", type=int, default=256)
     parser.add_argument("--passes", type=int, default=16)
     parser.add_argument("--materials", default="marble,skin1")
+    parser.add_argument(
+        "--dielectric",
+        default="marble",
+        help="materials also run behind an eta = 1.5 boundary under a uniform environment ('' for none)",
+    )
+    parser.add_argument("--dielectric-mitsuba-spp", type=int, default=64)
     args = parser.parse_args(argv)
 
     import jax
@@ -48,13 +57,21 @@ def main(argv=None):
     import fitting
 
     report = {"machine": machine(), "settings": vars(args), "materials": {}}
-    for name in args.materials.split(","):
+    cases = [(name, 1.0) for name in args.materials.split(",") if name]
+    cases += [(name, 1.5) for name in args.dielectric.split(",") if name]
+    for name, eta in cases:
         preset = bj.materials.get(name)
-        truth = bj.Material(preset.sigma_a, preset.sigma_s, preset.g, 1.0)
+        truth = bj.Material(preset.sigma_a, preset.sigma_s, preset.g, eta)
         scene = data_synth.scenes.cube(size=args.size)
+        mitsuba_spp = args.mitsuba_spp
+        label = name
+        if eta != 1.0:  # a delta light cannot be reached through a smooth dielectric
+            scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
+            mitsuba_spp = args.dielectric_mitsuba_spp
+            label = f"{name}, eta {eta}, environment"
         t0 = time.perf_counter()
         reference, mc_std = data_synth.render_mitsuba(
-            scene, truth, spp=args.mitsuba_spp, passes=args.passes, seed=11
+            scene, truth, spp=mitsuba_spp, passes=args.passes, seed=11
         )
         synth_s = time.perf_counter() - t0
         reference, mc_std = np.asarray(reference, np.float64), np.asarray(mc_std, np.float64)
@@ -71,12 +88,14 @@ def main(argv=None):
         table_var = np.asarray(table.pixel_variance(truth), np.float64)
         ref = reference.reshape(-1, 3)[rows]
         ref_std = mc_std.reshape(-1, 3)[rows]
-        positive = np.all(ref > 0, axis=1)
+        # (a pixel that only sees the environment is exact in both: no z-score)
+        positive = np.all(ref > 0, axis=1) & np.all(ref_std**2 + table_var > 0, axis=1)
         z = (image - ref)[positive] / np.sqrt(ref_std[positive] ** 2 + table_var[positive])
         # the pixels a fit keeps (table relative std <= fitting.TABLE_RELATIVE_STD): elsewhere the
         # table's estimate is heavy-tailed and its z-scores are not normal
         reliable = np.all(np.sqrt(table_var) <= fitting.TABLE_RELATIVE_STD * np.abs(image), axis=1)
-        z_reliable = ((image - ref) / np.sqrt(ref_std**2 + table_var))[positive & reliable]
+        keep = positive & reliable
+        z_reliable = (image - ref)[keep] / np.sqrt(ref_std[keep] ** 2 + table_var[keep])
         forward = {
             "mean_ratio": (image.sum(0) / ref.sum(0)).tolist(),
             "z_mean": z.mean(0).tolist(),
@@ -102,13 +121,13 @@ def main(argv=None):
         evaluate(truth).block_until_ready()
         compile_s = time.perf_counter() - t0
         _, eval_s, _ = timed(lambda: evaluate(truth), repeat=20)
-        print(name, "forward", forward, "interpolation", interpolation, flush=True)
+        print(label, "forward", forward, "interpolation", interpolation, flush=True)
 
         t0 = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             out = fitting.fit_own_shape(
-                target, scene, g=float(np.asarray(truth.g)[0]), spp=args.spp, progress=False
+                target, scene, g=float(np.asarray(truth.g)[0]), eta=eta, spp=args.spp, progress=False
             )
         fit_s = time.perf_counter() - t0
         result = out.result
@@ -130,8 +149,11 @@ def main(argv=None):
         inverse["verdict"] = result.adequacy.verdict
         inverse["fast_model_error"] = out.fast_model_error
         inverse["warnings"] = sorted({str(w.message)[:200] for w in caught})
-        print(name, "inverse", inverse, flush=True)
-        report["materials"][name] = {
+        print(label, "inverse", inverse, flush=True)
+        report["materials"][label] = {
+            "eta": eta,
+            "light": "environment" if eta != 1.0 else "directional",
+            "mitsuba_spp": mitsuba_spp,
             "synth_s": synth_s,
             "trace": {
                 "seconds": stats["trace_seconds"],

@@ -395,10 +395,15 @@ def write_report(quick: bool = False) -> Path:
             f"Cube {recover['settings']['size']} px, index-matched, directional light; the target is Mitsuba's "
             "volumetric path tracing (full transport), its noise std the Monte Carlo error plus shot noise. "
             "Least-squares bias of each coefficient (R, G, B) and whether the MCMC 68% interval covers the truth "
-            "(✓/✗). The bias is the profile model's error against full transport, not noise.",
+            "(✓/✗), and the fit's adequacy verdict (reduced χ² against its expected spread, residual structure). "
+            "The bias is the profile model's error against full transport, not noise; every such fit says it is "
+            "inadequate. The shot noise's std is floored at one photon count (below it a pixel reads 0 whatever it "
+            "expects: a Mitsuba estimate of 1e-39 for a deep skin1 pixel, exact ~1e-9, had given a zero reading a "
+            "1e13σ residual, and skin1 fits ran to σ_s → 0 with reduced χ² up to 4e21). The own-shape "
+            "model on the same kind of target: next section.",
             "",
-            "| material | model | σ_a bias | σ_s bias | σ_a covered | σ_s covered | reduced χ² |",
-            "|---|---|---|---|---|---|---|",
+            "| material | model | σ_a bias | σ_s bias | σ_a covered | σ_s covered | reduced χ² | verdict |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for material, data in recover["materials"].items():
             for model, row in data["models"].items():
@@ -412,7 +417,7 @@ def write_report(quick: bool = False) -> Path:
                 }
                 lines.append(
                     f"| {material} | `{model}` | {bias['sigma_a']} | {bias['sigma_s']} | {cover['sigma_a']} | "
-                    f"{cover['sigma_s']} | {row['reduced_chi2']:.2g} |"
+                    f"{cover['sigma_s']} | {row['reduced_chi2']:.2g} | {row.get('adequacy', {}).get('verdict', '–')} |"
                 )
         lines.append("")
 
@@ -423,25 +428,34 @@ def write_report(quick: bool = False) -> Path:
             "",
             _machine_line(own, "own_shape.json"),
             "",
-            f"Cube {own['settings']['size']} px, index-matched, directional light. Reference: Mitsuba 3 volpath "
-            "without Russian roulette (with it, volpath is several % low at albedo 0.999: data_synth/_mitsuba.py), "
-            f"each channel rendered with a grey medium, {own['settings']['passes']} x {own['settings']['mitsuba_spp']} "
-            f"spp; table: {own['settings']['spp']} paths per pixel and extinction node. Forward: the table at the "
-            "truth against the reference (mean radiance ratio; per-pixel z = difference / combined Monte Carlo "
-            "std). Interpolation: the table against a direct walk at the truth's exact coefficients (same random "
-            "numbers). Inverse: `fitting.fit_own_shape` (a pbd fit as the start, or the brightness guess when "
-            "that fit runs off), tracing included. "
+            f'Cube {own["settings"]["size"]} px: index-matched under the directional light, and ("eta 1.5, '
+            'environment") behind a smooth η = 1.5 boundary under a uniform environment (a delta light cannot '
+            "be reached through it). Reference: Mitsuba 3 volpath without Russian roulette (with it, volpath is "
+            "several % low at albedo 0.999: data_synth/_mitsuba.py), each channel rendered with a grey medium, "
+            f"{own['settings']['passes']} passes of {own['settings']['mitsuba_spp']} spp (η = 1.5: "
+            f"{own['settings'].get('dielectric_mitsuba_spp', '–')}); table: {own['settings']['spp']} paths per "
+            "pixel and extinction node. Forward: the table at the truth against the reference (mean radiance "
+            "ratio; per-pixel z = difference / combined Monte Carlo std, over all pixels and over the pixels a "
+            "fit keeps: table relative std ≤ `fitting.TABLE_RELATIVE_STD` = 10%; elsewhere, on faces far from "
+            "the light, the table's estimate is heavy-tailed). Interpolation: the table against a direct walk at "
+            "the truth's exact coefficients (same random numbers). Inverse: `fitting.fit_own_shape` (a pbd fit as "
+            "the start, or the brightness guess when that fit runs off), tracing included. "
             "Goals (issue 14): mean within 1%, z mean within ±0.1, z std 0.8–1.25; σ_s within 5%, σ_a within 10%.",
             "",
-            "| material | mean ratio (R/G/B) | z mean | z std | interpolation error | σ_a bias | σ_s bias "
+            "| case | mean ratio (R/G/B) | z mean (all / kept) | z std (all / kept) | kept pixels "
+            "| interpolation error | σ_a bias | σ_s bias "
             "| max abs z (σ_a, σ_s) | reduced χ² | fit s (with tracing) | trace s | eval ms |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for material, d in own["materials"].items():
             f, inv = d["forward"], d["inverse"]
+            kept_mean = f.get("reliable_z_mean", [float("nan")] * 3)
+            kept_std = f.get("reliable_z_std", [float("nan")] * 3)
             lines.append(
                 f"| {material} | {' / '.join(f'{r:.3f}' for r in f['mean_ratio'])} | "
-                f"{' / '.join(f'{z:+.2f}' for z in f['z_mean'])} | {' / '.join(f'{z:.2f}' for z in f['z_std'])} | "
+                f"{' / '.join(f'{z:+.2f}' for z in f['z_mean'])} ; {' / '.join(f'{z:+.2f}' for z in kept_mean)} | "
+                f"{' / '.join(f'{z:.2f}' for z in f['z_std'])} ; {' / '.join(f'{z:.2f}' for z in kept_std)} | "
+                f"{f.get('reliable_pixels', '–')} of {f['pixels']} | "
                 f"{' / '.join(f'{100 * e:+.2f}%' for e in d['interpolation']['mean_relative_error'])} | "
                 f"{' / '.join(_spct(b) for b in inv['sigma_a']['relative_bias'])} | "
                 f"{' / '.join(_spct(b) for b in inv['sigma_s']['relative_bias'])} | "

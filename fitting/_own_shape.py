@@ -75,6 +75,7 @@ def fit_own_shape(
     scenes,
     init: bj.Material | None = None,
     g: float = 0.0,
+    eta: float = 1.0,
     spp: int = 256,
     spread: float = 2.0,
     max_rounds: int = 3,
@@ -84,7 +85,7 @@ def fit_own_shape(
     progress: bool = True,
     **fit_options,
 ) -> OwnShapeFit:
-    """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene (eta = 1).
+    """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene.
 
     1. Without ``init``: a fast fit with ``fast_model`` (from the brightness guess; the brightness
        guess itself if the fit runs more than 30x away from it) on the :func:`bssrdf_jax.prepare`-d scenes.
@@ -98,6 +99,8 @@ def fit_own_shape(
     Args:
         targets: one target (image or ``data_synth`` target) or a list.
         scenes: the matching :class:`bssrdf_jax.Scene` (one, or one per target).
+        g, eta: the fixed HG g and relative index (``init``'s when given; eta != 1 needs an
+            environment light, see :func:`bssrdf_jax.trace_paths`).
         fit_options: passed to :func:`fitting.fit` (``solver``, ``max_steps``, ``free``...).
     Raises:
         ValueError: naming the argument, before any tracing.
@@ -116,15 +119,28 @@ def fit_own_shape(
         raise ValueError(
             "fit_own_shape fits sigma_a and sigma_s with g fixed (the table is traced for one g)"
         )
+    if init is not None:
+        if not isinstance(init, bj.Material):
+            raise TypeError(f"init must be a bssrdf_jax.Material, got {type(init).__name__}")
+        eta = float(init.eta)
+    if not (np.isfinite(eta) and eta > 0):
+        raise ValueError(f"eta must be > 0, got {eta}")
+    if eta != 1.0 and any(
+        isinstance(light, bj.DirectionalLight | bj.PointLight) for s in scene_list for light in s.lights
+    ):
+        raise ValueError(
+            f"eta = {eta}: a path through a smooth dielectric boundary cannot reach a directional or "
+            "point light; light the scene with an EnvironmentLight, or use eta = 1"
+        )
     unique = {id(s): s for s in scene_list}
     guess = None
     prepared = None
     if init is None:
         prepared = {
-            k: bj.prepare(s, eta=1.0, n_samples=n_samples, progress=progress) for k, s in unique.items()
+            k: bj.prepare(s, eta=eta, n_samples=n_samples, progress=progress) for k, s in unique.items()
         }
         prepared_list = [prepared[id(s)] for s in scene_list]
-        brightness = default_initial_material(target_list, prepared_list, g=g, eta=1.0, model=fast_model)
+        brightness = default_initial_material(target_list, prepared_list, g=g, eta=eta, model=fast_model)
         with warnings.catch_warnings():
             warnings.simplefilter(
                 "ignore", (InadequateModelWarning, IdentifiabilityWarning)
@@ -146,8 +162,6 @@ def fit_own_shape(
                 stacklevel=2,
             )
             init = brightness
-    elif not isinstance(init, bj.Material):
-        raise TypeError(f"init must be a bssrdf_jax.Material, got {type(init).__name__}")
     around = start = init
     for round_ in range(1, int(max_rounds) + 1):
         ladder = _ladder_around(around, spread)
@@ -171,12 +185,12 @@ def fit_own_shape(
                 raise OutsideTableError(reason, optimum)
             warnings.warn(f"fit_own_shape: after {round_} tables, {reason}", stacklevel=2)
             break
-        around = bj.Material(optimum.sigma_a, optimum.sigma_s, around.g, 1.0)
+        around = bj.Material(optimum.sigma_a, optimum.sigma_s, around.g, eta)
         print(f"fit_own_shape: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
     fast_error = {}
     first = scene_list[0]
     if prepared is None:
-        prepared = {id(first): bj.prepare(first, eta=1.0, n_samples=n_samples, progress=progress)}
+        prepared = {id(first): bj.prepare(first, eta=eta, n_samples=n_samples, progress=progress)}
     exact = np.asarray(table_list[0].render(result.material), np.float64)
     mask = table_list[0].mask
     for name in ("jensen2001", "better_dipole", "pbd", "tabulated"):

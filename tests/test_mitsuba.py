@@ -56,3 +56,26 @@ def test_optically_thin_single_scattering_matches_mitsuba():
     mc_error = np.sqrt((stderr[inner] ** 2).sum(0)) / inner.sum()
     # measured +0.16% +- 0.04% at 16 nodes (+1.07% with all nodes geometric near the entry)
     np.testing.assert_array_less(np.abs(mean_ours - mean_ref), 0.004 * mean_ref + 3 * mc_error)
+
+
+def test_path_table_behind_a_dielectric_matches_mitsuba():
+    """Own-shape transport through a smooth eta = 1.5 boundary (refraction, Fresnel, total
+    internal reflection) in a uniform environment against Mitsuba volpath with a dielectric."""
+    mesh = trimesh.creation.box(extents=(8.0, 8.0, 8.0))
+    cam = bj.Camera(origin=(14, 12, 18), target=(0, 0, 0), up=(0, 1, 0), fov_deg=30, width=16, height=16)
+    scene = bj.Scene(mesh, cam, [bj.EnvironmentLight(1.0)])
+    m = bj.Material(sigma_a=0.1, sigma_s=0.9, g=0.0, eta=1.5)
+    reference, stderr = render_mitsuba(scene, m, spp=256, passes=8, seed=5, variant=VARIANT)
+    values, variance = bj.transport.walk_direct(scene, m, spp=512, seed=3)
+    from bssrdf_jax.transport._path_table import _Walker
+
+    rows = _Walker(scene, 1.5).rows
+    ref = reference.reshape(-1, 3)[rows, 0].astype(np.float64)
+    ref_var = stderr.reshape(-1, 3)[rows, 0].astype(np.float64) ** 2
+    inside = ref > 0
+    total = np.sqrt(variance[inside, 0].sum() + ref_var[inside].sum())
+    assert abs(values[inside, 0].sum() - ref[inside].sum()) < 4 * total + 0.002 * ref[inside].sum()
+    noisy = inside & (variance[:, 0] + ref_var > 0)  # (a pixel that misses the cube is exact)
+    z = (values[noisy, 0] - ref[noisy]) / np.sqrt(variance[noisy, 0] + ref_var[noisy])
+    assert noisy.sum() > 100
+    assert abs(z.mean()) < 0.25 and 0.6 < z.std() < 1.5, (z.mean(), z.std())

@@ -194,6 +194,8 @@ def test_bad_input_is_refused_clearly():
     image = np.zeros((8, 8, 3), np.float32)
     with pytest.raises(ValueError, match="needs init"):
         fitting.fit(image, table)
+    with pytest.raises(ValueError, match="EnvironmentLight"):  # before any tracing
+        fitting.fit_own_shape(image, scene, eta=1.5, progress=False)
     with pytest.raises(ValueError, match="'g'"):
         fitting.fit(image, table, init=material, free=("sigma_a", "sigma_s", "g"))
     # ceil(ln 2 / ln 1.25) = 4 intervals: 5 nodes 2^(1/4) apart, from 1 to 2
@@ -251,3 +253,46 @@ def test_fit_recovers_its_own_transport():
         assert np.all(np.abs(z) < 6), (key, fitted, true, z)
         assert np.all(np.abs(fitted / true - 1) < 0.06), (key, fitted, true)
     assert set(out.fast_model_error) >= {"pbd", "jensen2001"}
+
+
+def _fresnel_textbook(theta_i, eta):
+    """Unpolarised Fresnel reflectance from outside (index 1) onto index eta, by the angles
+    (Hecht, Optics, eqs. 4.42-4.43): R_s = sin^2(ti - tt) / sin^2(ti + tt), R_p = tan^2 / tan^2."""
+    if theta_i == 0.0:
+        return ((eta - 1) / (eta + 1)) ** 2
+    theta_t = np.arcsin(np.sin(theta_i) / eta)
+    r_s = np.sin(theta_i - theta_t) ** 2 / np.sin(theta_i + theta_t) ** 2
+    r_p = np.tan(theta_i - theta_t) ** 2 / np.tan(theta_i + theta_t) ** 2
+    return 0.5 * (r_s + r_p)
+
+
+@pytest.mark.parametrize("view_deg", [0.0, 45.0, 75.0])
+def test_dielectric_mirror_reflection_is_fresnel(view_deg):
+    """An opaque absorber behind a smooth eta = 1.5 boundary under a uniform environment: a face
+    seen at angle theta shows exactly the environment mirrored with Fresnel reflectance R(theta)
+    (every refracted path is absorbed)."""
+    eta, edge = 1.5, 100.0
+    t = np.radians(view_deg)
+    top = np.array([0.0, edge / 2, 0.0])
+    camera = bj.Camera(top + 50 * np.array([np.sin(t), np.cos(t), 0]), top, (0, 0, 1), 1.0, 8, 8)
+    scene = bj.Scene(trimesh.creation.box(extents=(edge,) * 3), camera, [bj.EnvironmentLight(1.0)])
+    material = bj.Material(1000.0, 1e-6, 0.0, eta)
+    values, variance = bj.transport.walk_direct(scene, material, spp=2000, seed=2)
+    exact = _fresnel_textbook(t, eta)
+    stderr = np.sqrt(variance[:, 0].sum()) / len(values)
+    assert abs(values[:, 0].mean() - exact) < 4 * stderr + 1e-6, (values[:, 0].mean(), exact, stderr)
+
+
+def test_white_furnace_behind_a_dielectric():
+    """A non-absorbing medium behind a smooth boundary (total internal reflection traps paths for
+    a while) in a uniform environment shows the environment exactly: nothing is lost."""
+    scene = data_synth.scenes.sphere(size=8)
+    scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
+    material = bj.Material(1e-9, 0.5, 0.3, 1.5)
+    values, variance = bj.transport.walk_direct(scene, material, spp=64, seed=1)
+    np.testing.assert_allclose(values, 1.0, atol=1e-5)
+    table = bj.trace_paths(scene, material, spp=16, progress=False)
+    assert table.stats_dict()["cut_paths"] == 0 and table.stats_dict()["leaked_paths"] == 0
+    assert table.eta == 1.5
+    with pytest.raises(ValueError, match="eta"):
+        bj.render(table, bj.Material(1e-3, 0.5, 0.3, 1.0))

@@ -95,11 +95,13 @@ def _box_entry(ox, oy, oz, ix, iy, iz, lower, upper, k, t_max):
 
 @numba.njit(cache=True)
 def closest_hit(ox, oy, oz, dx, dy, dz, lower, upper, first, count, v0, e1, e2):
-    """Distance to the nearest triangle along the ray (inf: no hit); hits at t <= 0 are ignored."""
+    """(distance to the nearest triangle along the ray (inf: no hit), its index in the BVH's
+    triangle order (-1: none)); hits at t <= 0 are ignored."""
     ix = 1.0 / dx if dx != 0.0 else np.inf
     iy = 1.0 / dy if dy != 0.0 else np.inf
     iz = 1.0 / dz if dz != 0.0 else np.inf
     best = np.inf
+    best_face = -1
     stack = np.empty(_STACK, np.int64)
     top = 0
     if _box_entry(ox, oy, oz, ix, iy, iz, lower, upper, 0, best) < np.inf:
@@ -131,6 +133,7 @@ def closest_hit(ox, oy, oz, dx, dy, dz, lower, upper, first, count, v0, e1, e2):
                 t = (e2[j, 0] * qx + e2[j, 1] * qy + e2[j, 2] * qz) * inv
                 if 0.0 < t < best:
                     best = t
+                    best_face = j
         else:
             a, b = first[k], first[k] + 1
             ta = _box_entry(ox, oy, oz, ix, iy, iz, lower, upper, a, best)
@@ -143,4 +146,4 @@ def closest_hit(ox, oy, oz, dx, dy, dz, lower, upper, first, count, v0, e1, e2):
             if ta < np.inf:
                 stack[top] = a
                 top += 1
-    return best
+    return best, best_face

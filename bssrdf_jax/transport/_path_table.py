@@ -11,8 +11,9 @@ splines (interpax ``cubic2``) in (ln sigma_t, s): pure JAX, differentiable in si
 sigma_s, deterministic (the ladder's nodes share their random numbers, so the noise is smooth in
 sigma_t).  The three channels read the same table (the lights' colours multiply).
 
-Supported: eta = 1 (index-matched: no refraction at the boundary), directional, point and
-environment lights, any closed mesh.  Units: mm, mm^-1.
+Supported: any closed mesh; eta = 1 (index-matched) with directional, point and environment
+lights; eta != 1 (a smooth dielectric boundary: Fresnel reflection and refraction, total internal
+reflection) with an environment light.  Units: mm, mm^-1.
 """
 
 from __future__ import annotations
@@ -220,10 +221,17 @@ def _lights(scene: Scene):
 class _Walker:
     """The material-independent set-up of a scene's walks: BVH, pixels, camera frame, lights."""
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, eta: float = 1.0):
+        self.dirs, self.points, self.has_env, self.colors = _lights(scene)
+        if eta != 1.0 and len(self.dirs) + len(self.points):
+            raise ValueError(
+                f"with eta = {eta} (a smooth dielectric boundary) a path cannot reach a directional "
+                "or point light (a delta light seen through a delta interface): light the scene "
+                "with an EnvironmentLight, or use eta = 1"
+            )
+        self.eta = float(eta)
         self.bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
         self.rows = _pixels_of_object(scene).astype(np.int64)
-        self.dirs, self.points, self.has_env, self.colors = _lights(scene)
         cam = scene.camera
         self.camera = (
             cam.width,
@@ -238,23 +246,22 @@ class _Walker:
     def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0):
         return walk_pixels(
             rows, *self.camera, int(spp), int(first_sample), int(seed), float(sigma_t), float(alpha0),
-            float(g), ratios,
+            float(g), self.eta, ratios,
             self.dirs, self.points, self.has_env, self.eps, int(max_scatter), *self.bvh.arrays(),
         )  # fmt: skip
 
 
-def _check_material(around) -> np.ndarray:
+def _check_material(around):
+    """(g per channel, eta) of a table's material, checked."""
     if not isinstance(around, Material):
         raise TypeError(f"around must be a bssrdf_jax.Material, got {type(around).__name__}")
     eta = np.asarray(around.eta, np.float64)
-    if np.any(np.abs(eta - 1.0) > 1e-6):
-        raise ValueError(
-            f"own-shape path tables support eta = 1 (index-matched) only so far, got eta = {eta.tolist()}"
-        )
+    if eta.size != 1:
+        raise ValueError(f"a path table has one eta, got eta = {eta.tolist()}")
     g = np.asarray(around.g, np.float64)
     if np.ptp(g) > 0:
         raise ValueError(f"a path table has one g for all channels, got g = {g.tolist()}")
-    return g
+    return g, float(eta)
 
 
 def walk_direct(
@@ -273,8 +280,8 @@ def walk_direct(
     and ``spp`` the walks are the table's own, so the two differ only by the interpolation in
     sigma_t.
     """
-    g = _check_material(material)
-    walker = _Walker(scene)
+    g, eta = _check_material(material)
+    walker = _Walker(scene, eta)
     values = np.zeros((len(walker.rows), 3))
     variance = np.zeros_like(values)
     for c in range(3):
@@ -311,7 +318,8 @@ def trace_paths(
 
     Args:
         scene: closed mesh (mm), camera, lights (directional, point, at most one environment).
-        around: a material guess (mm^-1): its g and eta are the table's (eta must be 1); its
+        around: a material guess (mm^-1): its g and eta are the table's (eta != 1: environment
+            light only, the boundary a smooth dielectric); its
             extinctions set the default ladder and its albedos the default alpha0.
         sigma_t_range: (low, high) extinction covered, mm^-1 (default: the guess's lowest sigma_t
             / 2 to its highest x 2).
@@ -328,11 +336,12 @@ def trace_paths(
             light need them: there a camera path rarely reaches the lit region and the estimate
             is heavy-tailed (see benchmarks/own_shape.py).
     Raises:
-        ValueError: naming the argument, for eta != 1, a non-uniform g, or values out of range.
+        ValueError: naming the argument, for delta lights with eta != 1, a non-uniform g, or
+            values out of range.
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a bssrdf_jax.Scene, got {type(scene).__name__}")
-    g = _check_material(around)
+    g, eta = _check_material(around)
     for name, value, low in (("n_albedos", n_albedos, 4), ("spp", spp, 2), ("max_scatter", max_scatter, 1)):
         if int(value) != value or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value}")
@@ -362,7 +371,7 @@ def trace_paths(
     ratios = -np.expm1(-s_nodes) / alpha0
     ratios[-1] = 1.0
 
-    walker = _Walker(scene)
+    walker = _Walker(scene, eta)
     rows, colors = walker.rows, walker.colors
     from tqdm.auto import tqdm
 
@@ -447,6 +456,6 @@ def trace_paths(
         len(rows),
         float(alpha0),
         float(g[0]),
-        1.0,
+        eta,
         stats,
     )

@@ -1,10 +1,14 @@
-"""Camera random walks through a closed, index-matched mesh, tallied on a grid of albedos.
+"""Camera random walks through a closed mesh, tallied on a grid of albedos.
 
 One walk per (pixel, sample), in optical length ``sigma_t`` (mm^-1) and at the top albedo
-``alpha0``: free flights ``-ln(u) / sigma_t``, the boundary crossed without refraction (eta = 1),
-Henyey-Greenstein scattering, Russian roulette with survival ``alpha0`` at every scattering, and a
-next-event connection to every delta light at every scattering vertex (the transmittance along
-the shadow ray counts every in-mesh segment).  A path of n scatterings that a medium of albedo
+``alpha0``: free flights ``-ln(u) / sigma_t``, Henyey-Greenstein scattering, Russian roulette with
+survival ``alpha0`` at every scattering, and a next-event connection to every delta light at every
+scattering vertex (the transmittance along the shadow ray counts every in-mesh segment).  The
+boundary is index-matched (eta = 1: crossed straight) or a smooth dielectric of relative index
+eta: at every hit the path reflects with the Fresnel reflectance's probability (total internal
+reflection included) or refracts (Snell), weight 1 either way.  A delta light cannot be reached
+through a smooth dielectric, so with eta != 1 the only light is the environment, picked up when a
+path leaves (the eta^2 radiance factors of entering and leaving cancel).  A path of n scatterings that a medium of albedo
 alpha would weight alpha^n is drawn with probability alpha0^(n-1) (or alpha0^n for an escape), so
 its contribution at alpha is exactly (alpha / alpha0)^n times the tallied one: the walk keeps
 w_k = (alpha_k / alpha0)^n for every albedo node k and adds each contribution to all of them at
@@ -78,6 +82,49 @@ def _sample_hg(dx, dy, dz, g, u1, u2):
     return nx * norm, ny * norm, nz * norm
 
 
+@numba.njit(cache=True, inline="always")
+def _fresnel(cos_i, ratio):
+    """(unpolarised Fresnel reflectance of a smooth dielectric, cos of the refracted angle) for
+    incidence cosine ``cos_i`` >= 0 and ``ratio`` = eta_incident / eta_transmitted; (1, 0) under
+    total internal reflection (Born & Wolf; pbrt-v4 FrDielectric)."""
+    sin2_t = ratio * ratio * max(0.0, 1.0 - cos_i * cos_i)
+    if sin2_t >= 1.0:
+        return 1.0, 0.0
+    cos_t = np.sqrt(1.0 - sin2_t)
+    r_s = (ratio * cos_i - cos_t) / (ratio * cos_i + cos_t)
+    r_p = (cos_i - ratio * cos_t) / (cos_i + ratio * cos_t)
+    return 0.5 * (r_s * r_s + r_p * r_p), cos_t
+
+
+@numba.njit(cache=True, inline="always")
+def _boundary(x, y, z, dx, dy, dz, t_hit, face, entering, eta, u, eps, e1, e2):
+    """The path at the boundary hit ``t_hit`` along (dx, dy, dz) on ``face``: reflected (with the
+    Fresnel probability, ``u`` uniform) or refracted.  Returns the point just past the surface on
+    the new side, the new direction and whether the path crossed."""
+    if eta == 1.0:
+        step = t_hit + eps
+        return x + step * dx, y + step * dy, z + step * dz, dx, dy, dz, True
+    hx, hy, hz = x + t_hit * dx, y + t_hit * dy, z + t_hit * dz
+    nx = e1[face, 1] * e2[face, 2] - e1[face, 2] * e2[face, 1]
+    ny = e1[face, 2] * e2[face, 0] - e1[face, 0] * e2[face, 2]
+    nz = e1[face, 0] * e2[face, 1] - e1[face, 1] * e2[face, 0]
+    norm = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx * norm, ny * norm, nz * norm
+    cos_i = -(nx * dx + ny * dy + nz * dz)
+    if cos_i < 0.0:  # the normal on the side the path comes from
+        nx, ny, nz, cos_i = -nx, -ny, -nz, -cos_i
+    ratio = 1.0 / eta if entering else eta
+    reflectance, cos_t = _fresnel(cos_i, ratio)
+    if u < reflectance:
+        rx, ry, rz = dx + 2.0 * cos_i * nx, dy + 2.0 * cos_i * ny, dz + 2.0 * cos_i * nz
+        return hx + eps * rx, hy + eps * ry, hz + eps * rz, rx, ry, rz, False
+    c = ratio * cos_i - cos_t
+    tx, ty, tz = ratio * dx + c * nx, ratio * dy + c * ny, ratio * dz + c * nz
+    norm = 1.0 / np.sqrt(tx * tx + ty * ty + tz * tz)
+    tx, ty, tz = tx * norm, ty * norm, tz * norm
+    return hx + eps * tx, hy + eps * ty, hz + eps * tz, tx, ty, tz, True
+
+
 @numba.njit(cache=True)
 def _inside_length(x, y, z, dx, dy, dz, t_stop, sigma_t, eps, lower, upper, first, count, v0, e1, e2):
     """In-mesh length along the ray from an interior point up to distance t_stop (inf: to
@@ -86,7 +133,7 @@ def _inside_length(x, y, z, dx, dy, dz, t_stop, sigma_t, eps, lower, upper, firs
     travelled = 0.0
     inside = True
     while True:
-        t = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+        t, _ = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
         if t == np.inf:
             return length  # leaves (or a leak inside: counts as open)
         if travelled + t >= t_stop:
@@ -118,6 +165,7 @@ def walk_pixels(
     sigma_t,
     alpha0,
     g,
+    eta,
     ratios,
     light_dirs,
     point_positions,
@@ -137,7 +185,9 @@ def walk_pixels(
 
     Slots: the directional lights (unit irradiance), then the point lights (unit intensity), then
     the environment (unit radiance) if ``has_env``.  Also returns per pixel the number of
-    scattering events, of paths cut at ``max_scatter`` and of paths that lost the mesh (leaks).
+    scattering events, of paths cut at ``max_scatter`` scatterings or boundary hits, and of paths
+    that lost the mesh (leaks).  ``eta``: the boundary's relative index (1: index-matched; else
+    the caller passes no delta light).
     """
     n_pixels = pixel_rows.shape[0]
     n_nodes = ratios.shape[0]
@@ -172,17 +222,26 @@ def walk_pixels(
             x, y, z = origin[0], origin[1], origin[2]
             inside = False
             n = 0
+            hits = 0
             while True:
-                t_hit = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+                t_hit, face = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
                 if not inside:
                     if t_hit == np.inf:  # escapes: the environment, weighted (alpha/alpha0)^n
                         if has_env:
                             for k in range(n_nodes):
                                 acc[n_slots - 1, k] += w[k]
                         break
-                    step = t_hit + eps
-                    x, y, z = x + step * dx, y + step * dy, z + step * dz
-                    inside = True
+                    u = 0.0
+                    if eta != 1.0:  # (no draw at eta = 1: its random streams stay as they were)
+                        u, state = _uniform(state)
+                    x, y, z, dx, dy, dz, crossed = _boundary(
+                        x, y, z, dx, dy, dz, t_hit, face, True, eta, u, eps, e1, e2
+                    )
+                    inside = crossed
+                    hits += 1
+                    if hits >= max_scatter:  # trapped by total internal reflection
+                        truncated[ip] += 1
+                        break
                     continue
                 if t_hit == np.inf:  # lost the mesh from inside (a crack): drop the path
                     leaks[ip] += 1
@@ -190,9 +249,17 @@ def walk_pixels(
                 u, state = _uniform(state)
                 t = -np.log(u) / sigma_t
                 if t >= t_hit:
-                    step = t_hit + eps
-                    x, y, z = x + step * dx, y + step * dy, z + step * dz
-                    inside = False
+                    u = 0.0
+                    if eta != 1.0:
+                        u, state = _uniform(state)
+                    x, y, z, dx, dy, dz, crossed = _boundary(
+                        x, y, z, dx, dy, dz, t_hit, face, False, eta, u, eps, e1, e2
+                    )
+                    inside = not crossed
+                    hits += 1
+                    if hits >= max_scatter:
+                        truncated[ip] += 1
+                        break
                     continue
                 x, y, z = x + t * dx, y + t * dy, z + t * dz
                 n += 1
