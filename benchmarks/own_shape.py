@@ -17,7 +17,8 @@ behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a diele
   and albedo with the same random numbers (mean and RMS error over the table's own noise);
 - inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included): bias of
   every coefficient, Laplace z-score, reduced chi^2, rounds, seconds; the fast models' error on
-  this scene at the fitted material;
+  this scene at the fitted material; ``fitting.mcmc`` on the last table (``--mcmc-steps``, 32
+  walkers): whether each 68% interval covers the truth;
 - cost: trace seconds, scattering events per second, steady evaluation ms (compile separately),
   peak memory.
 Writes benchmarks/results/own_shape.json.
@@ -48,6 +49,7 @@ def main(argv=None):
         help="materials also run behind an eta = 1.5 boundary under a uniform environment ('' for none)",
     )
     parser.add_argument("--dielectric-mitsuba-spp", type=int, default=64)
+    parser.add_argument("--mcmc-steps", type=int, default=2000, help="emcee steps (32 walkers); 0: none")
     args = parser.parse_args(argv)
 
     import jax
@@ -145,6 +147,24 @@ def main(argv=None):
                 "start_relative_bias": (start / true - 1).tolist(),
                 "z": ((fitted - true) / result.stderr[key]).tolist(),
             }
+        if args.mcmc_steps:
+            t0 = time.perf_counter()
+            with warnings.catch_warnings(record=True) as chain_caught:
+                warnings.simplefilter("always")
+                chain = fitting.mcmc(
+                    target, out.tables[0], result, n_steps=args.mcmc_steps, seed=5, progress=False
+                )
+            inverse["mcmc_s"] = time.perf_counter() - t0
+            inverse["mcmc_acceptance"] = float(np.mean(chain.acceptance_fraction))
+            inverse["mcmc_warnings"] = sorted({str(w.message)[:200] for w in chain_caught})
+            for key in ("sigma_a", "sigma_s"):
+                q16, q84 = chain.summary[key]["q16"], chain.summary[key]["q84"]
+                true = inverse[key]["true"]
+                inverse[key]["mcmc_q16"] = q16
+                inverse[key]["mcmc_q84"] = q84
+                inverse[key]["mcmc_68_covers_truth"] = [
+                    bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)
+                ]
         inverse["reduced_chi2"] = float(result.adequacy.reduced_chi2)
         inverse["verdict"] = result.adequacy.verdict
         inverse["fast_model_error"] = out.fast_model_error

@@ -444,11 +444,19 @@ def write_report(quick: bool = False) -> Path:
             "",
             "| case | mean ratio (R/G/B) | z mean (all / kept) | z std (all / kept) | kept pixels "
             "| interpolation error | σ_a bias | σ_s bias "
-            "| max abs z (σ_a, σ_s) | reduced χ² | fit s (with tracing) | trace s | eval ms |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| max abs z (σ_a, σ_s) | MCMC 68% covers (σ_a, σ_s) | reduced χ² | fit s (with tracing) "
+            "| trace s | eval ms |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
+        covered = total = 0
         for material, d in own["materials"].items():
             f, inv = d["forward"], d["inverse"]
+            marks = "–"
+            if "mcmc_68_covers_truth" in inv["sigma_a"]:
+                flags = {k: inv[k]["mcmc_68_covers_truth"] for k in ("sigma_a", "sigma_s")}
+                marks = ", ".join("".join("✓" if c else "✗" for c in flags[k]) for k in flags)
+                covered += sum(sum(v) for v in flags.values())
+                total += sum(len(v) for v in flags.values())
             kept_mean = f.get("reliable_z_mean", [float("nan")] * 3)
             kept_std = f.get("reliable_z_std", [float("nan")] * 3)
             lines.append(
@@ -460,6 +468,7 @@ def write_report(quick: bool = False) -> Path:
                 f"{' / '.join(_spct(b) for b in inv['sigma_a']['relative_bias'])} | "
                 f"{' / '.join(_spct(b) for b in inv['sigma_s']['relative_bias'])} | "
                 f"{max(abs(z) for z in inv['sigma_a']['z']):.1f}, {max(abs(z) for z in inv['sigma_s']['z']):.1f} | "
+                f"{marks} | "
                 f"{inv['reduced_chi2']:.2f} | {inv['seconds_with_tracing']:.0f} | {d['trace']['seconds']:.1f} | "
                 f"{d['evaluation_ms']:.2f} |"
             )
@@ -474,7 +483,10 @@ def write_report(quick: bool = False) -> Path:
                 )
                 for material, d in own["materials"].items()
             )
-            + f". Peak memory {own['peak_rss_mb']:.0f} MiB.",
+            + f". Peak memory {own['peak_rss_mb']:.0f} MiB."
+            + (
+                f" MCMC 68% intervals cover the truth for {covered} of {total} coefficients." if total else ""
+            ),
             "",
         ]
 

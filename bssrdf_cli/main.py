@@ -50,13 +50,20 @@ def _check_suffix(path: str | None, suffixes: tuple, flag: str) -> None:
         raise UsageError(f"{flag} must end in {' or '.join(suffixes)}, got {path!r}")
 
 
-def _model(name: str):
+# exact transport in the scene's own mesh (bssrdf_jax.trace_paths), not a profile model
+OWN_SHAPE = "own-shape"
+
+
+def _model(name: str, own_shape: bool = False):
     import bssrdf_jax as bj
 
+    if own_shape and name == OWN_SHAPE:
+        return OWN_SHAPE
     try:
         return bj.models.resolve_model(name)
     except ValueError:
-        raise UsageError(f"--model must be one of {', '.join(bj.models.MODELS)}, got {name!r}") from None
+        choices = list(bj.models.MODELS) + ([OWN_SHAPE] if own_shape else [])
+        raise UsageError(f"--model must be one of {', '.join(choices)}, got {name!r}") from None
 
 
 def _material(name: str):
@@ -107,18 +114,29 @@ def _render(args) -> int:
     from bssrdf_jax import io
 
     material = _material(args.material)
-    model = _model(args.model)
+    if args.eta is not None:
+        material = bj.Material(material.sigma_a, material.sigma_s, material.g, args.eta)
+    model = _model(args.model, own_shape=True)
     terms = None if args.terms is None else tuple(args.terms.split(","))
     lights = [bj.parse_light(s) for s in (args.light or ["dir:0,-1,0:1"])]
     mesh = load_mesh(args.mesh)
     scene = bj.Scene(mesh, data_synth.scenes.framing_camera(mesh, args.size), lights)
-    terms = bj.rendering.resolve_terms(terms, model)  # before the expensive prepare
     t0 = time.perf_counter()
-    prepared = bj.prepare(
-        scene, eta=float(material.eta), n_samples=args.samples, seed=args.seed, n_bins=args.bins
-    )
-    t1 = time.perf_counter()
-    image = np.asarray(bj.render(prepared, material, terms=terms, mode=args.mode, model=model))
+    if model == OWN_SHAPE:
+        if args.terms is not None or args.mode != "binned":
+            raise UsageError("--terms and --mode apply to profile models, not to --model own-shape")
+        prepared = bj.trace_paths(scene, material, spp=args.paths, seed=args.seed)
+        t1 = time.perf_counter()
+        image = np.asarray(bj.render(prepared, material))
+        model_settings = {"model": OWN_SHAPE, "paths": {k: v for k, v in prepared.stats_dict().items()}}
+    else:
+        terms = bj.rendering.resolve_terms(terms, model)  # before the expensive prepare
+        prepared = bj.prepare(
+            scene, eta=float(material.eta), n_samples=args.samples, seed=args.seed, n_bins=args.bins
+        )
+        t1 = time.perf_counter()
+        image = np.asarray(bj.render(prepared, material, terms=terms, mode=args.mode, model=model))
+        model_settings = {"model": model.name, **prepared.settings_dict()}
     t2 = time.perf_counter()
     settings = {
         "material": args.material,
@@ -130,15 +148,14 @@ def _render(args) -> int:
         "lights": args.light or ["dir:0,-1,0:1"],
         "terms": args.terms,
         "mode": args.mode,
-        "model": model.name,
-        **prepared.settings_dict(),
+        **model_settings,
     }
     io.write_image(args.out, image, attributes={"bssrdf_settings": json.dumps(settings)})
     if args.png:
         exposure = args.exposure if args.exposure is not None else io.auto_exposure(image, prepared.mask)
         io.write_image(args.png, image, exposure=exposure)
     print(
-        f"prepare {t1 - t0:.1f} s, render (incl. compile) {t2 - t1:.2f} s -> {args.out}"
+        f"{'trace' if model == OWN_SHAPE else 'prepare'} {t1 - t0:.1f} s, render (incl. compile) {t2 - t1:.2f} s -> {args.out}"
         + (f", {args.png}" if args.png else "")
     )
     return 0
@@ -238,8 +255,9 @@ def _synth(args) -> int:
 # ---------------- fitting ----------------
 
 
-def _load_for_fit(args):
-    """(target, prepared) from a saved target or a plain image plus --scene."""
+def _load_for_fit(args, prepare: bool = True):
+    """(target, prepared) from a saved target or a plain image plus --scene; with
+    ``prepare=False``, (target, scene, eta)."""
     import bssrdf_jax as bj
     import data_synth
 
@@ -268,24 +286,47 @@ def _load_for_fit(args):
     scene = _scene(name, **kwargs)
     if sidecar.exists() and (target.metadata.get("scene_spec") or {}).get("environment"):
         scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
+    if not prepare:
+        return target, scene, float(eta)
     prepared = bj.prepare(
         scene, eta=float(eta), n_samples=args.samples, n_single_nodes=args.single_nodes, seed=args.seed
     )
     return target, prepared
 
 
+def _fit_own_shape(args):
+    """(the fit, the path table) of --model own-shape."""
+    import fitting
+
+    target, scene, eta = _load_for_fit(args, prepare=False)
+    out = fitting.fit_own_shape(
+        target, scene, eta=eta, spp=args.paths, n_samples=args.samples, seed=args.seed, solver=args.solver
+    )
+    return target, out
+
+
 def _fit(args) -> int:
     import fitting
     from bssrdf_jax import io
 
-    model = _model(args.model)
-    target, prepared = _load_for_fit(args)
-    result = fitting.fit(target, prepared, solver=args.solver, model=model)
-    summary = result.summary()
+    model = _model(args.model, own_shape=True)
+    if model == OWN_SHAPE:
+        _, out = _fit_own_shape(args)
+        result = out.result
+        summary = result.summary()
+        summary.update(
+            model=OWN_SHAPE,
+            fast_model_error=out.fast_model_error,
+            tables=[t.stats_dict() for t in out.tables],
+        )
+    else:
+        target, prepared = _load_for_fit(args)
+        result = fitting.fit(target, prepared, solver=args.solver, model=model)
+        summary = result.summary()
     io.write_json(args.out, summary)
     print(json.dumps(summary["material_per_mm"]))
     print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
-    print(f"model {result.model.name}: {result.adequacy.message}")
+    print(f"model {summary.get('model', result.model.name)}: {result.adequacy.message}")
     return 0
 
 
@@ -293,9 +334,15 @@ def _mcmc(args) -> int:
     import fitting
     from bssrdf_jax import io
 
-    model = _model(args.model)
-    target, prepared = _load_for_fit(args)
-    result = fitting.fit(target, prepared, model=model)
+    model = _model(args.model, own_shape=True)
+    if model == OWN_SHAPE:
+        args.solver = "lm"
+        target, out = _fit_own_shape(args)
+        result, prepared, name = out.result, out.tables[0], OWN_SHAPE
+    else:
+        target, prepared = _load_for_fit(args)
+        result = fitting.fit(target, prepared, model=model)
+        name = result.model.name
     chain = fitting.mcmc(target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
     out = Path(args.out)
     chain.save(out / "chain.npz")
@@ -317,7 +364,7 @@ def _mcmc(args) -> int:
         },
     )
     print(json.dumps(chain.summary))
-    print(f"model {result.model.name}: {result.adequacy.message}")
+    print(f"model {name}: {result.adequacy.message}")
     return 0
 
 
@@ -332,6 +379,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bssrdf", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     model_help = "profile model (see `bssrdf models`; default pbd)"
+    own_help = (
+        "profile model (see `bssrdf models`; default pbd), or own-shape: exact transport in the "
+        "object's own mesh (path tables; eta = 1 with any light, eta != 1 with --light env only)"
+    )
+    paths_help = "--model own-shape: camera paths per pixel and extinction node"
 
     render = sub.add_parser("render", help="render a translucent mesh to EXR (and PNG)")
     render.add_argument("--mesh", default="cube", help="cube, cylinder, sphere, torus, or a mesh file in mm")
@@ -356,7 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.add_argument("--mode", default="binned", choices=("binned", "exact"))
     render.add_argument("--out", required=True, help="output EXR (linear radiance)")
-    render.add_argument("--model", default="pbd", help=model_help)
+    render.add_argument("--model", default="pbd", help=own_help)
+    render.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
+    render.add_argument(
+        "--eta", type=_finite_float(1.0), help="override the preset's relative index (1: index-matched)"
+    )
     render.add_argument("--png", help="also write an sRGB PNG")
     render.add_argument("--exposure", type=_finite_float(), help="PNG exposure in stops (default: automatic)")
     render.set_defaults(run=_render)
@@ -403,7 +459,8 @@ def build_parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--seed", type=_positive_int(0), default=0)
         p.add_argument("--out", required=True)
-        p.add_argument("--model", default="pbd", help=model_help)
+        p.add_argument("--model", default="pbd", help=own_help)
+        p.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
         if name == "fit":
             p.add_argument("--solver", default="lm", choices=("lm", "gauss_newton", "bfgs"))
         else:

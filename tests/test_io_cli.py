@@ -134,3 +134,28 @@ def test_cli_models_are_the_library_models(capsys):
     assert listed == list(bj.models.MODELS)
     assert main(["render", "--model", "dipole2", "--out", "x.exr"]) == 2
     assert "--model must be one of jensen2001, better_dipole, pbd" in capsys.readouterr().err
+
+
+def test_cli_own_shape_render_and_fit(tmp_path, capsys):
+    """--model own-shape: render traces path tables; fit recovers skin1 from a Mitsuba target."""
+    pytest.importorskip("mitsuba")
+    image = tmp_path / "own.exr"
+    args = ["render", "--model", "own-shape", "--material", "skin1", "--eta", "1", "--size", "12"]
+    assert main([*args, "--paths", "16", "--out", str(image)]) == 0
+    assert image.exists()
+    assert main([*args, "--terms", "single", "--out", str(image)]) == 2
+    assert "apply to profile models" in capsys.readouterr().err
+    # eta 1.3 under the default directional light: refused in one line
+    assert main(["render", "--model", "own-shape", "--material", "marble", "--out", str(image)]) == 2
+    assert "EnvironmentLight" in capsys.readouterr().err
+    target = tmp_path / "skin"
+    synth = ["synth", "--backend", "mitsuba", "--scene", "cube", "--material", "skin1", "--eta", "1"]
+    synth += ["--size", "24", "--spp", "64", "--passes", "4", "--noise", "shot:1e5", "--out", str(target)]
+    assert main(synth) == 0
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(target), "--model", "own-shape", "--paths", "64", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["model"] == "own-shape" and summary["tables"] and "pbd" in summary["fast_model_error"]
+    # skin1 (Jensen et al. 2001), within 15% from a coarse 24 px target
+    np.testing.assert_allclose(summary["material_per_mm"]["sigma_a"], [0.032, 0.17, 0.48], rtol=0.15)
+    np.testing.assert_allclose(summary["material_per_mm"]["sigma_s"], [0.74, 0.88, 1.01], rtol=0.15)
