@@ -18,7 +18,9 @@ behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a diele
 - inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included): bias of
   every coefficient, Laplace z-score, reduced chi^2, rounds, seconds; the fast models' error on
   this scene at the fitted material; ``fitting.mcmc`` on the last table (``--mcmc-steps``, 32
-  walkers): whether each 68% interval covers the truth;
+  walkers): whether each 68% interval covers the truth; Mitsuba prbvolpath + Adam (lr 0.02, 8 spp
+  per step, benchmarks/versus_mitsuba.py) on the same target from the same start for the same
+  wall time (``--no-adam`` skips it): its largest coefficient error, final and best;
 - cost: trace seconds, scattering events per second, steady evaluation ms (compile separately),
   peak memory.
 Writes benchmarks/results/own_shape.json.
@@ -50,6 +52,10 @@ def main(argv=None):
     )
     parser.add_argument("--dielectric-mitsuba-spp", type=int, default=64)
     parser.add_argument("--mcmc-steps", type=int, default=2000, help="emcee steps (32 walkers); 0: none")
+    parser.add_argument(
+        "--adam", action=argparse.BooleanOptionalAction, default=True,
+        help="Mitsuba prbvolpath + Adam from the same start for the same wall time",
+    )  # fmt: skip
     args = parser.parse_args(argv)
 
     import jax
@@ -165,6 +171,19 @@ def main(argv=None):
                 inverse[key]["mcmc_68_covers_truth"] = [
                     bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)
                 ]
+        if args.adam:  # the brute-force alternative, given the same wall time and start
+            from benchmarks.versus_mitsuba import mitsuba_inverse
+
+            settings = argparse.Namespace(opt_spp=8, lr=0.02, budget=fit_s)
+            brute = mitsuba_inverse(scene, truth, out.start, noisy, mask, settings, label)
+            ours = max(abs(b) for key in ("sigma_a", "sigma_s") for b in inverse[key]["relative_bias"])
+            inverse["adam"] = {
+                "budget_s": fit_s,
+                "iterations": brute["iterations"],
+                "final_max_error": brute["final_error"],
+                "best_max_error": brute["best_error"],
+                "own_shape_max_error": ours,
+            }
         inverse["reduced_chi2"] = float(result.adequacy.reduced_chi2)
         inverse["verdict"] = result.adequacy.verdict
         inverse["fast_model_error"] = out.fast_model_error
