@@ -484,8 +484,22 @@ def write_report(quick: bool = False) -> Path:
                 for material, d in own["materials"].items()
             )
             + f". Peak memory {own['peak_rss_mb']:.0f} MiB."
+            + (f" MCMC 68% intervals cover the truth for {covered} of {total} coefficients." if total else "")
             + (
-                f" MCMC 68% intervals cover the truth for {covered} of {total} coefficients." if total else ""
+                " Mitsuba prbvolpath + Adam (lr 0.02, 8 spp per step) on the same target from the same start "
+                "for the same wall time, largest coefficient error final (best on the way) against the "
+                "own-shape fit's: "
+                + "; ".join(
+                    f"{material}: {100 * d['inverse']['adam']['final_max_error']:.0f}% "
+                    f"({100 * d['inverse']['adam']['best_max_error']:.0f}%, "
+                    f"{d['inverse']['adam']['iterations']} steps in {d['inverse']['adam']['budget_s']:.0f} s) vs "
+                    f"{100 * d['inverse']['adam']['own_shape_max_error']:.0f}%"
+                    for material, d in own["materials"].items()
+                    if "adam" in d["inverse"]
+                )
+                + "."
+                if any("adam" in d["inverse"] for d in own["materials"].values())
+                else ""
             ),
             "",
         ]
