@@ -247,8 +247,9 @@ def test_fit_recovers_its_own_transport():
     for key in ("sigma_a", "sigma_s"):
         fitted = np.asarray(getattr(out.result.material, key))
         true = np.asarray(getattr(truth, key))
-        # measured: within 2.9%, |z| up to 5.0 (sigma_a B): the Laplace errors are too narrow by up to
-        # ~2x here (the table's channels and nodes share paths; their correlation is not modelled)
+        # measured (before the reliability screen): within 2.9%, |z| up to 5.0 (sigma_a B).  One table's
+        # realised error is common to every fit made with it; over 16 such targets each fitted with its
+        # own independent table the Laplace z std was 1.01 (0.89-1.23 per coefficient)
         z = (fitted - true) / out.result.stderr[key]
         assert np.all(np.abs(z) < 6), (key, fitted, true, z)
         assert np.all(np.abs(fitted / true - 1) < 0.06), (key, fitted, true)
