@@ -51,7 +51,7 @@ def main(argv=None):
         help="materials also run behind an eta = 1.5 boundary under a uniform environment ('' for none)",
     )
     parser.add_argument("--dielectric-mitsuba-spp", type=int, default=64)
-    parser.add_argument("--mcmc-steps", type=int, default=2000, help="emcee steps (32 walkers); 0: none")
+    parser.add_argument("--mcmc-steps", type=int, default=5000, help="emcee steps (32 walkers); 0: none")
     parser.add_argument(
         "--adam", action=argparse.BooleanOptionalAction, default=True,
         help="Mitsuba prbvolpath + Adam from the same start for the same wall time",
