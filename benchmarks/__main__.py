@@ -29,6 +29,7 @@ SCRIPTS = [
     ("benchmarks.fit", ["--quick"], []),
     ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),
     ("benchmarks.own_shape", ["--size", "32", "--passes", "8"], []),
+    ("benchmarks.calibration", ["--quick"], []),
     ("benchmarks.demo", [], []),
 ]
 # Not run here (slow, and they write package data): python -m benchmarks.halfspace_tables, which walks

@@ -88,7 +88,7 @@ def case(size, samples, former):
     positions = np.asarray(prepared.sample_position, np.float64)
     power = np.asarray(prepared.sample_power, np.float64)
     edges = np.asarray(prepared.bin_edges, np.float64)
-    bins = RadialBins(prepared.near_radius, float(edges[-1]), len(edges) - 1)
+    bins = RadialBins.from_edges(edges)
     pairs = n * samples
     row = {"size": size, "samples": samples, "pixels": n, "pairs": pairs, "prepare_stages_s": timings}
 

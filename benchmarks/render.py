@@ -156,8 +156,12 @@ def case(
             seconds, summed, flags = _c_loop(prepared, marble)
             n = prepared.n_pixels
             exit_ = np.asarray(prepared.diffuse_exit)[:n, None]
-            near = np.asarray(prepared.pixel_irradiance)[:n] * np.asarray(
-                bj.profiles.disk_reflectance(prepared.near_radius, marble)
+            # the near-field disk as the renderer takes it: bin 0's control-variate power times
+            # the profile's disk average
+            near = (
+                np.asarray(prepared.histogram)[:, :n, 0].T
+                * np.asarray(bj.profiles.disk_reflectance(prepared.near_radius, marble))
+                / (np.pi * prepared.near_radius**2)
             )
             c_image = exit_ * (summed + near)
             jax_pixels = diffusion_exact.reshape(-1, 3)[np.asarray(prepared.pixel_index)[:n]]

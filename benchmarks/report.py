@@ -580,6 +580,7 @@ def write_report(quick: bool = False) -> Path:
                     f"{r['truncated_fraction']:.1e} |"
                 )
             lines.append("")
+    lines += _calibration_section()
     demo, _ = _load("demo.json")
     if demo:
         st = demo["stages_s"]
@@ -600,6 +601,74 @@ def write_report(quick: bool = False) -> Path:
     path.write_text("\n".join(lines) + "\n")
     write_readme_figures()
     return path
+
+
+def _calibration_section() -> list:
+    calib, _ = _load("calibration.json")
+    if not calib:
+        return []
+    settings = calib["settings"]
+    names = calib["sampling"]["names"]
+    lines = [
+        "## Calibration of the error bars (`calibration.json`)",
+        "",
+        _machine_line(calib, "calibration.json"),
+        "",
+        "**The renderer's own sampling error** (the demo's scene: 96 px marble cube, shot noise 2e4, "
+        f"pbd, {settings['fit_single_nodes']} single-scattering nodes). {settings['seeds']} independent "
+        "preparations per sample count render the truth; each render's difference from a converged one "
+        f"({settings['reference_samples']:,} samples, two preparations) is projected through the least-squares "
+        "solution: the coefficient error it causes, in posterior standard deviations (bias = mean over "
+        "preparations +- its standard error, spread = their std). The last column is the coverage a 68% "
+        "interval then has when that error is left out of the likelihood (68% when it is negligible).",
+        "",
+        "| samples | prepare s | pixel variance / noise variance | bias (sigmas) | spread (sigmas) | implied 68% coverage |",
+        "|---|---|---|---|---|---|",
+    ]
+    for case in calib["sampling"]["cases"]:
+        bias = ", ".join(
+            f"{b:+.2f}+-{e:.2f}" for b, e in zip(case["bias_sigma"], case["bias_stderr_sigma"], strict=True)
+        )
+        spread = ", ".join(f"{x:.2f}" for x in case["spread_sigma"])
+        cover = f"{min(case['implied_coverage_68']):.0%}-{max(case['implied_coverage_68']):.0%}"
+        lines.append(
+            f"| {case['samples']:,} | {case['prepare_s']:.1f} | {case['pixel_variance_over_noise']:.4f} | "
+            f"{bias} | {spread} | {cover} |"
+        )
+    lines += [
+        "",
+        f"Coefficients in the order {', '.join(names)}.",
+        "",
+        f"**Simulation-based calibration** (Talts et al. 2018): {settings['sbc_targets']} targets per material, "
+        f"{settings['sbc_size']} px cube, truths log sigma ~ N(log preset, {settings['prior_log_std']}^2); each "
+        f"target is this renderer's image ({settings['target_samples']:,} independent surface samples) with shot "
+        f"noise {settings['noise']}, fitted by least squares from the brightness guess with an independent "
+        f"preparation of {settings['fit_samples']:,} samples. Coverage of the Laplace intervals and the "
+        "uniformity of the truth's rank among 99 posterior draws (chi-square over 10 bins; p < 0.01 fails):",
+        "",
+        "| material | coefficient | 68% covered | 95% covered | z mean | z std | rank p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for entry in calib["sbc"]:
+        for j, name in enumerate(entry["names"]):
+            lines.append(
+                f"| {entry['material']} | {name} | {entry['covered_68'][j]:.0%} | {entry['covered_95'][j]:.0%} | "
+                f"{entry['z_mean'][j]:+.2f} | {entry['z_std'][j]:.2f} | {entry['rank_uniformity_p'][j]:.2f} |"
+            )
+    lines += [
+        "",
+        "The goal (issue 15): 68% intervals cover in 60-76% and 95% intervals in 90-98.5% of targets. "
+        + "; ".join(
+            f"{e['material']}: median reduced chi^2 {e['reduced_chi2_median']:.2f}, "
+            f"{e['inadequate']} of {e['targets']} fits flagged inadequate"
+            for e in calib["sbc"]
+        )
+        + ".",
+        "",
+        "![SBC rank histograms](calibration.png)",
+        "",
+    ]
+    return lines
 
 
 README = ROOT / "README.md"
@@ -730,6 +799,17 @@ def readme_figures() -> list:
             f"(least squares {demo['stages_s']['least_squares_incl_compile']:.1f} s and MCMC "
             f"{demo['stages_s']['mcmc_incl_compile']:.1f} s, compiles included); worst coefficient "
             f"{_pct(demo['max_abs_relative_error'])} off.",
+            "",
+        ]
+    calib, _ = _load("calibration.json")
+    if calib:
+        cover = [c for e in calib["sbc"] for c in e["covered_68"]]
+        cover95 = [c for e in calib["sbc"] for c in e["covered_95"]]
+        out += [
+            f"**Calibration** ({_stamp(calib, 'calibration.json')}): over {calib['settings']['sbc_targets']} own-model "
+            f"targets per material (marble, skin1), the fit's 68% intervals cover the truth in {min(cover):.0%}-"
+            f"{max(cover):.0%} and its 95% intervals in {min(cover95):.0%}-{max(cover95):.0%} of targets, per "
+            "coefficient (docs/benchmarks.md, with the renderer's own sampling error by sample count).",
             "",
         ]
     tables, _ = _load("halfspace_tables.json")

@@ -51,7 +51,8 @@ def run_demo(
     size: int = 96,
     steps: int = 4000,
     walkers: int = 32,
-    fit_samples: int = 65536,
+    fit_samples: int = 262144,
+    target_samples: int = 1048576,
     model="pbd",
 ) -> dict:
     import bssrdf_jax as bj
@@ -75,7 +76,7 @@ def run_demo(
         backend="bssrdf",
         noise="shot:2e4",
         seed=7,
-        n_samples=131072,
+        n_samples=target_samples,
         scene_spec={"name": "cube", "kwargs": {"size": size}},
         model=model,
     )
@@ -148,8 +149,8 @@ def run_demo(
     lines = [
         f"# bssrdf demo: {TRUTH} cube, {size}x{size}",
         "",
-        "Target: this renderer with independent surface samples (131072) and shot noise (2e4 photons per unit",
-        f"radiance); fit: {fit_samples} samples. Units mm^-1. Total {report['total_seconds']:.0f} s.",
+        f"Target: this renderer with independent surface samples ({target_samples}) and shot noise (2e4 photons",
+        f"per unit radiance); fit: {fit_samples} samples. Units mm^-1. Total {report['total_seconds']:.0f} s.",
         "",
         "| coefficient | true | least squares ± stderr | MCMC median [16%, 84%] | rel. error | in 68% |",
         "|---|---|---|---|---|---|",
@@ -164,9 +165,11 @@ def run_demo(
         "",
         f"MCMC acceptance {chain.acceptance_fraction:.2f}, autocorrelation time "
         f"{np.max(chain.autocorr_time):.0f} steps, burn-in {chain.burn_in}, thin {chain.thin}.",
-        f"{sum(r['covered_68'] for r in rows)} of {len(rows)} 68% intervals contain the truth. The intervals carry "
-        "the target's shot noise only: the fit renderer's own surface-sampling error (its samples differ from the "
-        "target's) is not in the likelihood, and where it exceeds the posterior width the truth falls outside.",
+        f"{sum(r['covered_68'] for r in rows)} of {len(rows)} 68% intervals contain the truth (about 4 of 6 is "
+        "what calibrated intervals give; 2 to 6 are all common). The intervals carry the target's shot noise. "
+        "The fit renderer's own error from its finite surface samples is not in the likelihood: at these "
+        "sample counts it is a small fraction of a posterior width (benchmarks/calibration.py measures it, "
+        "and the coverage of such intervals over 50 targets per material: docs/benchmarks.md).",
         "",
         f"Goodness of fit ({result.model.name}): {result.adequacy.message}.",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],

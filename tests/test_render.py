@@ -36,14 +36,32 @@ def test_render_shape_dtype_and_mask(marble_cube):
     assert np.all(img[~prep.mask] == 0) and np.all(img[prep.mask].sum(-1) > 0)
 
 
-def test_binned_matches_exact(marble_cube):
-    m, prep = marble_cube
+def test_binned_matches_exact():
+    m = bj.materials.get("marble")
+    # 65,536 samples: the bins' reference layout (64 bins from the near field to the diameter)
+    prep = bj.prepare(cube_scene(48), eta=float(m.eta), n_samples=65536, single=False, progress=False)
     binned = np.asarray(bj.render(prep, m, terms=("diffusion",)))[prep.mask]
     exact = np.asarray(bj.render(prep, m, terms=("diffusion",), mode="exact"))[prep.mask]
     rel = np.abs(binned - exact) / np.maximum(exact, 1e-3 * exact.max())
     # stated tolerance of the accelerated mode with the default 64 bins
     assert np.mean(rel) < 0.005
     assert np.percentile(rel, 99) < 0.03
+
+
+def test_bin_layout_does_not_depend_on_the_sample_count():
+    """The bins are fixed by the geometry: two sample counts share every edge above the larger
+    near-field radius (so they share the binning error), and the finer one has more bins."""
+    scene = cube_scene(16)
+    coarse, fine = (
+        bj.prepare(scene, eta=1.3, n_samples=n, single=False, progress=False) for n in (16384, 262144)
+    )
+    assert fine.near_radius == pytest.approx(coarse.near_radius / 4)
+    a, b = np.asarray(coarse.bin_edges, np.float64), np.asarray(fine.bin_edges, np.float64)
+    shared = a[a > 1.5 * coarse.near_radius]
+    assert len(shared) > 40 and len(b) > len(a)
+    np.testing.assert_allclose(b[-len(shared) :], shared, rtol=1e-6)
+    ratios = b[3:] / b[2:-1]
+    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-5)  # one log step throughout
 
 
 def test_terms_add_up(marble_cube):
@@ -280,7 +298,13 @@ def test_tree_histogram_equals_brute_force(scene_name):
     edges = np.asarray(prep.bin_edges, np.float64)
     ours = np.moveaxis(np.asarray(prep.histogram, np.float64), 0, -1)[:n]
     reference = _histogram_brute_force(pixels, samples, power, edges)
-    np.testing.assert_allclose(ours.sum(1), reference.sum(1), rtol=1e-5)  # every sample counted once
+    # bin 0 is the near field's control variate: E_o pi r^2 + sum over the disk of (E_i - E_o) dA
+    area = scene.mesh.area / len(samples)
+    count = _histogram_brute_force(pixels, samples, np.ones_like(power), edges)[:, 0, :]
+    pixel_e = np.asarray(prep.pixel_irradiance, np.float64)[:n]
+    reference[:, 0, :] += pixel_e * (np.pi * prep.near_radius**2 - area * count)
+    np.testing.assert_allclose(ours[:, 1:].sum(1), reference[:, 1:].sum(1), rtol=1e-5)  # each sample once
+    np.testing.assert_allclose(ours[:, 0], reference[:, 0], rtol=1e-5, atol=1e-6 * np.abs(reference).max())
     moved = np.abs(ours - reference) > 1e-6 * np.abs(reference).max()
     # float32 storage and edges: only boundary samples may move, one sample's power at a time
     assert moved.mean() < 1e-3

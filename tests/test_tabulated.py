@@ -174,7 +174,8 @@ def test_renders_linearises_and_fits_like_the_other_models():
     import fitting
 
     scene = data_synth.scenes.cube(size=32)
-    prepared = bj.prepare(scene, eta=1.0, n_samples=4096, n_single_nodes=8, progress=False)
+    # 65,536 samples: the bins' reference layout, where the binned-vs-exact bounds are stated
+    prepared = bj.prepare(scene, eta=1.0, n_samples=65536, n_single_nodes=8, progress=False)
     truth = bj.Material((0.02, 0.08, 0.3), (1.2, 1.5, 2.0), 0.0, 1.0)
     model = bj.models.resolve_model("tabulated").for_material(truth)
     assert model.exit_shape(truth).shape == (3, len(bj.models.EXIT_NODES))

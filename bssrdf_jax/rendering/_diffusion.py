@@ -2,10 +2,11 @@
 
     L_d(x_o) = exit_scale F_t(cos_o) / pi sum_i R(|x_o - x_i|) E_i dA_i        (seed eqs. 2, 3, 10)
 
-Binned: the per-pixel radial histogram of sample power (``Prepared.histogram``) times the
-bin-averaged profile, with the near-field disk's exact integral times the pixel's own irradiance
-in place of bin 0; linear in :func:`diffusion_weights`, which :mod:`._linear` reuses.
-Exact: the full pixels x samples sum, chunked over pixels and rematerialised under autodiff.
+Binned: the per-pixel radial histogram of sample power (``Prepared.histogram``, whose bin 0 is
+the near-field disk's control-variate estimate) times the bin-averaged profile; linear in
+:func:`diffusion_weights`, which :mod:`._linear` reuses.
+Exact: the full pixels x samples sum beyond the near-field disk, chunked over pixels and
+rematerialised under autodiff; the disk as in the binned mode.
 """
 
 from __future__ import annotations
@@ -30,10 +31,10 @@ def exit_factor(prepared: Prepared, model: ProfileModel, material: Material):
 
 
 def diffusion_weights(model: ProfileModel, material: Material, bin_edges, near_radius):
-    """(3, B): per channel, column 0 the profile's integral over the near-field disk, columns
-    1..B-1 the profile averaged over radial bins 1..B-1 (mm^-2), all times the exit scale."""
+    """(3, B): per channel, the profile averaged over each radial bin (mm^-2; column 0 over the
+    near-field disk, whose integral is exact), times the exit scale."""
     radius = jnp.asarray(near_radius, bin_edges.dtype)
-    disk = model.disk(radius, material)  # (3,)
+    disk = model.disk(radius, material) / (jnp.pi * radius**2)  # (3,)
     edges = bin_edges[1:]
     areas = jnp.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
     averages = model.bins(edges, material) / areas[:, None]  # (B - 1, 3)
@@ -43,11 +44,8 @@ def diffusion_weights(model: ProfileModel, material: Material, bin_edges, near_r
 def diffusion_binned(prepared: Prepared, model: ProfileModel, material: Material):
     """(P, 3) diffusion radiance from the radial histograms."""
     weights = diffusion_weights(model, material, prepared.bin_edges, prepared.near_radius)
-    # bin 0 holds the samples inside the near-field disk: weighted 0 and replaced by the disk
-    # integral (a zero weight rather than a slice, which would copy the histogram)
-    far = jnp.einsum("cpb,cb->pc", prepared.histogram, weights.at[:, 0].set(0.0))
-    exit_ = prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material)
-    return exit_ * (far + prepared.pixel_irradiance * weights[:, 0])
+    summed = jnp.einsum("cpb,cb->pc", prepared.histogram, weights)
+    return prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material) * summed
 
 
 def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material, chunk: int):
@@ -75,7 +73,8 @@ def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material,
         summed = jax.shard_map(
             local_sum, mesh=mesh, in_specs=(spec, rep, rep, rep), out_specs=spec, check_vma=False
         )(*args)
-    disk = model.disk(jnp.asarray(radius, prepared.position.dtype), material)
-    near = prepared.pixel_irradiance * disk
+    # the near-field disk: its control-variate power (histogram bin 0) times the disk average
+    disk = model.disk(jnp.asarray(radius, prepared.position.dtype), material) / (jnp.pi * radius**2)
+    near = prepared.histogram[:, :, 0].T * disk
     exit_ = prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material)
     return model.exit_scale(material) * exit_ * (summed + near)

@@ -3,10 +3,11 @@
 With the geometry fixed, ``render_pixels(mode="binned")`` is linear, per channel, in a short
 vector of material-dependent weights (K = B + 2 J per channel):
 
-- columns 0 .. B-1: :func:`._diffusion.diffusion_weights` (the near-field disk integral, then
-  the bin-averaged profile, times the model's exit scale); operator ``diffuse_exit x`` (pixel
-  irradiance, then the radial histogram's bins 1..B-1); for a model with an exit shape, M such
-  blocks, each times one hat function of the pixels' exit cosines;
+- columns 0 .. B-1: :func:`._diffusion.diffusion_weights` (the profile averaged over the
+  near-field disk, then over each radial bin, times the model's exit scale); operator
+  ``diffuse_exit x`` the radial histogram (bin 0: the near field's control-variate power); for
+  a model with an exit shape, M such blocks, each times one hat function of the pixels' exit
+  cosines;
 - columns B .. B+2J-1: single scattering through a :class:`SingleScatteringTable` (g fixed).
 
 A fit's likelihood can then be reduced once to K x K numbers per channel (QR of the weighted
@@ -65,9 +66,7 @@ def linear_form(prepared: Prepared, model=DEFAULT_MODEL, terms=None, single_tabl
     columns = []
     bin_edges = path_nodes = g = None
     if "diffusion" in terms:
-        exit_factor = prepared.diffuse_exit[None, :, None]
-        near = (prepared.diffuse_exit[:, None] * prepared.pixel_irradiance).T[..., None]  # (3, P, 1)
-        block = jnp.concatenate([near, exit_factor * prepared.histogram[..., 1:]], axis=-1)  # (3, P, B)
+        block = prepared.diffuse_exit[None, :, None] * prepared.histogram  # (3, P, B)
         if model.exit_shape(probe) is None:
             columns.append(block)
         else:  # one block per exit node: the shape's hat functions at each pixel's exit cosine

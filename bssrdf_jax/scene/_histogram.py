@@ -40,6 +40,34 @@ class RadialBins:
         self.log_ratio = float((np.log(self.last) - self.log_first) / (self.n_bins - 1))
         self.edges = np.concatenate([[0.0], np.exp(self.log_first + self.log_ratio * np.arange(self.n_bins))])
 
+    @classmethod
+    def from_edges(cls, edges) -> RadialBins:
+        """Bins of given edges [0, r_0, r_1, ...] (mm), nearly log-spaced from r_0 (the bin search
+        starts from the mean log ratio and corrects against the edges themselves)."""
+        edges = np.asarray(edges, np.float64)
+        if edges.ndim != 1 or len(edges) < 3 or edges[0] != 0 or np.any(np.diff(edges) <= 0):
+            raise ValueError("radial bin edges must be [0, r_0, r_1, ...], increasing, at least 3")
+        bins = cls(float(edges[1]), float(edges[-1]), len(edges) - 1)
+        bins.edges = edges
+        return bins
+
+    @classmethod
+    def anchored(cls, near_radius: float, last: float, reference_first: float, n_bins: int) -> RadialBins:
+        """Bin 0 = [0, near_radius], then a log grid fixed by the geometry alone: ratio
+        q = (last / reference_first)^(1 / (n_bins - 1)), anchored at ``last`` and continued
+        down to ``near_radius`` (a smaller near radius adds bins, a larger one merges them into
+        the near field).  So the binning approximation does not change with the sample count."""
+        if not (0 < near_radius < last and 0 < reference_first < last) or n_bins < 2:
+            raise ValueError(
+                "anchored radial bins need 0 < near_radius, reference_first < last and n_bins >= 2, "
+                f"got {near_radius}, {reference_first}, {last}, {n_bins}"
+            )
+        log_ratio = np.log(last / reference_first) / (n_bins - 1)
+        count = int(np.floor(np.log(last / near_radius) / log_ratio - 0.5))  # nodes above the near radius
+        grid = last * np.exp(-log_ratio * np.arange(max(count, 0) + 1))[::-1]
+        # a sliver between the near radius and the first node (< half a step) joins the next bin
+        return cls.from_edges(np.concatenate([[0.0, near_radius], grid]))
+
 
 @numba.njit(cache=True, fastmath=False, inline="always")
 def _bin(d2, edges2, log_first, inv_log_ratio, n_bins):

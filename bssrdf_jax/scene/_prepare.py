@@ -40,12 +40,17 @@ class Prepared(eqx.Module):
     ``position`` (P, 3) mm, ``diffuse_exit`` (P,) = F_t(cos_o)/pi, ``exit_cosine`` (P,) = cos_o
     (the outside cosine of the view ray at the surface).
     Diffusion: ``bin_edges`` (B + 1,) mm, ``histogram`` (3, P, B) = per channel, the sum over
-    samples in each radial bin of E_i dA_i (channel-first: one matrix product per channel) (irradiance x area, mm^2 x radiance units); ``sample_position`` (N, 3),
-    ``sample_power`` (N, 3) for the exact sum; ``near_radius`` (mm): samples closer than this to
-    the pixel are replaced by the exact disk integral of the profile times ``pixel_irradiance``
-    (P, 3), the Fresnel-transmitted irradiance ray cast at the pixel's own surface point (the
-    near field); ``pixel_irradiance_direct`` (P, 3) the same without Fresnel weighting (for
-    opaque Lambertian comparison renders).
+    samples in each radial bin of E_i dA_i (irradiance x area, mm^2 x radiance units;
+    channel-first: one matrix product per channel); ``sample_position`` (N, 3), ``sample_power``
+    (N, 3) for the exact sum.  Bin 0 is the near-field disk of radius ``near_radius`` (mm),
+    estimated with a control variate: ``E_o pi r^2 + sum_(i in disk) (E_i - E_o) dA_i``, where
+    ``E_o`` is ``pixel_irradiance`` (P, 3), the Fresnel-transmitted irradiance ray cast at the
+    pixel's own surface point.  Where the neighbourhood is flat and evenly lit the sum vanishes
+    and the disk is integrated without sample noise; across an edge or a shadow boundary the
+    samples correct it, so the near field adds no bias there (a plain ``E_o pi r^2`` darkened
+    the unlit side of an edge by an amount proportional to ``near_radius``).
+    ``pixel_irradiance_direct`` (P, 3) is ``E_o`` without Fresnel weighting (for opaque
+    Lambertian comparison renders).
     Single scattering: ``ss_nodes`` (P, K + 1) distances along the refracted view ray (mm),
     ``ss_path`` (P, L, K + 1) = node distance + refracted light path s_i' (mm), ``ss_cos`` (P, L,
     K + 1) scattering-angle cosine, ``ss_weight`` (P, L, K + 1, 3) in-medium beam flux density,
@@ -219,6 +224,12 @@ def _is_integer(value) -> bool:
     return bool(np.isfinite(value)) and int(value) == value
 
 
+# the radial bins' layout: n_bins log-spaced bins from the near-field radius this many samples
+# would have (at near_field 2) to the object's diameter (see prepare's n_bins)
+_REFERENCE_SAMPLES = 65536
+_REFERENCE_NEAR_FIELD = 2.0
+
+
 def prepare(
     scene: Scene,
     eta: float,
@@ -241,7 +252,9 @@ def prepare(
             it decides the refracted rays and Fresnel factors), in [1, 3].
         n_samples: surface area samples for the diffusion sum (accuracy/speed knob).
         seed: seed of the sample positions.
-        n_bins: radial bins of the accelerated evaluation (accuracy/speed knob).
+        n_bins: radial bins of the accelerated evaluation (accuracy/speed knob): log-spaced from
+            the near-field radius of 65,536 samples to the object's diameter, a layout fixed by the
+            geometry; more samples add bins below it (a smaller near field), fewer merge them.
         n_single_nodes: nodes along each refracted view ray for single scattering.
         single: whether to prepare the single-scattering term at all.
         n_env_directions: directions used for environment lighting (irradiance and single
@@ -350,7 +363,13 @@ def prepare(
     pixel_index = padp(pixel_index, camera.height * camera.width)
     hit_pos_p = padp(hit_pos)
     diameter = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-    bins = RadialBins(near_radius, max(diameter, 2 * near_radius) * 1.001, int(n_bins))
+    # the bins' layout depends on the geometry only (RadialBins.anchored): with a layout tied to
+    # n_samples, renders of one scene at two sample counts differed by their binning errors
+    # (0.16% vs 0.2% of the unlit faces' light at 65,536 vs 262,144 samples), which biased fits
+    # of one against the other
+    reference_first = _REFERENCE_NEAR_FIELD * np.sqrt(sample_area * n_samples / (np.pi * _REFERENCE_SAMPLES))
+    last = max(diameter, 2 * near_radius, 2 * reference_first) * 1.001
+    bins = RadialBins.anchored(near_radius, last, reference_first, int(n_bins))
     edges = bins.edges
 
     dtype = jnp.result_type(float)
@@ -360,6 +379,11 @@ def prepare(
     stage("single scattering")
     with tqdm(total=n_pix, desc="distance histogram", disable=not progress, leave=False) as bar:
         hist = radial_histogram(hit_pos, sample_pos, sample_power, bins, progress=bar.update)
+    # the near-field control variate (class docstring): bin 0 becomes
+    # E_o pi r^2 + sum_(disk) (E_i - E_o) dA, which needs each pixel's count of samples in the disk
+    near_bins = RadialBins(near_radius, 2.0 * near_radius, 2)
+    in_disk = radial_histogram(hit_pos, sample_pos, np.ones((len(sample_pos), 3)), near_bins)[:, 0, :1]
+    hist[:, 0, :] += pixel_e * (np.pi * near_radius**2 - sample_area * in_disk)
     hist = np.pad(hist, [(0, pad), (0, 0), (0, 0)])
     stage("histogram")
     _log(progress, f"histogram of {n_pix} x {n_samples} distances in {timings['histogram']:.1f} s")
