@@ -309,3 +309,24 @@ def test_tree_histogram_equals_brute_force(scene_name):
     # float32 storage and edges: only boundary samples may move, one sample's power at a time
     assert moved.mean() < 1e-3
     assert np.abs(ours - reference).max() <= 1.01 * power.max(0).max()
+
+
+def test_preparations_differing_in_seed_share_compiled_functions():
+    """The sample seed is data: a second preparation of one scene with other samples reuses the
+    traced render (as a static setting every seed compiled anew: 7 s per fit measured)."""
+    scene = cube_scene(12)
+    m = bj.materials.get("marble")
+    first, second = (
+        bj.prepare(scene, eta=1.5, n_samples=1024, seed=s, n_single_nodes=2, progress=False) for s in (1, 2)
+    )
+    assert first.settings_dict()["seed"] == 1 and second.settings_dict()["seed"] == 2
+    traces = []
+
+    def render(prepared):
+        traces.append(1)
+        return bj.render_pixels(prepared, m)
+
+    jitted = jax.jit(render)
+    a, b = np.asarray(jitted(first)), np.asarray(jitted(second))
+    assert len(traces) == 1
+    assert not np.allclose(a, b)  # other samples, other image

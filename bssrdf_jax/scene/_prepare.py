@@ -74,6 +74,9 @@ class Prepared(eqx.Module):
     ss_weight: jax.Array | None
     ss_exit: jax.Array | None
     constant: jax.Array
+    # the sample seed is data, not a static setting: preparations that differ only in their
+    # samples share every compiled function (as a static field each seed compiled anew)
+    seed: jax.Array
     height: int = eqx.field(static=True)
     width: int = eqx.field(static=True)
     eta: float = eqx.field(static=True)
@@ -93,7 +96,7 @@ class Prepared(eqx.Module):
         return mask[:-1].reshape(self.height, self.width)
 
     def settings_dict(self) -> dict:
-        return dict(self.settings)
+        return {**dict(self.settings), "seed": int(self.seed)}
 
 
 def _log(progress, message):
@@ -392,7 +395,6 @@ def prepare(
 
     settings = (
         ("n_samples", int(n_samples)),
-        ("seed", int(seed)),
         ("n_bins", int(n_bins)),
         ("n_single_nodes", int(n_single_nodes)),
         ("single", bool(single)),
@@ -425,6 +427,7 @@ def prepare(
         near_radius=near_radius,
         n_pixels=n_pix,
         settings=settings,
+        seed=jnp.asarray(int(seed), jnp.int32),
     )
     return shard_pixels(prepared)
 
@@ -468,6 +471,6 @@ def shard_pixels(prepared: Prepared) -> Prepared:
         value = getattr(prepared, field)
         if value is not None:
             updates[field] = jax.device_put(value, channel_first if field == "histogram" else sharded)
-    for field in ("bin_edges", "sample_position", "sample_power"):
+    for field in ("bin_edges", "sample_position", "sample_power", "seed"):
         updates[field] = jax.device_put(getattr(prepared, field), replicated)
     return eqx.tree_at(lambda p: [getattr(p, f) for f in updates], prepared, list(updates.values()))
