@@ -322,32 +322,50 @@ def write_report(quick: bool = False) -> Path:
             "",
             _machine_line(prep, name),
             "",
-            "Stages of `prepare` (s), then the distance histogram three ways on the same pixels and samples: the "
-            "octree walk prepare uses, a compiled brute-force loop over every pair (numba, the same binning: the "
-            "bound for any method that looks at every pair) and the former jitted-JAX scatter.",
+            "Stages of `prepare` (s) in steady state (a second call in the process), then the distance histogram "
+            "four ways on the same pixels and samples: the octree walk prepare uses (histogram and near-field disk "
+            "count in one walk), the walk as it was at 57c6418 (bins by log and search, no leaf fast path, a second "
+            "pass for the disk count), a compiled brute-force loop over every pair (numba, the same binning: the "
+            "bound for any method that looks at every pair) and the first implementation (jitted-JAX scatter).",
             "",
             "| px | samples | "
             + " | ".join(prep["cases"][0]["prepare_stages_s"])
-            + " | tree | brute force | former JAX |",
-            "|---|---|" + "---|" * (len(prep["cases"][0]["prepare_stages_s"]) + 3),
+            + " | tree | tree at 57c6418 | brute force | first (JAX) |",
+            "|---|---|" + "---|" * (len(prep["cases"][0]["prepare_stages_s"]) + 4),
         ]
+
+        def timed(c, key):
+            if f"{key}_s" not in c:
+                return "-"
+            return f"{c[f'{key}_s']:.2f} s ({c[f'{key}_pairs_per_s'] / 1e6:.0f} M pairs/s)"
+
         for c in prep["cases"]:
-            former = (
-                f"{c['former_jax_s']:.1f} s ({c['former_jax_pairs_per_s'] / 1e6:.0f} M pairs/s)"
-                if "former_jax_s" in c
-                else "-"
-            )
             lines.append(
                 f"| {c['size']} | {c['samples']} | "
                 + " | ".join(f"{v:.2f}" for v in c["prepare_stages_s"].values())
-                + f" | {c['tree_s']:.2f} s ({c['tree_pairs_per_s'] / 1e6:.0f} M pairs/s) | "
-                f"{c['brute_force_s']:.2f} s ({c['brute_force_pairs_per_s'] / 1e6:.0f} M pairs/s) | {former} |"
+                + " | "
+                + " | ".join(timed(c, k) for k in ("tree", "former_tree", "brute_force", "former_jax"))
+                + " |"
             )
+        first = prep["cases"][0]
+        if "prepare_first_call_stages_s" in first:
+            lines += [
+                "",
+                f"{first['size']} px, {first['samples']:,} samples: the first call in a process takes "
+                f"{first['prepare_first_call_stages_s']['total']:.2f} s (compiles included), a call after a "
+                f"change of camera ({first['size'] - 1} px: new array shapes) "
+                f"{first['prepare_new_camera_stages_s']['total']:.2f} s.",
+            ]
         lines += [
             "",
-            "Largest histogram difference (tree vs brute force, over the largest bin): "
+            "Largest histogram difference over the largest bin, tree vs brute force: "
             + ", ".join(
                 f"{c['samples']} samples {c['tree_vs_brute_force_max_abs_diff_over_max']:.1e}"
+                for c in prep["cases"]
+            )
+            + "; tree vs the tree at 57c6418: "
+            + ", ".join(
+                f"{c['samples']} samples {c.get('tree_vs_former_tree_max_abs_diff_over_max', float('nan')):.1e}"
                 for c in prep["cases"]
             )
             + " (a sample at a bin edge may land on either side in float rounding).",
@@ -766,7 +784,13 @@ def readme_figures() -> list:
             f"**Preparation** ({_stamp(prep, name)}): "
             + "; ".join(
                 f"{c['size']} px, {c['samples']:,} samples: {c['prepare_stages_s']['total']:.1f} s "
-                f"(histogram {c['prepare_stages_s']['histogram']:.1f} s)"
+                f"(histogram {c['prepare_stages_s']['histogram']:.1f} s"
+                + (
+                    f"; {c['prepare_first_call_stages_s']['total']:.1f} s as the first call in a process"
+                    if "prepare_first_call_stages_s" in c
+                    else ""
+                )
+                + ")"
                 for c in prep["cases"]
             )
             + ".",

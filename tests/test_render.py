@@ -283,6 +283,36 @@ def _histogram_brute_force(pixels, samples, power, edges):
     return out
 
 
+@pytest.mark.parametrize("layout", ["log", "irregular", "narrow"])
+def test_radial_histogram_bins_every_pair_exactly(layout):
+    """radial_histogram (octree, table lookup of bins, branch-free leaves) against numpy's
+    searchsorted over every pair, on a clumped 3-D point cloud: bins log-spaced, irregular, and so
+    narrow that one lookup slot holds several edges; a pixel on a sample (distance 0) and samples
+    beyond the last edge (the open bin) included."""
+    from bssrdf_jax.scene._histogram import RadialBins, radial_histogram
+
+    rng = np.random.default_rng(7)
+    centre = np.array([0.3, -0.2, 0.1])
+    directions = rng.normal(size=(400, 3))
+    shell = centre + directions / np.linalg.norm(directions, axis=1, keepdims=True) * rng.uniform(
+        1.0, 1.0003, (400, 1)
+    )
+    samples = np.concatenate([rng.normal(size=(3000, 3)) * 4.0, rng.normal(size=(2000, 3)) * 0.05, shell])
+    power = rng.random((len(samples), 3))
+    pixels = np.concatenate([samples[:3], [centre], rng.normal(size=(60, 3)) * 3.0])
+    if layout == "log":
+        bins = RadialBins(0.02, 12.0, 40)
+    elif layout == "irregular":
+        bins = RadialBins.from_edges(np.concatenate([[0.0], np.sort(rng.uniform(0.01, 15.0, 30))]))
+    else:
+        bins = RadialBins.from_edges(np.concatenate([[0.0], 1.0 + np.cumsum(np.full(300, 1e-6)), [2.0, 9.0]]))
+    ours, disk = radial_histogram(pixels, samples, power, bins, chunk=17, return_disk_count=True)
+    reference = _histogram_brute_force(pixels, samples, power, bins.edges)
+    np.testing.assert_allclose(ours, reference, rtol=1e-12, atol=1e-12)
+    inside = np.linalg.norm(samples[None] - pixels[:, None], axis=-1) < bins.edges[1]
+    np.testing.assert_array_equal(disk, inside.sum(1))
+
+
 @pytest.mark.parametrize("scene_name", ["cube", "torus"])
 def test_tree_histogram_equals_brute_force(scene_name):
     """The octree histogram of prepare against every distance binned (exact up to float rounding

@@ -12,6 +12,11 @@ hierarchy, applied to the histogram).  Far cells fall in wide bins, so the work 
 like log(samples) where samples are dense, and like samples (a brute-force sum) where the bins are
 finer than the sample spacing.  A compiled loop (numba: XLA has no fast scatter or tree walk on
 a CPU), parallel over pixels, float64, memory O(samples + pixels x bins).
+
+What makes it fast (benchmarks/prepare.py times it against the plain walk): bins found without a logarithm or a
+search (``_bin``), and a cell of up to ``_LEAF_TWO_BINS`` samples that spans only one edge is
+summed by a branch-free loop that the compiler vectorises (``_beyond``: the power beyond the
+edge; the rest is the cell's total), instead of being opened.
 """
 
 from __future__ import annotations
@@ -22,7 +27,8 @@ import numpy as np
 __all__ = ["RadialBins", "radial_histogram"]
 
 _MORTON_BITS = 10  # per axis: cells down to 1/1024 of the bounding box
-_LEAF = 16  # a spanning cell with at most this many samples is summed sample by sample
+_LEAF_TWO_BINS = 128  # a cell spanning one edge is summed sample by sample up to this size
+_LEAF = 16  # ... and one spanning several edges up to this size (measured: 64-512 and 8-32 alike)
 _TOP_LEVEL = 2
 _STACK = 8 * (_MORTON_BITS + 1) + 8**_TOP_LEVEL
 
@@ -69,40 +75,66 @@ class RadialBins:
         return cls.from_edges(np.concatenate([[0.0, near_radius], grid]))
 
 
-@numba.njit(cache=True, fastmath=False, inline="always")
-def _bin(d2, edges2, log_first, inv_log_ratio, n_bins):
-    """Bin of a squared distance: log estimate, then corrected against the squared edges."""
-    if d2 < edges2[1]:
-        return 0
-    b = int((0.5 * np.log(d2) - log_first) * inv_log_ratio) + 1
-    b = min(max(b, 1), n_bins - 1)
-    while b > 1 and d2 < edges2[b]:
-        b -= 1
-    while b < n_bins - 1 and d2 >= edges2[b + 1]:
-        b += 1
-    return b
+# Bin lookup without a logarithm: the top bits of a squared distance's float64 pattern (exponent
+# and enough mantissa bits that a slot is narrower than half the narrowest bin) index a table of
+# the bin of each slot's low end, so one comparison against the squared edges makes it exact
+# (more only for bins narrower than 2^-_LUT_BITS_MAX in squared radius).
+_LUT_BITS_MAX = 16
+
+
+def _lookup_table(edges2: np.ndarray):
+    """(table (T,) int64, base, shift, steps): the bin of the low end of each float64 bit-pattern
+    slot, and how many edges at most one slot holds (so how many comparisons make a bin exact)."""
+    ratio2 = float(np.min(edges2[2:] / edges2[1:-1]))  # narrowest bin, as a ratio of squared edges
+    bits = int(np.clip(np.ceil(-np.log2(ratio2 - 1.0)) + 1, 1, _LUT_BITS_MAX))
+    shift = 52 - bits
+    base = int(np.array([edges2[1]]).view(np.int64)[0] >> shift)
+    top = int(np.array([edges2[-1]]).view(np.int64)[0] >> shift)
+    keys = ((np.arange(top - base + 2, dtype=np.int64) + base) << shift).view(np.float64)
+    table = np.clip(np.searchsorted(edges2, keys, side="right") - 1, 0, len(edges2) - 2)
+    steps = max(int(np.max(np.diff(table), initial=0)), 1)
+    return table.astype(np.int64), base, shift, steps
+
+
+@numba.njit(cache=True, inline="always")
+def _bin(d2, bits_of, as_float, table, base, shift, steps, edges2):
+    """Bin of a squared distance (module docstring), branch-free: the slot's bin, then ``steps``
+    comparisons (one, unless bins are narrower than 2^-_LUT_BITS_MAX).  ``as_float``/``bits_of``:
+    a one-element float64 buffer and its int64 view (numba has no scalar bit cast); ``edges2``
+    ends with +inf so the open last bin never steps."""
+    as_float[0] = d2
+    j = min(max((bits_of[0] >> shift) - base, 0), table.shape[0] - 1)
+    k = table[j]
+    for _ in range(steps):
+        k += d2 >= edges2[k + 1]
+    return k
+
+
+@numba.njit(cache=True, fastmath={"reassoc"})
+def _beyond(soa, first, last, px, py, pz, edge2):
+    """Power (3) and count of the samples first..last - 1 of ``soa`` (6, N) at squared distance
+    >= ``edge2`` from (px, py, pz); reassociation lets the sums vectorise (only the order of
+    additions, and so float64 rounding, changes)."""
+    beyond0 = beyond1 = beyond2 = n_beyond = 0.0
+    for i in range(first, last):
+        dx, dy, dz = soa[0, i] - px, soa[1, i] - py, soa[2, i] - pz
+        w = 1.0 if dx * dx + dy * dy + dz * dz >= edge2 else 0.0
+        beyond0 += w * soa[3, i]
+        beyond1 += w * soa[4, i]
+        beyond2 += w * soa[5, i]
+        n_beyond += w
+    return beyond0, beyond1, beyond2, int(n_beyond)
 
 
 @numba.njit(parallel=True, cache=True)
-def _walk(
-    pixels,
-    samples,
-    power,
-    lo,
-    hi,
-    cell_power,
-    start,
-    end,
-    child_first,
-    child_count,
-    roots,
-    edges2,
-    log_first,
-    inv_log_ratio,
-    out,
-):
-    n_bins = edges2.shape[0] - 1
+def _walk(pixels, soa, box, cell_power, link, roots, edges2, table, base, shift, steps, out, disk_count):
+    """Per pixel, the tree walk of the module docstring.  ``soa`` (6, N): sample x, y, z, power;
+    per cell: ``box`` (C, 6) lo xyz, hi xyz, ``cell_power`` (C, 3), ``link`` (C, 4) start, end,
+    first child, child count; ``edges2`` (B + 1,) squared edges, the last (the open bin's nominal
+    end) replaced by +inf; ``out`` (P, B, 3) and ``disk_count`` (P,) accumulate."""
     for p in numba.prange(pixels.shape[0]):
+        as_float = np.empty(1, np.float64)
+        bits_of = as_float.view(np.int64)
         px, py, pz = pixels[p, 0], pixels[p, 1], pixels[p, 2]
         stack = np.empty(_STACK, np.int64)
         top = 0
@@ -116,28 +148,46 @@ def _walk(
             near2 = 0.0
             far2 = 0.0
             for axis in range(3):
-                q = px if axis == 0 else (py if axis == 1 else pz)
-                a, b = lo[c, axis], hi[c, axis]
-                gap = a - q if q < a else (q - b if q > b else 0.0)
+                q = pixels[p, axis]
+                a, b = box[c, axis], box[c, axis + 3]
+                gap = max(a - q, q - b, 0.0)
                 near2 += gap * gap
-                reach = max(abs(q - a), abs(q - b))
+                reach = max(q - a, b - q)
                 far2 += reach * reach
-            b_near = _bin(near2, edges2, log_first, inv_log_ratio, n_bins)
-            b_far = _bin(far2, edges2, log_first, inv_log_ratio, n_bins)
+            b_near = _bin(near2, bits_of, as_float, table, base, shift, steps, edges2)
+            b_far = _bin(far2, bits_of, as_float, table, base, shift, steps, edges2)
+            first, last = link[c, 0], link[c, 1]
             if b_near == b_far:
                 out[p, b_near, 0] += cell_power[c, 0]
                 out[p, b_near, 1] += cell_power[c, 1]
                 out[p, b_near, 2] += cell_power[c, 2]
-            elif child_count[c] == 0 or end[c] - start[c] <= _LEAF:
-                for i in range(start[c], end[c]):
-                    dx, dy, dz = samples[i, 0] - px, samples[i, 1] - py, samples[i, 2] - pz
-                    k = _bin(dx * dx + dy * dy + dz * dz, edges2, log_first, inv_log_ratio, n_bins)
-                    out[p, k, 0] += power[i, 0]
-                    out[p, k, 1] += power[i, 1]
-                    out[p, k, 2] += power[i, 2]
+                disk_count[p] += (last - first) * (b_near == 0)
+            elif link[c, 3] == 0 or last - first <= (_LEAF_TWO_BINS if b_far == b_near + 1 else _LEAF):
+                if b_far == b_near + 1:
+                    # the common case: one edge between two bins; sums in registers, no branches
+                    beyond0, beyond1, beyond2, n_beyond = _beyond(soa, first, last, px, py, pz, edges2[b_far])
+                    out[p, b_far, 0] += beyond0
+                    out[p, b_far, 1] += beyond1
+                    out[p, b_far, 2] += beyond2
+                    out[p, b_near, 0] += cell_power[c, 0] - beyond0
+                    out[p, b_near, 1] += cell_power[c, 1] - beyond1
+                    out[p, b_near, 2] += cell_power[c, 2] - beyond2
+                    disk_count[p] += (last - first - n_beyond) * (b_near == 0)
+                else:
+                    # every sample lies in [b_near, b_far]: count the edges it passes
+                    for i in range(first, last):
+                        dx, dy, dz = soa[0, i] - px, soa[1, i] - py, soa[2, i] - pz
+                        d2 = dx * dx + dy * dy + dz * dz
+                        k = b_near
+                        for _ in range(b_far - b_near):
+                            k += d2 >= edges2[k + 1]
+                        out[p, k, 0] += soa[3, i]
+                        out[p, k, 1] += soa[4, i]
+                        out[p, k, 2] += soa[5, i]
+                        disk_count[p] += k == 0
             else:
-                for j in range(child_count[c]):
-                    stack[top] = child_first[c] + j
+                for j in range(link[c, 3]):
+                    stack[top] = link[c, 2] + j
                     top += 1
 
 
@@ -174,49 +224,59 @@ def _tree(positions, power):
         first = np.searchsorted(parent, prefix, side="left")
         child_first.append(first + offsets[level + 1])
         child_count.append(np.searchsorted(parent, prefix, side="right") - first)
-    starts = np.concatenate([s for _, s, _ in levels])
-    ends = np.concatenate([e for _, _, e in levels])
     cells = {
-        "lo": np.concatenate([np.minimum.reduceat(positions, s, axis=0) for _, s, _ in levels]),
-        "hi": np.concatenate([np.maximum.reduceat(positions, s, axis=0) for _, s, _ in levels]),
+        "box": np.concatenate(
+            [
+                np.hstack([np.minimum.reduceat(positions, s, 0), np.maximum.reduceat(positions, s, 0)])
+                for _, s, _ in levels
+            ]
+        ),
         "power": np.concatenate([np.add.reduceat(power, s, axis=0) for _, s, _ in levels]),
-        "start": starts,
-        "end": ends,
-        "child_first": np.concatenate(child_first),
-        "child_count": np.concatenate(child_count),
+        "link": np.stack(
+            [
+                np.concatenate([s for _, s, _ in levels]),
+                np.concatenate([e for _, _, e in levels]),
+                np.concatenate(child_first),
+                np.concatenate(child_count),
+            ],
+            1,
+        ),
         "roots": np.arange(offsets[_TOP_LEVEL], offsets[_TOP_LEVEL + 1]),
     }
     return positions, power, cells
 
 
 def radial_histogram(
-    pixels, samples, power, bins: RadialBins, chunk: int = 4096, progress=None
-) -> np.ndarray:
+    pixels, samples, power, bins: RadialBins, chunk: int = 4096, progress=None, return_disk_count=False
+):
     """(P, B, 3) histogram of sample ``power`` (N, 3) by distance from each of ``pixels`` (P, 3)
     (mm) over ``bins``, exactly (module docstring).  ``progress``: a callable taking the number
-    of pixels done after each chunk of ``chunk`` pixels, or None."""
+    of pixels done after each chunk of ``chunk`` pixels, or None.  With ``return_disk_count``,
+    also (P,) the number of samples in bin 0 (for the near-field control variate)."""
     pixels = np.ascontiguousarray(pixels, np.float64)
     samples, power, cells = _tree(np.asarray(samples, np.float64), np.asarray(power, np.float64))
     edges2 = bins.edges**2
+    table, base, shift, steps = _lookup_table(edges2)
+    edges2 = np.append(edges2[:-1], np.inf)  # the last bin is open
+    soa = np.ascontiguousarray(np.concatenate([samples, power], 1).T)
     out = np.zeros((len(pixels), bins.n_bins, 3))
+    disk_count = np.zeros(len(pixels), np.int64)
     for lo in range(0, len(pixels), chunk):
         _walk(
             pixels[lo : lo + chunk],
-            samples,
-            power,
-            cells["lo"],
-            cells["hi"],
+            soa,
+            cells["box"],
             cells["power"],
-            cells["start"],
-            cells["end"],
-            cells["child_first"],
-            cells["child_count"],
+            cells["link"],
             cells["roots"],
             edges2,
-            bins.log_first,
-            1.0 / bins.log_ratio,
+            table,
+            base,
+            shift,
+            steps,
             out[lo : lo + chunk],
+            disk_count[lo : lo + chunk],
         )
         if progress is not None:
             progress(min(chunk, len(pixels) - lo))
-    return out
+    return (out, disk_count) if return_disk_count else out

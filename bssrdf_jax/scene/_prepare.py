@@ -99,6 +99,28 @@ class Prepared(eqx.Module):
         return {**dict(self.settings), "seed": int(self.seed)}
 
 
+_FRESNEL_CHUNK = 1 << 16
+
+
+@eqx.filter_jit
+def _fresnel_chunk(function, cosine, eta):
+    return function(cosine, eta)
+
+
+def _fresnel(function, cosine, eta: float) -> np.ndarray:
+    """``function`` (an optics Fresnel factor) over a numpy array, in fixed-size jitted chunks:
+    evaluated eagerly, each new array shape compiled its ~20 primitives again (2.2 s of a 4.5 s
+    prepare after a change of camera); one chunk shape compiles once per process."""
+    flat = np.asarray(cosine, np.float64).reshape(-1)
+    padded = np.pad(flat, (0, -flat.size % _FRESNEL_CHUNK))
+    parts = [
+        np.asarray(_fresnel_chunk(function, padded[lo : lo + _FRESNEL_CHUNK], np.asarray(eta, np.float64)))
+        for lo in range(0, padded.size, _FRESNEL_CHUNK)
+    ]
+    out = np.concatenate(parts) if parts else np.zeros(0)
+    return out[: flat.size].reshape(np.shape(cosine)).astype(np.float64)
+
+
 def _log(progress, message):
     if progress:
         tqdm.write(f"[prepare] {message}")
@@ -115,7 +137,7 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
             lit = cos > 0
             if np.any(lit):
                 lit[lit] &= ~occluded(scene.mesh, offset[lit], to_light[lit])
-            t = np.asarray(optics.fresnel_transmittance(np.clip(cos, 0, 1), eta))
+            t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
             irradiance += np.where(lit, t * cos, 0.0)[:, None] * light.irradiance
         elif isinstance(light, PointLight):
             delta = light.position - positions
@@ -125,7 +147,7 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
             lit = cos > 0
             if np.any(lit):
                 lit[lit] &= ~occluded(scene.mesh, offset[lit], to_light[lit], dist[lit])
-            t = np.asarray(optics.fresnel_transmittance(np.clip(cos, 0, 1), eta))
+            t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
             irradiance += np.where(lit, t * cos / dist**2, 0.0)[:, None] * light.intensity
         elif isinstance(light, EnvironmentLight):
             dirs = cosine_directions(normals, n_env_directions, rng)  # (n, m, 3)
@@ -133,7 +155,7 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
             blocked = occluded(
                 scene.mesh, np.repeat(offset, n_env_directions, axis=0), dirs.reshape(-1, 3)
             ).reshape(cos.shape)
-            t = np.asarray(optics.fresnel_transmittance(np.clip(cos, 0, 1), eta))
+            t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
             # E = int L T cos dw = pi L E_cos[T V] for cosine-weighted directions
             irradiance += np.pi * np.mean(np.where(blocked, 0.0, t), axis=1)[:, None] * light.radiance
     return irradiance
@@ -207,7 +229,7 @@ def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_en
         refracted, cos_i_out, cos_i_in = refract(travel, n_i, eta)
         cos_i_in = np.maximum(cos_i_in, 1e-12)
         s_refracted = np.where(ok, s_obs, 0.0) * cos_i_out / cos_i_in  # seed eq. 9
-        transmit = np.asarray(optics.fresnel_transmittance(np.clip(cos_i_out, 0, 1), eta))
+        transmit = _fresnel(optics.fresnel_transmittance, np.clip(cos_i_out, 0, 1), eta)
         flux = transmit * cos_i_out / cos_i_in  # collimated flux density inside, per unit E
         w = np.where(visible, flux, 0.0)[:, None] * power
         toward_camera = -np.repeat(inward, n_nodes + 1, axis=0)
@@ -215,7 +237,7 @@ def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_en
         path[:, li] = (nodes.reshape(-1) + np.where(visible, s_refracted, 0.0)).reshape(n_pix, -1)
         cos_scatter[:, li] = np.clip(mu, -1, 1).reshape(n_pix, -1)
         weight[:, li] = w.reshape(n_pix, n_nodes + 1, 3)
-    exit_factor = np.asarray(optics.fresnel_transmittance(cos_o, eta)) / eta**2
+    exit_factor = _fresnel(optics.fresnel_transmittance, cos_o, eta) / eta**2
     exit_factor = np.where(inside, exit_factor, 0.0)
     return nodes, path, cos_scatter, weight, exit_factor
 
@@ -321,7 +343,7 @@ def prepare(
     view = directions[hit]
     hit_pos = origins[hit] + t[hit, None] * view
     cos_o = np.clip(-np.einsum("ij,ij->i", view, normals), 0.0, 1.0)
-    diffuse_exit = np.asarray(optics.fresnel_transmittance(cos_o, eta)) / np.pi
+    diffuse_exit = _fresnel(optics.fresnel_transmittance, cos_o, eta) / np.pi
     _log(progress, f"{len(pixel_index)} of {len(hit)} pixels see the object")
     stage("primary rays")
 
@@ -338,7 +360,7 @@ def prepare(
     if env and eta != 1.0:
         mirror = view + 2.0 * cos_o[:, None] * normals
         blocked = occluded(mesh, hit_pos + eps * normals, mirror)
-        reflect = np.asarray(optics.fresnel_reflectance(cos_o, eta))
+        reflect = _fresnel(optics.fresnel_reflectance, cos_o, eta)
         for light in env:
             constant += np.where(blocked, 0.0, reflect)[:, None] * light.radiance
 
@@ -381,12 +403,12 @@ def prepare(
     edges_j = jnp.asarray(edges, dtype)
     stage("single scattering")
     with tqdm(total=n_pix, desc="distance histogram", disable=not progress, leave=False) as bar:
-        hist = radial_histogram(hit_pos, sample_pos, sample_power, bins, progress=bar.update)
-    # the near-field control variate (class docstring): bin 0 becomes
+        hist, in_disk = radial_histogram(
+            hit_pos, sample_pos, sample_power, bins, progress=bar.update, return_disk_count=True
+        )
+    # the near-field control variate (class docstring): bin 0 (the disk) becomes
     # E_o pi r^2 + sum_(disk) (E_i - E_o) dA, which needs each pixel's count of samples in the disk
-    near_bins = RadialBins(near_radius, 2.0 * near_radius, 2)
-    in_disk = radial_histogram(hit_pos, sample_pos, np.ones((len(sample_pos), 3)), near_bins)[:, 0, :1]
-    hist[:, 0, :] += pixel_e * (np.pi * near_radius**2 - sample_area * in_disk)
+    hist[:, 0, :] += pixel_e * (np.pi * near_radius**2 - sample_area * in_disk[:, None])
     hist = np.pad(hist, [(0, pad), (0, 0), (0, 0)])
     stage("histogram")
     _log(progress, f"histogram of {n_pix} x {n_samples} distances in {timings['histogram']:.1f} s")
