@@ -296,6 +296,13 @@ def _reflectance_sweep(albedos, sigma_t_reduced, g, eta):
     return jax.vmap(one)(albedos)
 
 
+@jax.jit
+def _proxy_reflectance(material):
+    """The proxy's total reflectance (3,) of ``material``: jitted, since evaluated eagerly each of
+    its ~60 primitives compiled on its own (0.8 s of the first fit)."""
+    return bj.profiles.reflectance(material, _GUESS_PROXY)
+
+
 def default_initial_material(
     problem_targets, prepared, g=0.0, eta=1.0, sigma_t_reduced=1.0, model=bj.models.DEFAULT_MODEL
 ) -> bj.Material:
@@ -316,7 +323,7 @@ def default_initial_material(
         rendered = np.asarray(bj.render_pixels(prep, reference, model=model))[: prep.n_pixels][use]
         ratio_num += image.reshape(-1, 3)[rows[use]].sum(0)
         ratio_den += rendered.sum(0)
-    total_ref = np.asarray(bj.profiles.reflectance(reference, _GUESS_PROXY), np.float64)
+    total_ref = np.asarray(_proxy_reflectance(reference), np.float64)
     wanted = np.clip(total_ref * ratio_num / np.maximum(ratio_den, 1e-30), 1e-3, 0.98)
     # reflectance is monotone in the albedo: tabulate it once and interpolate the inverse
     grid = 1.0 - np.geomspace(1.0, 1e-4, 257)[::-1]  # dense near albedo 1
