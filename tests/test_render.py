@@ -360,3 +360,22 @@ def test_preparations_differing_in_seed_share_compiled_functions():
     a, b = np.asarray(jitted(first)), np.asarray(jitted(second))
     assert len(traces) == 1
     assert not np.allclose(a, b)  # other samples, other image
+
+
+def test_ray_casting_split_across_threads_equals_one_call():
+    """first_hit / occluded split large batches across threads: the same answers as one call."""
+    import data_synth
+    from bssrdf_jax.scene import _geometry
+
+    mesh = data_synth.scenes.mesh("torus")
+    rng = np.random.default_rng(3)
+    n = 4 * _geometry._MIN_RAYS_PER_THREAD + 17
+    origins = rng.uniform(-15, 15, (n, 3))
+    directions = rng.normal(size=(n, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    hit, t, faces = _geometry.first_hit(mesh, origins, directions)
+    np.testing.assert_array_equal(faces, mesh.ray.intersects_first(origins, directions))
+    assert 0.05 < hit.mean() < 0.95  # both outcomes are exercised
+    np.testing.assert_array_equal(
+        _geometry.occluded(mesh, origins, directions), mesh.ray.intersects_any(origins, directions)
+    )
