@@ -181,7 +181,8 @@ def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes,
         "z_std": z.std(0, ddof=1).tolist(),
         "rank_uniformity_p": p_values,
         "reduced_chi2_median": float(np.median([r["reduced_chi2"] for r in rows])),
-        "inadequate": int(sum(r["verdict"] != "adequate" for r in rows)),
+        # the verdicts are "consistent" and "inadequate" (fitting.adequacy)
+        "inadequate": int(sum(r["verdict"] == "inadequate" for r in rows)),
         "rows": rows,
     }
 
