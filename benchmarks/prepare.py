@@ -62,6 +62,8 @@ def _former_tree_numba():
     than 16 samples opened), and its second pass counting the samples in the near-field disk."""
     import numba
 
+    from bssrdf_jax.scene._histogram import _box_distances
+
     @numba.njit(inline="always")
     def log_bin(d2, edges2, log_first, inv_log_ratio, n_bins):
         if d2 < edges2[1]:
@@ -87,15 +89,7 @@ def _former_tree_numba():
             while top > 0:
                 top -= 1
                 c = stack[top]
-                near2 = 0.0
-                far2 = 0.0
-                for axis in range(3):
-                    q = px if axis == 0 else (py if axis == 1 else pz)
-                    a, b = box[c, axis], box[c, axis + 3]
-                    gap = a - q if q < a else (q - b if q > b else 0.0)
-                    near2 += gap * gap
-                    reach = max(abs(q - a), abs(q - b))
-                    far2 += reach * reach
+                near2, far2 = _box_distances(pixels, p, box, c)  # the same bounds as then
                 b_near = log_bin(near2, edges2, log_first, inv_log_ratio, n_bins)
                 b_far = log_bin(far2, edges2, log_first, inv_log_ratio, n_bins)
                 if b_near == b_far:
@@ -121,7 +115,9 @@ def _former_tree_numba():
             s, w, cells = _tree(samples, weights)
             h = np.zeros((len(pixels), b.n_bins, 3))
             args = (cells["box"], cells["power"], cells["link"], cells["roots"], b.edges**2)
-            walk(pixels, s, w, *args, b.log_first, 1 / b.log_ratio, h)
+            log_first = np.log(b.edges[1])
+            log_ratio = (np.log(b.edges[-1]) - log_first) / (b.n_bins - 1)
+            walk(pixels, s, w, *args, log_first, 1 / log_ratio, h)
             out.append(h)
         return out[0], out[1][:, 0, 0]
 

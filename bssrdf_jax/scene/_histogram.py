@@ -42,14 +42,12 @@ class RadialBins:
                 f"radial bins need 0 < first < last and n_bins >= 2, got {first}, {last}, {n_bins}"
             )
         self.first, self.last, self.n_bins = float(first), float(last), int(n_bins)
-        self.log_first = float(np.log(self.first))
-        self.log_ratio = float((np.log(self.last) - self.log_first) / (self.n_bins - 1))
-        self.edges = np.concatenate([[0.0], np.exp(self.log_first + self.log_ratio * np.arange(self.n_bins))])
+        self.edges = np.concatenate([[0.0], np.geomspace(self.first, self.last, self.n_bins)])
 
     @classmethod
     def from_edges(cls, edges) -> RadialBins:
-        """Bins of given edges [0, r_0, r_1, ...] (mm), nearly log-spaced from r_0 (the bin search
-        starts from the mean log ratio and corrects against the edges themselves)."""
+        """Bins of given edges [0, r_0, r_1, ...] (mm), any increasing layout (bins are looked up
+        against the edges themselves)."""
         edges = np.asarray(edges, np.float64)
         if edges.ndim != 1 or len(edges) < 3 or edges[0] != 0 or np.any(np.diff(edges) <= 0):
             raise ValueError("radial bin edges must be [0, r_0, r_1, ...], increasing, at least 3")
@@ -110,6 +108,22 @@ def _bin(d2, bits_of, as_float, table, base, shift, steps, edges2):
     return k
 
 
+@numba.njit(cache=True, inline="always")
+def _box_distances(pixels, p, box, c):
+    """Squared distances from pixel ``p`` to the nearest and farthest points of cell ``c``'s
+    box (lo xyz, hi xyz)."""
+    near2 = 0.0
+    far2 = 0.0
+    for axis in range(3):
+        q = pixels[p, axis]
+        a, b = box[c, axis], box[c, axis + 3]
+        gap = max(a - q, q - b, 0.0)
+        near2 += gap * gap
+        reach = max(q - a, b - q)
+        far2 += reach * reach
+    return near2, far2
+
+
 @numba.njit(cache=True, fastmath={"reassoc"})
 def _beyond(soa, first, last, px, py, pz, edge2):
     """Power (3) and count of the samples first..last - 1 of ``soa`` (6, N) at squared distance
@@ -144,16 +158,7 @@ def _walk(pixels, soa, box, cell_power, link, roots, edges2, table, base, shift,
         while top > 0:
             top -= 1
             c = stack[top]
-            # nearest and farthest points of the cell's box
-            near2 = 0.0
-            far2 = 0.0
-            for axis in range(3):
-                q = pixels[p, axis]
-                a, b = box[c, axis], box[c, axis + 3]
-                gap = max(a - q, q - b, 0.0)
-                near2 += gap * gap
-                reach = max(q - a, b - q)
-                far2 += reach * reach
+            near2, far2 = _box_distances(pixels, p, box, c)
             b_near = _bin(near2, bits_of, as_float, table, base, shift, steps, edges2)
             b_far = _bin(far2, bits_of, as_float, table, base, shift, steps, edges2)
             first, last = link[c, 0], link[c, 1]
