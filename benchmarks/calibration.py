@@ -22,6 +22,13 @@ intervals that contain the truth, and the rank of the truth among 99 draws of th
 posterior (uniform when calibrated: chi-square test over 10 bins).  The prior is 40 posterior
 widths or more across, so the posterior is the likelihood's (the fit has no prior).
 
+Part 3, single-scattering nodes (per material, the SBC's scene at the preset, shot noise 2e4): the
+shift of the fitted coefficients when the fit's ``n_single_nodes`` drops from 64 to 4-32 (the
+target renders 32), in posterior standard deviations, and the steady least-squares time.  Too few
+nodes bias the fit (4 nodes: skin1 sigma_a[R] +0.6 sigma, measured while writing this part), at
+no saving in the fit (with g fixed the single term is tabulated over path length whatever the
+node count).
+
 Writes benchmarks/results/calibration.json and docs/calibration.png (rank histograms).
 """
 
@@ -118,6 +125,42 @@ def sampling_error(size, sample_counts, seeds, reference_samples, noise_photons,
             flush=True,
         )
     return {"names": result.names, "posterior_sigma_log": sigma.tolist(), "cases": cases}
+
+
+def single_nodes(material_name, size, node_counts, target_samples, fit_samples, noise):
+    import bssrdf_jax as bj
+    import data_synth
+    import fitting
+
+    truth = bj.materials.get(material_name)
+    scene = data_synth.scenes.cube(size=size)
+    target = data_synth.make_target(
+        scene, truth, noise=noise, seed=3, n_samples=target_samples, progress=False
+    )
+    g = float(np.mean(np.asarray(truth.g)))
+    fits = {}
+    for nodes in (64, *node_counts):
+        prep = bj.prepare(
+            scene, eta=float(truth.eta), n_samples=fit_samples, n_single_nodes=nodes, seed=4, progress=False
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fitting.fit(target, prep, g=g)  # compiles
+            t0 = time.perf_counter()
+            result = fitting.fit(target, prep, g=g)
+            seconds = time.perf_counter() - t0
+        fits[nodes] = (np.asarray(result.params), np.sqrt(np.diag(result.covariance)), seconds)
+    reference, sigma, _ = fits[64]
+    rows = []
+    for nodes in node_counts:
+        params, _, seconds = fits[nodes]
+        shift = (params - reference) / sigma
+        rows.append({"nodes": nodes, "shift_sigma": shift.tolist(), "fit_s": seconds})
+        print(
+            f"{material_name} {nodes} nodes: shift {np.round(shift, 2)} sigma, fit {seconds:.2f} s",
+            flush=True,
+        )
+    return {"material": material_name, "reference_nodes": 64, "fit_s_reference": fits[64][2], "rows": rows}
 
 
 def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes, noise, seed):
@@ -227,7 +270,7 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=64, help="SBC image size (px)")
     parser.add_argument("--target-samples", type=int, default=1048576)
     parser.add_argument("--fit-samples", type=int, default=262144)
-    parser.add_argument("--single-nodes", type=int, default=4, help="the fit's n_single_nodes (the demo's)")
+    parser.add_argument("--single-nodes", type=int, default=16, help="the fit's n_single_nodes (the demo's)")
     parser.add_argument("--seeds", type=int, default=None, help="preparations per sample count (default 8)")
     args = parser.parse_args(argv)
     targets = args.targets or (12 if args.quick else 50)
@@ -265,6 +308,10 @@ def main(argv=None) -> int:
             7 + i,
         )
         for i, name in enumerate(MATERIALS)
+    ]
+    results["single_nodes"] = [
+        single_nodes(name, args.size, [4, 8, 16, 32], args.target_samples, args.fit_samples, "shot:2e4")
+        for name in MATERIALS
     ]
     results["seconds"] = time.perf_counter() - t0
     plot(results, ROOT / "docs" / "calibration.png")

@@ -661,7 +661,8 @@ def _calibration_section() -> list:
         f"{settings['sbc_size']} px cube, truths log sigma ~ N(log preset, {settings['prior_log_std']}^2); each "
         f"target is this renderer's image ({settings['target_samples']:,} independent surface samples) with shot "
         f"noise {settings['noise']}, fitted by least squares from the brightness guess with an independent "
-        f"preparation of {settings['fit_samples']:,} samples. Coverage of the Laplace intervals and the "
+        f"preparation of {settings['fit_samples']:,} samples and {settings['fit_single_nodes']} single-scattering "
+        "nodes. Coverage of the Laplace intervals and the "
         "uniformity of the truth's rank among 99 posterior draws (chi-square over 10 bins; p < 0.01 fails):",
         "",
         "| material | coefficient | 68% covered | 95% covered | z mean | z std | rank p |",
@@ -686,6 +687,22 @@ def _calibration_section() -> list:
         "![SBC rank histograms](calibration.png)",
         "",
     ]
+    if calib.get("single_nodes"):
+        lines += [
+            "**Single-scattering nodes** (the SBC's scene at each preset, one target of "
+            f"{settings['target_samples']:,} samples and 32 nodes, shot noise {settings['noise']}): the shift "
+            "of the fitted coefficients when the fit uses fewer nodes than 64, in posterior standard "
+            "deviations (a bias the likelihood does not know of), and the steady least-squares time.",
+            "",
+            "| material | nodes | shift (sigmas) | fit s |",
+            "|---|---|---|---|",
+        ]
+        for entry in calib["single_nodes"]:
+            lines.append(f"| {entry['material']} | 64 | 0 (reference) | {entry['fit_s_reference']:.2f} |")
+            for row in entry["rows"]:
+                shift = ", ".join(f"{x:+.2f}" for x in row["shift_sigma"])
+                lines.append(f"| {entry['material']} | {row['nodes']} | {shift} | {row['fit_s']:.2f} |")
+        lines += ["", f"Coefficients in the order {', '.join(names)}.", ""]
     return lines
 
 

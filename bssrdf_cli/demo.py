@@ -84,7 +84,9 @@ def run_demo(
     stages = {"synthesise_target": time.perf_counter() - t_start}
     t0 = time.perf_counter()
     print("[2/4] preparing the fit's geometry (fixed during the fit)", flush=True)
-    prepared = bj.prepare(scene, eta=float(truth.eta), n_samples=fit_samples, n_single_nodes=4, seed=0)
+    # 16 single-scattering nodes: 4 biased the fit (benchmarks/calibration.py, part 3) and more
+    # cost nothing in the fit (single scattering is tabulated over path length)
+    prepared = bj.prepare(scene, eta=float(truth.eta), n_samples=fit_samples, n_single_nodes=16, seed=0)
     stages["prepare"] = time.perf_counter() - t0
     print("[3/4] least squares (Levenberg-Marquardt from the brightness-based initial guess)", flush=True)
     t0 = time.perf_counter()

@@ -54,6 +54,15 @@ class NoiseModel:
         counts = np.maximum(np.asarray(clean) * self.photons, 1.0)
         return np.sqrt(counts / self.photons**2 + self.read_std**2)
 
+    def floored(self, clean: np.ndarray) -> np.ndarray:
+        """Where :meth:`std` is the one-count floor rather than the noise's own std (bool, the
+        shape of ``clean``): a pixel expecting lambda < 1 photon has a variance of lambda counts,
+        below the floor's one, so its squared weighted residual averages lambda, not 1.  A
+        goodness-of-fit test leaves these pixels out of its chi^2 (fitting.adequacy)."""
+        if self.kind != "shot":
+            return np.zeros(np.shape(clean), bool)
+        return np.asarray(clean) * self.photons < 1.0
+
     def sample(self, clean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self.kind == "none":
             return clean.copy()
@@ -92,12 +101,15 @@ class Target:
     """A target image with its mask, per-pixel noise std (0 where noiseless) and metadata.
 
     ``image`` and ``noise_std``: (H, W, 3) float32 linear radiance; ``mask``: (H, W) bool.
+    ``noise_floored``: (H, W, 3) bool, True where ``noise_std`` is the shot-noise floor of one
+    count (an upper bound, :meth:`NoiseModel.floored`), or None (every std is the noise's own).
     """
 
     image: np.ndarray
     mask: np.ndarray
     noise_std: np.ndarray
     metadata: dict
+    noise_floored: np.ndarray | None = None
 
 
 def _versions() -> dict:
@@ -229,6 +241,7 @@ def make_target(
         raise ValueError(f"backend must be 'bssrdf' or 'mitsuba', got {backend!r}")
     noisy = noise.sample(clean, rng)
     std = noise.std(clean)
+    floored = noise.floored(clean)
     if mc_std is not None:
         std = np.sqrt(std**2 + mc_std.astype(np.float64) ** 2)
     if noise.kind != "none" or mc_std is not None:
@@ -253,24 +266,55 @@ def make_target(
         "seed": seed,
         "versions": _versions(),
     }
-    return Target(noisy.astype(np.float32), mask, std.astype(np.float32), metadata)
+    return Target(noisy.astype(np.float32), mask, std.astype(np.float32), metadata, floored & mask[..., None])
+
+
+_FORMAT = "bssrdf-target/2"
+# channels per format: /1 (before the floor mask) is still read
+_CHANNELS = {
+    "bssrdf-target/1": ("R", "G", "B", "mask", "noise_R", "noise_G", "noise_B"),
+    "bssrdf-target/2": (
+        "R",
+        "G",
+        "B",
+        "mask",
+        "noise_R",
+        "noise_G",
+        "noise_B",
+        "floored_R",
+        "floored_G",
+        "floored_B",
+    ),
+}
 
 
 def save_target(target: Target, path) -> Path:
-    """Write ``path``.exr (channels R, G, B, mask, noise R, G, B) and ``path``.json (metadata).
+    """Write ``path``.exr (channels R, G, B, mask, noise R, G, B, noise floored R, G, B) and
+    ``path``.json (metadata).
 
     Both are written atomically; the sidecar records the image's shape and a checksum so that
     :func:`load_target` refuses a mismatched pair."""
     path = Path(path)
+    floored = (
+        np.zeros(target.image.shape, bool)
+        if target.noise_floored is None
+        else np.asarray(target.noise_floored, bool)
+    )
     stack = np.concatenate(
-        [target.image, target.mask[..., None].astype(np.float32), target.noise_std], axis=-1
+        [
+            target.image,
+            target.mask[..., None].astype(np.float32),
+            target.noise_std,
+            floored.astype(np.float32),
+        ],
+        axis=-1,
     )
     exr = path.with_suffix(".exr")
     io.write_image(exr, stack)
     sidecar = {
-        "format": "bssrdf-target/1",
+        "format": _FORMAT,
         "shape": list(target.image.shape),
-        "channels": ["R", "G", "B", "mask", "noise_R", "noise_G", "noise_B"],
+        "channels": list(_CHANNELS[_FORMAT]),
         "checksum": float(np.sum(stack, dtype=np.float64)),
         "metadata": target.metadata,
     }
@@ -288,16 +332,20 @@ def load_target(path) -> Target:
         raise FileNotFoundError(f"no target sidecar at {json_path}") from None
     except json.JSONDecodeError as error:
         raise ValueError(f"{json_path} is not valid JSON: {error}") from None
-    if sidecar.get("format") != "bssrdf-target/1":
-        raise ValueError(f"{json_path}: unknown format {sidecar.get('format')!r}")
-    stack = io.read_image(exr)
-    if list(stack.shape[:2]) + [3] != sidecar.get("shape") or stack.shape[2] != 7:
+    channels = _CHANNELS.get(sidecar.get("format"))
+    if channels is None:
         raise ValueError(
-            f"{exr} has shape {stack.shape}, but its sidecar says {sidecar.get('shape')} with 7 channels"
+            f"{json_path}: unknown format {sidecar.get('format')!r} (known: {', '.join(_CHANNELS)})"
+        )
+    stack = io.read_image(exr)
+    if list(stack.shape[:2]) + [3] != sidecar.get("shape") or stack.shape[2] != len(channels):
+        raise ValueError(
+            f"{exr} has shape {stack.shape}, but its sidecar says {sidecar.get('shape')} with {len(channels)} channels"
         )
     checksum = float(np.sum(stack, dtype=np.float64))
     if not np.isclose(checksum, sidecar.get("checksum", np.nan), rtol=1e-6, atol=1e-6):
         raise ValueError(
             f"{exr} does not match its sidecar {json_path} (checksum {checksum} vs {sidecar.get('checksum')})"
         )
-    return Target(stack[..., :3], stack[..., 3] > 0.5, stack[..., 4:], sidecar["metadata"])
+    floored = stack[..., 7:10] > 0.5 if len(channels) == 10 else None
+    return Target(stack[..., :3], stack[..., 3] > 0.5, stack[..., 4:7], sidecar["metadata"], floored)

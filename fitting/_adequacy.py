@@ -11,7 +11,11 @@ independent standard normal if the model and the noise model are right:
   one-sided: rounding and resampling patterns can anti-correlate neighbours, a misfit does not).
 
 A fit whose residuals fail either test (|z| > 5) is *inadequate*: its error bars describe the noise
-only and do not cover the model's own error.  Without a noise model (unit weights, the residual
+only and do not cover the model's own error.  Pixels whose noise std is a floor rather than the
+noise's own std (shot noise below one expected photon, ``Target.noise_floored``) average r^2 < 1
+by construction: they stay in the fit and in the structure test but not in chi^2 (measured: on
+own-model skin1 targets, 64 px at 2e4 photons, they pulled the median reduced chi^2 to 0.76 and
+flagged all 50 of 50 fits).  Without a noise model (unit weights, the residual
 variance standing in for the noise) chi^2 is 1 by construction and only the structure is tested.
 """
 
@@ -63,12 +67,30 @@ def _neighbour_correlation(images):
     return (num / den if den > 0 else 0.0), pairs
 
 
-def adequacy(residual_images, n_params: int, noise_known: bool, relative_rms: float = 1.0) -> Adequacy:
+def adequacy(
+    residual_images, n_params: int, noise_known: bool, relative_rms: float = 1.0, floored=None
+) -> Adequacy:
     """The verdict from weighted residual images (one (H, W, 3) per target, NaN off the fit).
 
     ``relative_rms``: the residuals' RMS over the data's; without a noise model a fit exact to
-    the working precision (below 1e-5) is consistent whatever its rounding pattern."""
-    values = np.concatenate([img[np.isfinite(img)] for img in residual_images])
+    the working precision (below 1e-5) is consistent whatever its rounding pattern.  ``floored``:
+    None, or per image None or an (H, W, 3) bool mask of values whose std is a floor (left out of
+    chi^2, module docstring)."""
+    floored = [None] * len(residual_images) if floored is None else list(floored)
+    if len(floored) != len(residual_images):
+        raise ValueError(f"floored has {len(floored)} masks for {len(residual_images)} residual images")
+    left_out = 0
+    chi2_values = []
+    for image, mask in zip(residual_images, floored, strict=True):
+        use = np.isfinite(image)
+        if mask is not None:
+            mask = np.asarray(mask, bool)
+            if mask.shape != image.shape:
+                raise ValueError(f"a floored mask has shape {mask.shape}, its residual image {image.shape}")
+            left_out += int(np.sum(use & mask))
+            use &= ~mask
+        chi2_values.append(image[use])
+    values = np.concatenate(chi2_values)
     if not noise_known and relative_rms < 1e-5:
         return Adequacy(
             "consistent",
@@ -80,16 +102,17 @@ def adequacy(residual_images, n_params: int, noise_known: bool, relative_rms: fl
             f"exact to the working precision (relative RMS {relative_rms:.1e})",
         )
     dof = max(len(values) - n_params, 1)
+    floor_note = f" ({left_out} values at the noise floor left out of chi^2)" if left_out else ""
     rho, pairs = _neighbour_correlation(residual_images)
     correlation_z = rho * np.sqrt(max(pairs, 1))
     reduced = spread = chi2_z = None
     problems = []
-    if noise_known:
+    if noise_known and len(values) > n_params:
         chi2 = float(np.sum(values**2))
         reduced, spread = chi2 / dof, float(np.sqrt(2.0 / dof))
         chi2_z = (chi2 - dof) / np.sqrt(2.0 * dof)
         if abs(chi2_z) > Z_LIMIT:
-            problems.append(f"reduced chi^2 = {reduced:.3g} (expected 1 +- {spread:.2g})")
+            problems.append(f"reduced chi^2 = {reduced:.3g} (expected 1 +- {spread:.2g}){floor_note}")
     if correlation_z > Z_LIMIT:  # one-sided: a missed smooth trend correlates neighbours positively
         problems.append(f"neighbouring residuals correlated (rho = {rho:.2f}, z = {correlation_z:.0f})")
     if problems:
@@ -101,11 +124,12 @@ def adequacy(residual_images, n_params: int, noise_known: bool, relative_rms: fl
         )
         verdict = "inadequate"
     else:
-        detail = (
-            f"reduced chi^2 = {reduced:.3g} (expected 1 +- {spread:.2g}), "
-            if noise_known
-            else "noise unknown, "
-        )
+        if reduced is not None:
+            detail = f"reduced chi^2 = {reduced:.3g} (expected 1 +- {spread:.2g}){floor_note}, "
+        elif noise_known:
+            detail = f"chi^2 not tested{floor_note or ' (too few values)'}, "
+        else:
+            detail = "noise unknown, "
         message = f"consistent with the noise model: {detail}neighbour correlation {rho:.2f} (z = {correlation_z:.1f})"
         verdict = "consistent"
     return Adequacy(verdict, reduced, spread, chi2_z, float(rho), float(correlation_z), message)

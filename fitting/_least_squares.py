@@ -23,6 +23,7 @@ from ._problem import (
     build_problem,
     check_single_intervals,
     default_initial_material,
+    floored_mask,
 )
 
 SOLVERS = ("lm", "gauss_newton", "bfgs")
@@ -365,7 +366,11 @@ def fit(
     )
     relative_rms = float(np.sqrt(np.mean(r**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
     verdict = adequacy(
-        residual_images(problem, r / np.sqrt(scale)), len(theta), problem.noise_known, relative_rms
+        residual_images(problem, r / np.sqrt(scale)),
+        len(theta),
+        problem.noise_known,
+        relative_rms,
+        [floored_mask(t) for t in target_list],
     )
     if verdict.verdict != "consistent":
         warnings.warn(verdict.message, InadequateModelWarning, stacklevel=2)

@@ -39,6 +39,19 @@ def _as_target(target):
     return image, mask, std
 
 
+def floored_mask(target):
+    """A target's ``noise_floored`` (H, W, 3) bool: where its noise std is a floor, not the
+    noise's own std (data_synth.NoiseModel.floored); None for an array or a target without it."""
+    floored = getattr(target, "noise_floored", None)
+    if floored is None:
+        return None
+    floored = np.asarray(floored, bool)
+    shape = np.shape(target.image)
+    if floored.shape != shape:
+        raise ValueError(f"target noise_floored must have the image's shape {shape}, got {floored.shape}")
+    return floored
+
+
 class Problem(eqx.Module):
     """Fixed data of a fit (a pytree): per (target, prepared) pair, the selected pixels, the
     observed values and their weights."""
@@ -207,6 +220,7 @@ def build_problem(
     selects, data, weights, known = [], [], [], []
     for k, (target, prep) in enumerate(zip(targets, prepared, strict=True)):
         image, mask, std = _as_target(target)
+        floored_mask(target)  # its shape, before any rendering
         if image.shape[:2] != (prep.height, prep.width):
             raise ValueError(
                 f"target {k} has shape {image.shape[:2]} but its prepared scene renders {(prep.height, prep.width)}"

@@ -37,6 +37,18 @@ def test_shot_noise_std_is_floored_at_one_count():
     assert np.all(draws[:, :2] == 0)
 
 
+def test_floored_pixels_average_their_poisson_variance_not_one():
+    """Where the std is the one-count floor, a squared weighted residual averages lambda (the
+    Poisson variance, in counts) instead of 1: why a chi^2 test must leave those pixels out."""
+    model = NoiseModel("shot", photons=1e4)
+    clean = np.array([3e-5, 8e-5, 5e-4, 2e-3])  # 0.3, 0.8, 5 and 20 expected photons
+    np.testing.assert_array_equal(model.floored(clean), [True, True, False, False])
+    assert not np.any(NoiseModel("gaussian", read_std=0.1).floored(clean))
+    draws = model.sample(np.broadcast_to(clean, (400_000, 4)), np.random.default_rng(2))
+    mean_square = np.mean(((draws - clean) / model.std(clean)) ** 2, axis=0)
+    np.testing.assert_allclose(mean_square, [0.3, 0.8, 1.0, 1.0], rtol=0.02)
+
+
 def test_parse_noise():
     assert parse_noise("shot:1e4") == NoiseModel("shot", photons=1e4)
     assert parse_noise("shot:1e4:0.01") == NoiseModel("shot", photons=1e4, read_std=0.01)
@@ -81,8 +93,31 @@ def test_save_load_round_trip(small_target, tmp_path):
     np.testing.assert_array_equal(loaded.image, small_target.image)
     np.testing.assert_array_equal(loaded.mask, small_target.mask)
     np.testing.assert_array_equal(loaded.noise_std, small_target.noise_std)
+    # skin1's blue light dies within the sphere's far side: some pixels expect < 1 photon
+    assert 0 < small_target.noise_floored.sum() < small_target.mask.sum()
+    np.testing.assert_array_equal(loaded.noise_floored, small_target.noise_floored)
     assert loaded.metadata["material"] == small_target.metadata["material"]
     assert loaded.metadata["scene_spec"] == {"name": "sphere", "kwargs": {"size": 24}}
+
+
+def test_target_written_before_the_floor_mask_still_loads(small_target, tmp_path):
+    """Format bssrdf-target/1 (7 channels, no floor mask) reads with noise_floored None."""
+    from bssrdf_jax import io
+
+    stack = np.concatenate(
+        [small_target.image, small_target.mask[..., None].astype(np.float32), small_target.noise_std], axis=-1
+    )
+    io.write_image(tmp_path / "old.exr", stack)
+    sidecar = {
+        "format": "bssrdf-target/1",
+        "shape": list(small_target.image.shape),
+        "checksum": float(np.sum(stack, dtype=np.float64)),
+        "metadata": {},
+    }
+    (tmp_path / "old.json").write_text(json.dumps(sidecar))
+    loaded = load_target(tmp_path / "old")
+    assert loaded.noise_floored is None
+    np.testing.assert_array_equal(loaded.noise_std, small_target.noise_std)
 
 
 def test_mismatched_or_corrupted_sidecar_refused(small_target, tmp_path):

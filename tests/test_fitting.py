@@ -121,6 +121,38 @@ def test_calibration_over_noise_seeds(cube):
     assert np.all(np.isfinite(chain.autocorr_time)) and chain.burn_in > 0 and chain.thin >= 1
 
 
+def test_verdict_flags_another_models_image_and_not_the_own_models():
+    """skin1 cube, 32 px, shot noise 2e4: an own-model target (independent, denser samples) is
+    consistent, a dipole (jensen2001) target fitted with pbd is not.  A third of skin1's values
+    expect under one photon; their std is the one-count floor, and counted in chi^2 they pull it
+    to ~0.8 and hide the dipole's misfit (measured: 1.09, 'consistent')."""
+    import dataclasses
+
+    truth = bj.materials.get("skin1")
+    scene = data_synth.scenes.cube(size=32)
+    prepared = bj.prepare(
+        scene, eta=float(truth.eta), n_samples=65536, n_single_nodes=16, seed=1, progress=False
+    )
+    results = {}
+    for model in ("pbd", "jensen2001"):
+        target = data_synth.make_target(
+            scene, truth, noise="shot:2e4", seed=2, n_samples=262144, model=model, progress=False
+        )
+        assert target.noise_floored.sum() > 0.2 * 3 * target.mask.sum()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            results[model] = fitting.fit(target, prepared, g=float(np.mean(truth.g))).adequacy
+            if model == "pbd":
+                unmasked = fitting.fit(
+                    dataclasses.replace(target, noise_floored=None), prepared, g=float(np.mean(truth.g))
+                ).adequacy
+    own, other = results["pbd"], results["jensen2001"]
+    assert own.verdict == "consistent" and abs(own.chi2_z) < 5, own.message
+    assert "noise floor left out" in own.message
+    assert unmasked.chi2_z < -3  # the floor's deficit, when counted
+    assert other.verdict == "inadequate" and other.reduced_chi2 > 1.3, other.message
+
+
 def test_compressed_likelihood_equals_direct_chi_square(x64):
     """The QR-reduced chi^2 of MCMC against the sum over every pixel, two views (float64)."""
     import jax.numpy as jnp
