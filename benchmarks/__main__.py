@@ -27,6 +27,7 @@ SCRIPTS = [
     ("benchmarks.model_vs_mitsuba", ["--size", "32", "--spp", "64"], ["--spp", "1024"]),
     ("benchmarks.single_table", ["--quick"], []),
     ("benchmarks.fit", ["--quick"], []),
+    ("benchmarks.samplers", ["--quick"], []),
     ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),
     ("benchmarks.own_shape", ["--size", "32", "--passes", "8"], []),
     ("benchmarks.calibration", ["--quick"], []),

@@ -403,6 +403,44 @@ def write_report(quick: bool = False) -> Path:
             "",
         ]
 
+    samplers, name = _load("samplers.json", "samplers_quick.json")
+    if samplers:
+        st = samplers["settings"]
+        em, nu = samplers["emcee"], samplers["nuts"]
+        agree = samplers["agreement"]
+        lines += [
+            f"## emcee against NUTS (`{name}`)",
+            "",
+            _machine_line(samplers, name),
+            "",
+            f"The fit benchmark's posterior ({st['size']} px marble cube, 6 parameters, compressed likelihood, "
+            f"{st['precision']}): emcee {st['emcee']['walkers']} walkers x {st['emcee']['steps']:,} steps; NUTS "
+            f"(blackjax {st['blackjax']}, window adaptation) {st['nuts']['chains']} chains x "
+            f"({st['nuts']['warmup']} warm-up + {st['nuts']['draws']:,} draws). ESS: ArviZ bulk, the smallest over "
+            "the parameters (emcee: walkers as chains, after burn-in).",
+            "",
+            "| sampler | setup + compile s | run s | min bulk ESS | min tail ESS | max R-hat | ESS / s (sampling) | "
+            "ESS / s (with burn-in or warm-up) | evaluations |",
+            "|---|---|---|---|---|---|---|---|---|",
+            f"| emcee | {em['wall_s'] - em['sampling_s']:.1f} | {em['sampling_s']:.1f} | {em['min_ess_bulk']:.0f} | "
+            f"{min(d['ess_tail'] for d in em['diagnostics'].values()):.0f} | "
+            f"{max(d['r_hat'] for d in em['diagnostics'].values()):.3f} | {em['min_ess_bulk_per_s']:.0f} | "
+            f"{em['min_ess_bulk_per_s_with_burn_in']:.0f} | {em['log_prob_evaluations']:,} log-densities |",
+            f"| NUTS | {nu['compile_s']:.1f} | {nu['total_s']:.1f} (warm-up {nu['warmup_s']:.1f}) | "
+            f"{nu['min_ess_bulk']:.0f} | {min(d['ess_tail'] for d in nu['diagnostics'].values()):.0f} | "
+            f"{max(d['r_hat'] for d in nu['diagnostics'].values()):.3f} | {nu['min_ess_bulk_per_s']:.0f} | "
+            f"{nu['min_ess_bulk_per_s_with_warmup']:.0f} | {nu['gradient_evaluations']:,} gradients "
+            f"({nu['mean_leapfrog_steps']:.1f} per draw, acceptance {nu['acceptance']:.2f}, "
+            f"{nu['divergences']} divergences) |",
+            "",
+            "The two posteriors agree: mean differences "
+            + ", ".join(f"{x:+.2f}" for x in agree["mean_difference_in_std"])
+            + " posterior stds, std ratios (NUTS / emcee) "
+            + ", ".join(f"{x:.2f}" for x in agree["std_ratio_nuts_over_emcee"])
+            + f" ({', '.join(samplers['names'])}).",
+            "",
+        ]
+
     recover, _ = _load("recover_mitsuba.json")
     if recover and all("models" in v for v in recover["materials"].values()):
         lines += [
