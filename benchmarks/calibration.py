@@ -29,6 +29,12 @@ nodes bias the fit (4 nodes: skin1 sigma_a[R] +0.6 sigma, measured while writing
 no saving in the fit (with g fixed the single term is tabulated over path length whatever the
 node count).
 
+Part 4, the renderer's error in the likelihood (issue 15, item 1): the SBC at ``--low-samples``
+(65,536) fit samples, each target fitted with the noise only and then with
+fitting.renderer_error (``--preparations`` re-preparations: a low-rank covariance, Woodbury) in
+the likelihood, on the same preparation; coverage of both and the cost per target, beside part
+2's plain fits at 4x the samples.
+
 Writes benchmarks/results/calibration.json and docs/calibration.png (rank histograms).
 """
 
@@ -174,12 +180,14 @@ def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes,
     log_preset = np.log(np.concatenate([np.asarray(preset.sigma_a), np.asarray(preset.sigma_s)]))
     rows = []
     t0 = time.perf_counter()
+    fit_seconds = 0.0
     for k in range(targets):
         log_truth = log_preset + PRIOR_LOG_STD * rng.standard_normal(6)
         truth = bj.Material(np.exp(log_truth[:3]), np.exp(log_truth[3:]), preset.g, preset.eta)
         target = data_synth.make_target(
             scene, truth, noise=noise, seed=seed * 1000 + k, n_samples=target_samples, progress=False
         )
+        t1 = time.perf_counter()
         prep = bj.prepare(
             scene,
             eta=float(preset.eta),
@@ -191,6 +199,8 @@ def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes,
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             result = fitting.fit(target, prep, g=float(np.mean(np.asarray(preset.g))))
+        if k:  # the first target's time includes compilation
+            fit_seconds += (time.perf_counter() - t1) / (targets - 1)
         z = (np.asarray(result.params) - log_truth) / np.sqrt(np.diag(result.covariance))
         draws = rng.multivariate_normal(result.params, result.covariance, size=RANK_DRAWS)
         ranks = np.sum(draws < log_truth[None, :], axis=0)
@@ -217,6 +227,7 @@ def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes,
         "material": material_name,
         "targets": targets,
         "seconds": time.perf_counter() - t0,
+        "prepare_and_fit_s_per_target": fit_seconds,
         "names": result.names,
         "covered_68": np.mean(np.abs(z) < 1.0, axis=0).tolist(),
         "covered_95": np.mean(np.abs(z) < 1.959964, axis=0).tolist(),
@@ -227,6 +238,87 @@ def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes,
         # the verdicts are "consistent" and "inadequate" (fitting.adequacy)
         "inadequate": int(sum(r["verdict"] == "inadequate" for r in rows)),
         "rows": rows,
+    }
+
+
+def _coverage(z):
+    z = np.asarray(z)
+    return {
+        "covered_68": np.mean(np.abs(z) < 1.0, axis=0).tolist(),
+        "covered_95": np.mean(np.abs(z) < 1.959964, axis=0).tolist(),
+        "z_mean": z.mean(0).tolist(),
+        "z_std": z.std(0, ddof=1).tolist(),
+    }
+
+
+def renderer_error_sbc(
+    material_name, targets, size, target_samples, fit_samples, preparations, single_nodes, noise, seed
+):
+    """Part 4: the same SBC at fewer fit samples, each target fitted twice from one preparation:
+    the noise only, then with fitting.renderer_error (``preparations`` re-preparations) in the
+    likelihood; paired, with the cost of each."""
+    import bssrdf_jax as bj
+    import data_synth
+    import fitting
+
+    preset = bj.materials.get(material_name)
+    scene = data_synth.scenes.cube(size=size)
+    rng = np.random.default_rng(seed)
+    log_preset = np.log(np.concatenate([np.asarray(preset.sigma_a), np.asarray(preset.sigma_s)]))
+    g = float(np.mean(np.asarray(preset.g)))
+    plain, widened, spreads, seconds = (
+        [],
+        [],
+        [],
+        {"prepare": 0.0, "fit": 0.0, "renderer_error": 0.0, "refit": 0.0},
+    )
+    for k in range(targets):
+        log_truth = log_preset + PRIOR_LOG_STD * rng.standard_normal(6)
+        truth = bj.Material(np.exp(log_truth[:3]), np.exp(log_truth[3:]), preset.g, preset.eta)
+        target = data_synth.make_target(
+            scene, truth, noise=noise, seed=seed * 1000 + k, n_samples=target_samples, progress=False
+        )
+        t0 = time.perf_counter()
+        prep = bj.prepare(
+            scene,
+            eta=float(preset.eta),
+            n_samples=fit_samples,
+            n_single_nodes=single_nodes,
+            seed=seed * 1000 + k,
+            progress=False,
+        )
+        t1 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            result = fitting.fit(target, prep, g=g)
+            t2 = time.perf_counter()
+            error = fitting.renderer_error(
+                target, scene, prep, result, n_preparations=preparations, seed=seed * 1000 + k + 500_000
+            )
+            t3 = time.perf_counter()
+            again = fitting.fit(target, prep, init=result.material, renderer_error=error)
+            t4 = time.perf_counter()
+        if k:  # the first target's times include compilation
+            for key, dt in zip(seconds, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                seconds[key] += dt / (targets - 1)
+        plain.append((np.asarray(result.params) - log_truth) / np.sqrt(np.diag(result.covariance)))
+        widened.append((np.asarray(again.params) - log_truth) / np.sqrt(np.diag(again.covariance)))
+        spreads.append(error.spread_sigma)
+        print(
+            f"{material_name} {k + 1}/{targets} ({fit_samples} samples): z {np.round(plain[-1], 2)}, "
+            f"with renderer error {np.round(widened[-1], 2)}",
+            flush=True,
+        )
+    return {
+        "material": material_name,
+        "targets": targets,
+        "fit_samples": fit_samples,
+        "preparations": preparations,
+        "names": result.names,
+        "noise_only": _coverage(plain),
+        "with_renderer_error": _coverage(widened),
+        "spread_sigma_median": np.median(spreads, axis=0).tolist(),
+        "seconds_per_target": seconds,
     }
 
 
@@ -271,6 +363,8 @@ def main(argv=None) -> int:
     parser.add_argument("--target-samples", type=int, default=1048576)
     parser.add_argument("--fit-samples", type=int, default=262144)
     parser.add_argument("--single-nodes", type=int, default=16, help="the fit's n_single_nodes (the demo's)")
+    parser.add_argument("--low-samples", type=int, default=65536, help="part 4's fit samples")
+    parser.add_argument("--preparations", type=int, default=8, help="part 4's re-preparations")
     parser.add_argument("--seeds", type=int, default=None, help="preparations per sample count (default 8)")
     args = parser.parse_args(argv)
     targets = args.targets or (12 if args.quick else 50)
@@ -290,6 +384,8 @@ def main(argv=None) -> int:
             "target_samples": args.target_samples,
             "fit_samples": args.fit_samples,
             "fit_single_nodes": args.single_nodes,
+            "low_samples": args.low_samples,
+            "preparations": args.preparations,
             "noise": "shot:2e4",
             "prior_log_std": PRIOR_LOG_STD,
             "quick": args.quick,
@@ -306,6 +402,20 @@ def main(argv=None) -> int:
             args.single_nodes,
             "shot:2e4",
             7 + i,
+        )
+        for i, name in enumerate(MATERIALS)
+    ]
+    results["renderer_error"] = [
+        renderer_error_sbc(
+            name,
+            targets,
+            args.size,
+            args.target_samples,
+            args.low_samples,
+            args.preparations,
+            args.single_nodes,
+            "shot:2e4",
+            17 + i,
         )
         for i, name in enumerate(MATERIALS)
     ]

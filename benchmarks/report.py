@@ -725,6 +725,53 @@ def _calibration_section() -> list:
         "![SBC rank histograms](calibration.png)",
         "",
     ]
+    if calib.get("renderer_error"):
+        lines += [
+            "**The renderer's error in the likelihood** (`fitting.renderer_error`, issue 15 item 1): the same SBC "
+            f"at {settings['low_samples']:,} fit samples; each target is fitted from one preparation with the "
+            f"noise only, then with the error's low-rank covariance from {settings['preparations']} "
+            "re-preparations (Woodbury) in the likelihood. The last rows repeat part 2 (plain fits at "
+            f"{settings['fit_samples']:,} samples) for comparison. Cost per target after the first (compile "
+            "excluded).",
+            "",
+            "| material | fit | 68% covered | 95% covered | z mean | z std | s per target |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        part2 = {e["material"]: e for e in calib["sbc"]}
+        for entry in calib["renderer_error"]:
+            t = entry["seconds_per_target"]
+            base = t["prepare"] + t["fit"]
+            cases = (
+                (f"{entry['fit_samples']:,} samples, noise only", entry["noise_only"], f"{base:.2f}"),
+                (
+                    f"{entry['fit_samples']:,} samples + renderer error",
+                    entry["with_renderer_error"],
+                    f"{base + t['renderer_error'] + t['refit']:.2f}",
+                ),
+                (
+                    f"{settings['fit_samples']:,} samples, noise only (part 2)",
+                    part2[entry["material"]],
+                    f"{part2[entry['material']].get('prepare_and_fit_s_per_target', float('nan')):.2f}",
+                ),
+            )
+            for label, cov, cost in cases:
+                lines.append(
+                    f"| {entry['material']} | {label} | "
+                    f"{min(cov['covered_68']):.0%}-{max(cov['covered_68']):.0%} | "
+                    f"{min(cov['covered_95']):.0%}-{max(cov['covered_95']):.0%} | "
+                    f"{min(cov['z_mean']):+.2f}..{max(cov['z_mean']):+.2f} | "
+                    f"{min(cov['z_std']):.2f}-{max(cov['z_std']):.2f} | {cost} |"
+                )
+        lines += [
+            "",
+            "Median spread of the renderer's error over the noise's posterior std, per coefficient: "
+            + "; ".join(
+                f"{e['material']} " + ", ".join(f"{x:.2f}" for x in e["spread_sigma_median"])
+                for e in calib["renderer_error"]
+            )
+            + ".",
+            "",
+        ]
     if calib.get("single_nodes"):
         lines += [
             "**Single-scattering nodes** (the SBC's scene at each preset, one target of "

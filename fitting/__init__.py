@@ -3,6 +3,8 @@
 ``fit(targets, prepared, ...)`` returns a :class:`FitResult` (optimistix Levenberg-Marquardt by
 default, Laplace covariance, identifiability diagnostics); ``fit_own_shape(targets, scene)``
 fits with exact transport in the object's own shape (path tables, :mod:`bssrdf_jax.transport`);
+``renderer_error(targets, scene, prepared, fit_result)`` the binned renderer's own error as a
+low-rank covariance that ``fit(..., renderer_error=...)`` carries into the likelihood;
 ``mcmc(targets, prepared, fit_result)`` an :class:`MCMCResult` (emcee, with acceptance and
 autocorrelation diagnostics), made of
 ``log_posterior`` (the fitted problem's flat, vectorised log-probability) and ``sample`` (emcee
@@ -31,6 +33,7 @@ from ._mcmc import (
 )
 from ._own_shape import OwnShapeFit, fit_own_shape
 from ._problem import default_initial_material
+from ._renderer_error import RendererError, renderer_error
 
 __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
@@ -45,11 +48,13 @@ __all__ = [
     "OutsideTableError",
     "OwnShapeFit",
     "MCMCResult",
+    "RendererError",
     "default_initial_material",
     "fit",
     "fit_batch",
     "fit_own_shape",
     "log_posterior",
     "mcmc",
+    "renderer_error",
     "sample",
 ]

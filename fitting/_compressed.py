@@ -7,7 +7,10 @@ In binned mode with g fixed each scene renders as ``pixels = A w(theta) + c`` pe
     W A = Q R (reduced QR),  b = W (d - c),  y = Q^T b,
 
 exactly (Q's columns are orthonormal; the second term is the part of the data no weights can
-reach).  R is K x K (K ~ 190) instead of n x K (n ~ pixels), and its numerically null directions
+reach).  With the renderer's error in the likelihood (Problem.whiten: covariance I + V V^T of the
+weighted residuals r, V = P S Q^T) chi^2 = |r|^2 - sum_i gamma_i (p_i^T r)^2, gamma_i = S_i^2 /
+(1 + S_i^2), and p_i^T r = sum_c (W A)_c^T p_ic . w_c - p_ic^T b_c is linear in the weights too:
+k more rows (k = the number of parameters).  R is K x K (K ~ 190) instead of n x K (n ~ pixels), and its numerically null directions
 (singular values below 1e-12 of the largest) are dropped: the per-walker cost no longer grows
 with the image.  The reduction and the final products run in float64 numpy; only the weights
 w(theta) come from JAX (in the working precision, as in the direct evaluation).
@@ -50,6 +53,13 @@ class CompressedChiSquare:
         self.forms = []
         self.r_factors, self.projected = [], []
         self.unreachable = 0.0
+        self.low_rank = []  # per pair: ((3, K, k) operator rows, (k,) offsets), with gamma below
+        basis, row = None, 0
+        if problem.whiten is not None:
+            basis = np.asarray(problem.whiten[0], np.float64)
+            shrink = np.asarray(problem.whiten[1], np.float64)
+            self.gamma = 1.0 - (1.0 + shrink) ** 2  # = S^2 / (1 + S^2)
+            self.offset = np.zeros(basis.shape[1])
         for prep, table, select, data, weight in zip(
             problem.prepared, problem.tables, problem.select, problem.data, problem.weight, strict=True
         ):
@@ -75,6 +85,13 @@ class CompressedChiSquare:
                 self.unreachable += float(b[c] @ b[c] - y @ y)
             self.r_factors.append(r_channels)  # per channel (K, k)
             self.projected.append(y_channels)  # per channel (k,)
+            if basis is not None:
+                n = len(rows)
+                block = basis[row : row + 3 * n].reshape(n, 3, -1)  # (n, 3, k), residual order
+                row += 3 * n
+                rows_w = np.stack([(w[c][:, None] * operator[c]).T @ block[:, c] for c in range(3)])
+                self.offset -= sum(block[:, c].T @ b[c] for c in range(3))
+                self.low_rank.append(rows_w)  # (3, K, k)
         forms = tuple(self.forms)
 
         def one(theta):
@@ -88,10 +105,21 @@ class CompressedChiSquare:
     def __call__(self, thetas) -> np.ndarray:
         weights = self._weights(thetas)
         chi2 = np.full(len(thetas), self.unreachable)
-        for w, factors, projected in zip(weights, self.r_factors, self.projected, strict=True):
+        along = (
+            None
+            if not self.low_rank
+            else np.broadcast_to(self.offset, (len(thetas), len(self.offset))).copy()
+        )
+        for k, (w, factors, projected) in enumerate(
+            zip(weights, self.r_factors, self.projected, strict=True)
+        ):
             w = np.asarray(w, np.float64)  # (n_walkers, 3, K)
             for c in range(3):
                 # einsum's own loop, not BLAS: BLAS threads would contend with XLA's on few cores
                 residual = np.einsum("nk,kj->nj", w[:, c], factors[c], optimize=False) - projected[c]
                 chi2 += np.sum(residual**2, axis=1)
+                if along is not None:
+                    along += np.einsum("nk,kj->nj", w[:, c], self.low_rank[k][c], optimize=False)
+        if along is not None:
+            chi2 -= np.sum(self.gamma * along**2, axis=1)
         return chi2

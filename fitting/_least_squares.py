@@ -82,8 +82,8 @@ class FitResult:
         adequacy: whether the model explains the image (:class:`fitting.Adequacy`: reduced chi^2
             with its expected spread, correlation of neighbouring residuals, a verdict and a
             message); an inadequate fit also warns, and its error bars are not calibrated.
-        model, free, mode, terms, single_intervals, max_table_relative_std: the problem that
-            was fitted (:func:`fitting.mcmc` samples that same problem).
+        model, free, mode, terms, single_intervals, max_table_relative_std, renderer_error:
+            the problem that was fitted (:func:`fitting.mcmc` samples that same problem).
     """
 
     material: bj.Material
@@ -108,6 +108,7 @@ class FitResult:
     terms: tuple | None
     single_intervals: int | None
     max_table_relative_std: float | None = None
+    renderer_error: object = None
 
     def summary(self) -> dict:
         values = {
@@ -254,6 +255,7 @@ def fit(
     condition_threshold: float = 50.0,
     single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
     max_table_relative_std: float | None = TABLE_RELATIVE_STD,
+    renderer_error=None,
 ) -> FitResult:
     """Fit a material's coefficients to one or several images of known geometry and lighting.
 
@@ -285,6 +287,9 @@ def fit(
         max_table_relative_std: with path tables, the pixels whose table estimate has a larger
             relative Monte Carlo std at the current material are left out (chosen again at each
             reweighting; see :data:`fitting.TABLE_RELATIVE_STD`); None keeps every pixel.
+        renderer_error: a :class:`fitting.RendererError` (:func:`fitting.renderer_error`): the
+            binned renderer's own sampling error joins the likelihood as a low-rank covariance,
+            so the intervals include it; None: the targets' noise only.
     Returns:
         a :class:`FitResult`.
     """
@@ -301,7 +306,16 @@ def fit(
         raise ValueError("all prepared scenes of one fit must share one eta")
     # validate everything (shapes, masks, NaN, noise) before any rendering
     model = bj.models.resolve_model(model).for_material(bj.Material(1.0, 1.0, g, eta))
-    build_problem(targets, prepared, free, bj.Material(1.0, 1.0, g, eta), mode, terms, model)
+    build_problem(
+        targets,
+        prepared,
+        free,
+        bj.Material(1.0, 1.0, g, eta),
+        mode,
+        terms,
+        model,
+        renderer_error=renderer_error,
+    )
     _solver(solver, rtol, atol)
     check_single_intervals(single_intervals)
     if init is not None:
@@ -319,7 +333,17 @@ def fit(
         raise ValueError(f"max_table_relative_std must be > 0 or None, got {max_table_relative_std}")
     screen = max_table_relative_std if tables else None
     problem = build_problem(
-        targets, prepared, free, init, mode, terms, model, single_intervals, init if screen else None, screen
+        targets,
+        prepared,
+        free,
+        init,
+        mode,
+        terms,
+        model,
+        single_intervals,
+        init if screen else None,
+        screen,
+        renderer_error,
     )
     theta0 = jnp.asarray(problem.theta_of(init), jnp.result_type(float))
     if not np.all(np.isfinite(np.asarray(theta0))):
@@ -338,7 +362,9 @@ def fit(
         if not np.all(np.isfinite(theta)):
             break
         at = problem.material(jnp.asarray(theta))
-        problem = build_problem(targets, prepared, free, at, mode, terms, model, single_intervals, at, screen)
+        problem = build_problem(
+            targets, prepared, free, at, mode, terms, model, single_intervals, at, screen, renderer_error
+        )
         previous = theta
         theta, converged, more = _solve(
             jnp.asarray(theta, theta0.dtype), problem, _solver(solver, rtol, atol), max_steps
@@ -417,4 +443,5 @@ def fit(
         terms=problem.terms,
         single_intervals=single_intervals,
         max_table_relative_std=screen,
+        renderer_error=renderer_error,
     )

@@ -63,6 +63,10 @@ class Problem(eqx.Module):
     base: bj.Material
     tables: tuple  # per pair: a SingleScatteringTable for base.g, or None (direct evaluation)
     model: bj.models.ProfileModel
+    # the renderer's own error (fitting.renderer_error): with the weighted residuals' covariance
+    # I + V V^T and V = P S Q^T, residuals r become (I + V V^T)^(-1/2) r = r + P (c * P^T r),
+    # c = 1 / sqrt(1 + S^2) - 1 (Woodbury on an orthonormal basis); None: diagonal noise only
+    whiten: tuple | None
     noise_known: bool = eqx.field(static=True)
     free: tuple = eqx.field(static=True)
     mode: str = eqx.field(static=True)
@@ -121,12 +125,16 @@ class Problem(eqx.Module):
         ]
 
     def residuals(self, theta):
-        """Weighted residuals, flat (n_residuals,)."""
+        """Weighted (and, with a renderer error, whitened) residuals, flat (n_residuals,)."""
         parts = [
             ((pred - d) * w).reshape(-1)
             for pred, d, w in zip(self.predictions(theta), self.data, self.weight, strict=True)
         ]
-        return jnp.concatenate(parts)
+        r = jnp.concatenate(parts)
+        if self.whiten is not None:
+            basis, shrink = self.whiten
+            r = r + basis @ (shrink * (basis.T @ r))
+        return r
 
     def sigma_units(self, theta: np.ndarray, cov: np.ndarray | None):
         """(values, standard errors) of sigma_a, sigma_s (mm^-1) and g from theta and its covariance."""
@@ -187,8 +195,12 @@ def build_problem(
     single_intervals=None,
     table_variance_at=None,
     max_table_relative_std=None,
+    renderer_error=None,
 ) -> Problem:
     """Validate and assemble the fixed data (before any tracing).
+
+    ``renderer_error``: a :class:`fitting.RendererError` (the fit renderer's own error as a
+    low-rank covariance, one factor image per target) or None.
 
     ``table_variance_at``: a material at which each path table's Monte Carlo variance joins the
     targets' noise variance (None: the targets' noise only).  ``max_table_relative_std``: with
@@ -279,6 +291,9 @@ def build_problem(
         if tabulate and isinstance(prep, bj.Prepared) and prep.has_single and id(prep) not in cache:
             cache[id(prep)] = bj.tabulate_single_scattering(prep, base.g, int(single_intervals))
     tables = [cache.get(id(prep)) for prep in prepared]
+    whiten = None
+    if renderer_error is not None:
+        whiten = _whitening(renderer_error, prepared, selects, weights, all(known))
     return Problem(
         tuple(prepared),
         tuple(selects),
@@ -287,11 +302,49 @@ def build_problem(
         base,
         tuple(tables),
         model,
+        whiten,
         all(known),
         free,
         mode,
         terms,
     )
+
+
+def _whitening(renderer_error, prepared, selects, weights, noise_known):
+    """(basis P (n_residuals, k), shrink c (k,)) of Problem.whiten from a RendererError."""
+    if not hasattr(renderer_error, "factors"):
+        raise TypeError(
+            f"renderer_error must be a fitting.RendererError, got {type(renderer_error).__name__}"
+        )
+    if not noise_known:
+        raise ValueError("renderer_error needs targets with a noise model (noise_std > 0)")
+    if any(isinstance(p, PathTable) for p in prepared):
+        raise ValueError(
+            "renderer_error is for binned renders; a path table's own variance is already in the likelihood"
+        )
+    factors = list(renderer_error.factors)
+    if len(factors) != len(prepared):
+        raise ValueError(f"renderer_error has {len(factors)} factor images for {len(prepared)} targets")
+    blocks = []
+    for k, (factor, prep, select, w) in enumerate(zip(factors, prepared, selects, weights, strict=True)):
+        factor = np.asarray(factor, np.float64)
+        if factor.ndim != 4 or factor.shape[:3] != (prep.height, prep.width, 3):
+            raise ValueError(
+                f"renderer_error factor {k} must have shape ({prep.height}, {prep.width}, 3, rank), got {factor.shape}"
+            )
+        rows = np.asarray(prep.pixel_index)[np.asarray(select)]
+        columns = factor.reshape(-1, 3, factor.shape[-1])[rows]  # (n, 3, rank), radiance
+        blocks.append((columns * np.asarray(w, np.float64)[..., None]).reshape(-1, factor.shape[-1]))
+    if len({b.shape[1] for b in blocks}) != 1:
+        raise ValueError("renderer_error's factor images must share one rank")
+    v = np.concatenate(blocks)
+    if not np.all(np.isfinite(v)):
+        raise ValueError("renderer_error's factors must be finite inside the fitted pixels")
+    basis, singular, _ = np.linalg.svd(v, full_matrices=False)
+    keep = singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)
+    dtype = jnp.result_type(float)
+    shrink = 1.0 / np.sqrt(1.0 + singular[keep] ** 2) - 1.0
+    return jnp.asarray(basis[:, keep], dtype), jnp.asarray(shrink, dtype)
 
 
 # the closed-form total reflectance the brightness guess inverts, whatever model is fitted (it is

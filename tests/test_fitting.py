@@ -178,6 +178,73 @@ def test_compressed_likelihood_equals_direct_chi_square(x64):
     assert np.ptp(direct) > 10  # the points differ: the test compares a varying function
 
 
+def test_low_rank_covariance_whitening_and_compression_equal_the_dense_algebra(x64):
+    """A renderer error U (two views, rank 3, random) in the likelihood: the whitened chi^2 of the
+    fit and the QR-compressed chi^2 of MCMC both equal r^T (I + V V^T)^-1 r solved densely, with
+    V = W U at the fitted pixels (float64)."""
+    import jax.numpy as jnp
+
+    from fitting._compressed import CompressedChiSquare
+    from fitting._problem import build_problem
+
+    rng = np.random.default_rng(3)
+    targets, preps, factors = [], [], []
+    for direction in ((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3)):
+        scene = data_synth.scenes.sphere(size=16, light_direction=direction)
+        preps.append(bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False))
+        targets.append(
+            data_synth.make_target(
+                scene, TRUTH, noise="shot:1e3", seed=len(preps), n_samples=2048, progress=False
+            )
+        )
+        factors.append(0.02 * rng.standard_normal((16, 16, 3, 3)))
+    error = fitting.RendererError(tuple(factors), np.eye(3), np.ones(3), ["a", "b", "c"], 3, 0.0)
+    args = (targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
+    plain = build_problem(*args)
+    whitened = build_problem(*args, renderer_error=error)
+    v = np.concatenate(
+        [
+            (
+                f.reshape(-1, 3, 3)[np.asarray(p.pixel_index)[np.asarray(sel)]] * np.asarray(w)[..., None]
+            ).reshape(-1, 3)
+            for f, p, sel, w in zip(factors, preps, plain.select, plain.weight, strict=True)
+        ]
+    )
+    thetas = plain.theta_of(TRUTH) + 0.05 * rng.standard_normal((4, 6))
+    dense = []
+    for t in thetas:
+        r = np.asarray(plain.residuals(jnp.asarray(t)))
+        dense.append(float(r @ np.linalg.solve(np.eye(len(r)) + v @ v.T, r)))
+    direct = [float(np.sum(np.asarray(whitened.residuals(jnp.asarray(t))) ** 2)) for t in thetas]
+    unweighted = [float(np.sum(np.asarray(plain.residuals(jnp.asarray(t))) ** 2)) for t in thetas]
+    np.testing.assert_allclose(direct, dense, rtol=1e-9)
+    np.testing.assert_allclose(CompressedChiSquare(whitened)(thetas), dense, rtol=1e-9)
+    # the low rank changes chi^2 by ~ the rank (random directions), far above the 1e-9 agreement
+    assert np.min(np.array(unweighted) - np.array(dense)) > 0.1
+
+
+def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
+    """With V = J L in the span of the Jacobian the optimum stays and the Laplace covariance is
+    (J^T J)^-1 + C exactly (Woodbury); C from 4 re-preparations."""
+    scene = data_synth.scenes.cube(size=20)
+    prepared = bj.prepare(scene, eta=1.3, n_samples=2048, n_single_nodes=6, progress=False)
+    target = data_synth.make_target(scene, TRUTH, noise="shot:1e3", seed=4, n_samples=8192, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = fitting.fit(target, prepared, init=TRUTH)
+        error = fitting.renderer_error(target, scene, prepared, plain, n_preparations=4)
+        widened = fitting.fit(target, prepared, init=plain.material, renderer_error=error)
+    assert error.parameter_covariance.shape == (6, 6) and np.all(error.spread_sigma > 0.05)
+    np.testing.assert_allclose(
+        widened.params, plain.params, atol=1e-3 * np.sqrt(np.diag(plain.covariance)).min()
+    )
+    np.testing.assert_allclose(
+        widened.covariance, plain.covariance + error.parameter_covariance, rtol=1e-4, atol=1e-12
+    )
+    posterior = fitting.log_posterior(target, prepared, widened)
+    assert posterior.likelihood == "compressed" and posterior.problem.whiten is not None
+
+
 def test_mcmc_outputs(cube, tmp_path):
     _, prepared, clean = cube
     with pytest.warns(fitting.ChainTooShortWarning):
