@@ -7,7 +7,10 @@ The cube of data_synth under its directional light, index-matched (eta = 1: Mits
 a delta light through a smooth dielectric), for marble and skin1.  The target's noise std is the
 Mitsuba Monte Carlo error (plus shot noise at 1e5 photons per unit radiance).  Reports, per
 profile model and coefficient, the least-squares bias vs the truth and whether the MCMC 68%
-interval covers it.
+interval covers it; then the same with a model discrepancy (fitting.model_discrepancy: a smooth
+multiplicative field over the surface, polynomials of degree ``--discrepancy-degree`` per
+channel, prior RMS ``--discrepancy-std``, marginalised; built at the plain fit, refitted, rebuilt
+and refitted once more), with its verdict and whether its MCMC 68% intervals cover the truth.
 Writes benchmarks/results/recover_mitsuba.json.
 """
 
@@ -32,6 +35,8 @@ def main(argv=None):
     parser.add_argument("--models", default="tabulated,pbd,better_dipole,jensen2001")
     parser.add_argument("--samples", type=int, default=65536)
     parser.add_argument("--materials", default="marble,skin1")
+    parser.add_argument("--discrepancy-std", type=float, default=0.2)
+    parser.add_argument("--discrepancy-degree", type=int, default=2)
     args = parser.parse_args(argv)
 
     import bssrdf_jax as bj
@@ -81,6 +86,39 @@ def main(argv=None):
             chi2 = float(
                 result.residual_norm**2 / max(result.jacobian.shape[0] - result.jacobian.shape[1], 1)
             )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t_disc = time.perf_counter()
+                widened = result
+                for _ in range(2):
+                    discrepancy = fitting.model_discrepancy(
+                        target,
+                        prepared,
+                        widened,
+                        relative_std=args.discrepancy_std,
+                        degree=args.discrepancy_degree,
+                    )
+                    widened = fitting.fit(
+                        target, prepared, model=model, init=widened.material, discrepancy=discrepancy
+                    )
+                fit_disc_s = time.perf_counter() - t_disc
+                chain_disc = fitting.mcmc(target, prepared, widened, n_steps=args.steps, progress=False)
+            discrepancy_row = {"fit_s": fit_disc_s, "mcmc_s": chain_disc.seconds}
+            for key in ("sigma_a", "sigma_s"):
+                true = np.asarray(getattr(truth, key), np.float64)
+                fitted = np.asarray(getattr(widened.material, key), np.float64)
+                q16, q84 = chain_disc.summary[key]["q16"], chain_disc.summary[key]["q84"]
+                discrepancy_row[key] = {
+                    "least_squares": fitted.tolist(),
+                    "relative_bias": (fitted / true - 1).tolist(),
+                    "laplace_stderr": widened.stderr[key].tolist(),
+                    "mcmc_q16": q16,
+                    "mcmc_q84": q84,
+                    "mcmc_68_covers_truth": [
+                        bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)
+                    ],
+                }
+            discrepancy_row["adequacy"] = widened.adequacy.to_dict()
             per_model[model] = {
                 **rows,
                 "reduced_chi2": chi2,
@@ -88,6 +126,7 @@ def main(argv=None):
                 "mcmc_s": chain.seconds,
                 "mcmc_likelihood": chain.likelihood,
                 "warnings": sorted({str(w.message) for w in caught}),
+                "with_discrepancy": discrepancy_row,
             }
             print(name, model, per_model[model], flush=True)
         report["materials"][name] = {"synth_s": synth_s, "models": per_model}

@@ -476,6 +476,38 @@ def write_report(quick: bool = False) -> Path:
                     f"{cover['sigma_s']} | {row['reduced_chi2']:.2g} | {row.get('adequacy', {}).get('verdict', '–')} |"
                 )
         lines.append("")
+        settings = recover["settings"]
+        if all(
+            row.get("with_discrepancy") for d in recover["materials"].values() for row in d["models"].values()
+        ):
+            lines += [
+                f"**With a model discrepancy** (`fitting.model_discrepancy`: a smooth multiplicative field, "
+                f"polynomials of degree {settings.get('discrepancy_degree')} in the surface position per channel, "
+                f"prior RMS {settings.get('discrepancy_std')}, marginalised as a low-rank covariance; built at the "
+                "plain fit and refitted twice), the same targets: bias, MCMC 68% coverage, and the verdict on the "
+                "whitened residuals.",
+                "",
+                "| material | model | σ_a bias | σ_s bias | σ_a covered | σ_s covered | reduced χ² | verdict | fit + MCMC s |",
+                "|---|---|---|---|---|---|---|---|---|",
+            ]
+            for material, data in recover["materials"].items():
+                for model, full in data["models"].items():
+                    row = full["with_discrepancy"]
+                    bias = {
+                        k: " / ".join(f"{100 * b:+.0f}%" for b in row[k]["relative_bias"])
+                        for k in ("sigma_a", "sigma_s")
+                    }
+                    cover = {
+                        k: "".join("✓" if c else "✗" for c in row[k]["mcmc_68_covers_truth"])
+                        for k in ("sigma_a", "sigma_s")
+                    }
+                    chi2 = row["adequacy"]["reduced_chi2"]
+                    lines.append(
+                        f"| {material} | `{model}` | {bias['sigma_a']} | {bias['sigma_s']} | {cover['sigma_a']} | "
+                        f"{cover['sigma_s']} | {'–' if chi2 is None else f'{chi2:.2g}'} | {row['adequacy']['verdict']} | "
+                        f"{row['fit_s'] + row['mcmc_s']:.0f} |"
+                    )
+            lines.append("")
 
     own, _ = _load("own_shape.json")
     if own:

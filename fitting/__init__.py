@@ -4,7 +4,9 @@
 default, Laplace covariance, identifiability diagnostics); ``fit_own_shape(targets, scene)``
 fits with exact transport in the object's own shape (path tables, :mod:`bssrdf_jax.transport`);
 ``renderer_error(targets, scene, prepared, fit_result)`` the binned renderer's own error as a
-low-rank covariance that ``fit(..., renderer_error=...)`` carries into the likelihood;
+low-rank covariance that ``fit(..., renderer_error=...)`` carries into the likelihood, and
+``model_discrepancy(targets, prepared, fit_result)`` a smooth multiplicative model error
+(``fit(..., discrepancy=...)``);
 ``mcmc(targets, prepared, fit_result)`` an :class:`MCMCResult` (emcee, with acceptance and
 autocorrelation diagnostics), made of
 ``log_posterior`` (the fitted problem's flat, vectorised log-probability) and ``sample`` (emcee
@@ -13,6 +15,7 @@ over any log-probability).
 
 from ._adequacy import Adequacy
 from ._batch import fit_batch
+from ._discrepancy import ModelDiscrepancy, model_discrepancy
 from ._least_squares import (
     SOLVERS,
     TABLE_RELATIVE_STD,
@@ -48,6 +51,7 @@ __all__ = [
     "OutsideTableError",
     "OwnShapeFit",
     "MCMCResult",
+    "ModelDiscrepancy",
     "RendererError",
     "default_initial_material",
     "fit",
@@ -55,6 +59,7 @@ __all__ = [
     "fit_own_shape",
     "log_posterior",
     "mcmc",
+    "model_discrepancy",
     "renderer_error",
     "sample",
 ]

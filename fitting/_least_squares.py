@@ -82,8 +82,8 @@ class FitResult:
         adequacy: whether the model explains the image (:class:`fitting.Adequacy`: reduced chi^2
             with its expected spread, correlation of neighbouring residuals, a verdict and a
             message); an inadequate fit also warns, and its error bars are not calibrated.
-        model, free, mode, terms, single_intervals, max_table_relative_std, renderer_error:
-            the problem that was fitted (:func:`fitting.mcmc` samples that same problem).
+        model, free, mode, terms, single_intervals, max_table_relative_std, renderer_error,
+        discrepancy: the problem that was fitted (:func:`fitting.mcmc` samples that same problem).
     """
 
     material: bj.Material
@@ -109,6 +109,7 @@ class FitResult:
     single_intervals: int | None
     max_table_relative_std: float | None = None
     renderer_error: object = None
+    discrepancy: object = None
 
     def summary(self) -> dict:
         values = {
@@ -256,6 +257,7 @@ def fit(
     single_intervals: int | None = DEFAULT_SINGLE_INTERVALS,
     max_table_relative_std: float | None = TABLE_RELATIVE_STD,
     renderer_error=None,
+    discrepancy=None,
 ) -> FitResult:
     """Fit a material's coefficients to one or several images of known geometry and lighting.
 
@@ -290,6 +292,8 @@ def fit(
         renderer_error: a :class:`fitting.RendererError` (:func:`fitting.renderer_error`): the
             binned renderer's own sampling error joins the likelihood as a low-rank covariance,
             so the intervals include it; None: the targets' noise only.
+        discrepancy: a :class:`fitting.ModelDiscrepancy` (:func:`fitting.model_discrepancy`): a
+            smooth multiplicative model error, marginalised (another low-rank covariance).
     Returns:
         a :class:`FitResult`.
     """
@@ -314,7 +318,7 @@ def fit(
         mode,
         terms,
         model,
-        renderer_error=renderer_error,
+        low_rank=(renderer_error, discrepancy),
     )
     _solver(solver, rtol, atol)
     check_single_intervals(single_intervals)
@@ -343,7 +347,7 @@ def fit(
         single_intervals,
         init if screen else None,
         screen,
-        renderer_error,
+        (renderer_error, discrepancy),
     )
     theta0 = jnp.asarray(problem.theta_of(init), jnp.result_type(float))
     if not np.all(np.isfinite(np.asarray(theta0))):
@@ -363,7 +367,17 @@ def fit(
             break
         at = problem.material(jnp.asarray(theta))
         problem = build_problem(
-            targets, prepared, free, at, mode, terms, model, single_intervals, at, screen, renderer_error
+            targets,
+            prepared,
+            free,
+            at,
+            mode,
+            terms,
+            model,
+            single_intervals,
+            at,
+            screen,
+            (renderer_error, discrepancy),
         )
         previous = theta
         theta, converged, more = _solve(
@@ -444,4 +458,5 @@ def fit(
         single_intervals=single_intervals,
         max_table_relative_std=screen,
         renderer_error=renderer_error,
+        discrepancy=discrepancy,
     )

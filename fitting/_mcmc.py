@@ -249,7 +249,7 @@ def log_posterior(
         fit_result.single_intervals,
         table_variance_at=fit_result.material,
         max_table_relative_std=fit_result.max_table_relative_std,
-        renderer_error=fit_result.renderer_error,
+        low_rank=(fit_result.renderer_error, fit_result.discrepancy),
     )
     scale = 1.0 if problem.noise_known else fit_result.residual_scale
     return LogPosterior(problem, scale, prior or _log_uniform_prior(problem.names, prior_bounds), compress)

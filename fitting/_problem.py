@@ -195,12 +195,12 @@ def build_problem(
     single_intervals=None,
     table_variance_at=None,
     max_table_relative_std=None,
-    renderer_error=None,
+    low_rank=(),
 ) -> Problem:
     """Validate and assemble the fixed data (before any tracing).
 
-    ``renderer_error``: a :class:`fitting.RendererError` (the fit renderer's own error as a
-    low-rank covariance, one factor image per target) or None.
+    ``low_rank``: covariance terms beside the noise, each with ``factors`` (one (H, W, 3, rank)
+    image per target, radiance): :class:`fitting.RendererError`, :class:`fitting.ModelDiscrepancy`.
 
     ``table_variance_at``: a material at which each path table's Monte Carlo variance joins the
     targets' noise variance (None: the targets' noise only).  ``max_table_relative_std``: with
@@ -292,8 +292,9 @@ def build_problem(
             cache[id(prep)] = bj.tabulate_single_scattering(prep, base.g, int(single_intervals))
     tables = [cache.get(id(prep)) for prep in prepared]
     whiten = None
-    if renderer_error is not None:
-        whiten = _whitening(renderer_error, prepared, selects, weights, all(known))
+    low_rank = tuple(term for term in low_rank if term is not None)
+    if low_rank:
+        whiten = _whitening(low_rank, prepared, selects, weights, all(known))
     return Problem(
         tuple(prepared),
         tuple(selects),
@@ -310,36 +311,43 @@ def build_problem(
     )
 
 
-def _whitening(renderer_error, prepared, selects, weights, noise_known):
-    """(basis P (n_residuals, k), shrink c (k,)) of Problem.whiten from a RendererError."""
-    if not hasattr(renderer_error, "factors"):
-        raise TypeError(
-            f"renderer_error must be a fitting.RendererError, got {type(renderer_error).__name__}"
-        )
+def _whitening(terms, prepared, selects, weights, noise_known):
+    """(basis P (n_residuals, k), shrink c (k,)) of Problem.whiten from low-rank covariance terms."""
+    for term in terms:
+        if not hasattr(term, "factors"):
+            raise TypeError(
+                f"a low-rank covariance term must be a fitting.RendererError or ModelDiscrepancy, got {type(term).__name__}"
+            )
     if not noise_known:
-        raise ValueError("renderer_error needs targets with a noise model (noise_std > 0)")
+        raise ValueError("renderer_error and discrepancy need targets with a noise model (noise_std > 0)")
     if any(isinstance(p, PathTable) for p in prepared):
         raise ValueError(
-            "renderer_error is for binned renders; a path table's own variance is already in the likelihood"
+            "renderer_error and discrepancy are for binned renders (a path table's own variance is already in the likelihood)"
         )
-    factors = list(renderer_error.factors)
-    if len(factors) != len(prepared):
-        raise ValueError(f"renderer_error has {len(factors)} factor images for {len(prepared)} targets")
-    blocks = []
-    for k, (factor, prep, select, w) in enumerate(zip(factors, prepared, selects, weights, strict=True)):
-        factor = np.asarray(factor, np.float64)
-        if factor.ndim != 4 or factor.shape[:3] != (prep.height, prep.width, 3):
+    columns = []
+    for term in terms:
+        factors = list(term.factors)
+        if len(factors) != len(prepared):
             raise ValueError(
-                f"renderer_error factor {k} must have shape ({prep.height}, {prep.width}, 3, rank), got {factor.shape}"
+                f"{type(term).__name__} has {len(factors)} factor images for {len(prepared)} targets"
             )
-        rows = np.asarray(prep.pixel_index)[np.asarray(select)]
-        columns = factor.reshape(-1, 3, factor.shape[-1])[rows]  # (n, 3, rank), radiance
-        blocks.append((columns * np.asarray(w, np.float64)[..., None]).reshape(-1, factor.shape[-1]))
-    if len({b.shape[1] for b in blocks}) != 1:
-        raise ValueError("renderer_error's factor images must share one rank")
-    v = np.concatenate(blocks)
+        blocks = []
+        for k, (factor, prep, select, w) in enumerate(zip(factors, prepared, selects, weights, strict=True)):
+            factor = np.asarray(factor, np.float64)
+            if factor.ndim != 4 or factor.shape[:3] != (prep.height, prep.width, 3):
+                raise ValueError(
+                    f"{type(term).__name__} factor {k} must have shape ({prep.height}, {prep.width}, 3, rank), "
+                    f"got {factor.shape}"
+                )
+            rows = np.asarray(prep.pixel_index)[np.asarray(select)]
+            picked = factor.reshape(-1, 3, factor.shape[-1])[rows]  # (n, 3, rank), radiance
+            blocks.append((picked * np.asarray(w, np.float64)[..., None]).reshape(-1, factor.shape[-1]))
+        if len({b.shape[1] for b in blocks}) != 1:
+            raise ValueError(f"{type(term).__name__}'s factor images must share one rank")
+        columns.append(np.concatenate(blocks))
+    v = np.concatenate(columns, axis=1)
     if not np.all(np.isfinite(v)):
-        raise ValueError("renderer_error's factors must be finite inside the fitted pixels")
+        raise ValueError("the low-rank covariance factors must be finite inside the fitted pixels")
     basis, singular, _ = np.linalg.svd(v, full_matrices=False)
     keep = singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)
     dtype = jnp.result_type(float)

@@ -201,7 +201,7 @@ def test_low_rank_covariance_whitening_and_compression_equal_the_dense_algebra(x
     error = fitting.RendererError(tuple(factors), np.eye(3), np.ones(3), ["a", "b", "c"], 3, 0.0)
     args = (targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
     plain = build_problem(*args)
-    whitened = build_problem(*args, renderer_error=error)
+    whitened = build_problem(*args, low_rank=(error,))
     v = np.concatenate(
         [
             (
@@ -243,6 +243,32 @@ def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
     )
     posterior = fitting.log_posterior(target, prepared, widened)
     assert posterior.likelihood == "compressed" and posterior.problem.whiten is not None
+
+
+def test_model_discrepancy_absorbs_a_smooth_misfit_the_plain_fit_hides(cube):
+    """A target 5%/-4%/+3% off in scale per channel (a calibration or model error the noise
+    hides: the plain fit's chi^2 stays ~1) pulls the plain fit's sigma_a[R] ~16% (z ~ -8); a
+    degree-0 discrepancy (one unknown scale per channel, prior RMS 20%) leaves the truth inside
+    3 sigma in every coefficient."""
+    _, prepared, clean = cube
+    clean = clean.astype(np.float64)
+    mask = clean.sum(-1) > 0
+    std = np.where(mask[..., None], 0.003 * clean.max() + 0.003 * clean, 0.0)
+    image = clean * np.array([1.05, 0.96, 1.03]) + np.random.default_rng(0).normal(size=clean.shape) * std
+    target = data_synth.Target(image.astype(np.float32), mask, std.astype(np.float32), {})
+    truth = np.log(np.concatenate([TRUTH.sigma_a, TRUTH.sigma_s]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = fitting.fit(target, prepared, init=TRUTH)
+        result = plain
+        for _ in range(2):  # the discrepancy's model image at the current fit
+            discrepancy = fitting.model_discrepancy(target, prepared, result, relative_std=0.2, degree=0)
+            result = fitting.fit(target, prepared, init=result.material, discrepancy=discrepancy)
+    z_plain = (plain.params - truth) / np.sqrt(np.diag(plain.covariance))
+    z = (result.params - truth) / np.sqrt(np.diag(result.covariance))
+    assert np.max(np.abs(z_plain)) > 5
+    assert np.max(np.abs(z)) < 3, z
+    assert discrepancy.n_basis == 1 and result.discrepancy is discrepancy
 
 
 def test_mcmc_outputs(cube, tmp_path):
