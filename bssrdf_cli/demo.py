@@ -171,7 +171,8 @@ def run_demo(
         "what calibrated intervals give; 2 to 6 are all common). The intervals carry the target's shot noise. "
         "The fit renderer's own error from its finite surface samples is not in the likelihood: at these "
         "sample counts it is a small fraction of a posterior width (benchmarks/calibration.py measures it, "
-        "and the coverage of such intervals over 50 targets per material: docs/benchmarks.md).",
+        "and the coverage of such intervals over 50 targets per material: docs/benchmarks.md; "
+        "fitting.renderer_error puts it in the likelihood, at the cost of 8 more preparations).",
         "",
         f"Goodness of fit ({result.model.name}): {result.adequacy.message}.",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],
