@@ -56,6 +56,14 @@ def _spct(x):
     return "-" if x is None else f"{100 * x:+.1f}%"
 
 
+def _bias_and_cover(row):
+    """Per coefficient of a recovery row: the signed biases (R / G / B) and the MCMC 68% coverage marks."""
+    keys = ("sigma_a", "sigma_s")
+    bias = {k: " / ".join(f"{100 * b:+.0f}%" for b in row[k]["relative_bias"]) for k in keys}
+    cover = {k: "".join("✓" if c else "✗" for c in row[k]["mcmc_68_covers_truth"]) for k in keys}
+    return bias, cover
+
+
 def _plots(tradeoff):
     import matplotlib
 
@@ -464,14 +472,7 @@ def write_report(quick: bool = False) -> Path:
         ]
         for material, data in recover["materials"].items():
             for model, row in data["models"].items():
-                bias = {
-                    k: " / ".join(f"{100 * b:+.0f}%" for b in row[k]["relative_bias"])
-                    for k in ("sigma_a", "sigma_s")
-                }
-                cover = {
-                    k: "".join("✓" if c else "✗" for c in row[k]["mcmc_68_covers_truth"])
-                    for k in ("sigma_a", "sigma_s")
-                }
+                bias, cover = _bias_and_cover(row)
                 lines.append(
                     f"| {material} | `{model}` | {bias['sigma_a']} | {bias['sigma_s']} | {cover['sigma_a']} | "
                     f"{cover['sigma_s']} | {row['reduced_chi2']:.2g} | {row.get('adequacy', {}).get('verdict', '–')} |"
@@ -494,14 +495,7 @@ def write_report(quick: bool = False) -> Path:
             for material, data in recover["materials"].items():
                 for model, full in data["models"].items():
                     row = full["with_discrepancy"]
-                    bias = {
-                        k: " / ".join(f"{100 * b:+.0f}%" for b in row[k]["relative_bias"])
-                        for k in ("sigma_a", "sigma_s")
-                    }
-                    cover = {
-                        k: "".join("✓" if c else "✗" for c in row[k]["mcmc_68_covers_truth"])
-                        for k in ("sigma_a", "sigma_s")
-                    }
+                    bias, cover = _bias_and_cover(row)
                     chi2 = row["adequacy"]["reduced_chi2"]
                     lines.append(
                         f"| {material} | `{model}` | {bias['sigma_a']} | {bias['sigma_s']} | {cover['sigma_a']} | "

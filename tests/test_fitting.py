@@ -153,6 +153,18 @@ def test_verdict_flags_another_models_image_and_not_the_own_models():
     assert other.verdict == "inadequate" and other.reduced_chi2 > 1.3, other.message
 
 
+def _two_sphere_views(size):
+    """Two views of TRUTH (a sphere under two light directions): targets and their preparations."""
+    targets, preps = [], []
+    for k, direction in enumerate(((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3))):
+        scene = data_synth.scenes.sphere(size=size, light_direction=direction)
+        preps.append(bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False))
+        targets.append(
+            data_synth.make_target(scene, TRUTH, noise="shot:1e3", seed=k + 1, n_samples=2048, progress=False)
+        )
+    return targets, preps
+
+
 def test_compressed_likelihood_equals_direct_chi_square(x64):
     """The QR-reduced chi^2 of MCMC against the sum over every pixel, two views (float64)."""
     import jax.numpy as jnp
@@ -160,15 +172,7 @@ def test_compressed_likelihood_equals_direct_chi_square(x64):
     from fitting._compressed import CompressedChiSquare
     from fitting._problem import build_problem
 
-    targets, preps = [], []
-    for direction in ((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3)):
-        scene = data_synth.scenes.sphere(size=20, light_direction=direction)
-        preps.append(bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False))
-        targets.append(
-            data_synth.make_target(
-                scene, TRUTH, noise="shot:1e3", seed=len(preps), n_samples=2048, progress=False
-            )
-        )
+    targets, preps = _two_sphere_views(20)
     problem = build_problem(targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
     rng = np.random.default_rng(0)
     thetas = problem.theta_of(TRUTH) + 0.05 * rng.standard_normal((5, 6))
@@ -188,16 +192,8 @@ def test_low_rank_covariance_whitening_and_compression_equal_the_dense_algebra(x
     from fitting._problem import build_problem
 
     rng = np.random.default_rng(3)
-    targets, preps, factors = [], [], []
-    for direction in ((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3)):
-        scene = data_synth.scenes.sphere(size=16, light_direction=direction)
-        preps.append(bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False))
-        targets.append(
-            data_synth.make_target(
-                scene, TRUTH, noise="shot:1e3", seed=len(preps), n_samples=2048, progress=False
-            )
-        )
-        factors.append(0.02 * rng.standard_normal((16, 16, 3, 3)))
+    targets, preps = _two_sphere_views(16)
+    factors = [0.02 * rng.standard_normal((16, 16, 3, 3)) for _ in preps]
     error = fitting.RendererError(tuple(factors), np.eye(3), np.ones(3), ["a", "b", "c"], 3, 0.0)
     args = (targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
     plain = build_problem(*args)
