@@ -106,9 +106,85 @@ def load_mesh(spec: str):
     return mesh
 
 
+def _layers_spec(text: str) -> dict:
+    """A layered scene's JSON form from --layers: a built-in name or a JSON file."""
+    import data_synth
+
+    if text in data_synth.scenes.LAYERED:
+        return {"scene": text}
+    path = Path(text)
+    if not path.is_file():
+        raise UsageError(
+            f"--layers: {text!r} is neither one of {sorted(data_synth.scenes.LAYERED)} nor a JSON file"
+        )
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise UsageError(f"--layers: {text} is not valid JSON: {error}") from None
+
+
+def _layered_scene(spec: dict, size: int, lights=None):
+    import bssrdf_jax as bj
+    import data_synth
+
+    try:
+        scene = data_synth.scenes.layered_from_spec(spec, size=size)
+    except ValueError as error:
+        raise UsageError(f"--layers: {error}") from None
+    if lights:
+        scene = bj.LayeredScene(scene.regions, scene.camera, [bj.parse_light(x) for x in lights])
+    return scene
+
+
+def _render_layers(args) -> int:
+    import data_synth
+    from bssrdf_jax import io
+
+    for flag, value, default in (
+        ("--mesh", args.mesh, None),
+        ("--material", args.material, None),
+        ("--eta", args.eta, None),
+    ):
+        if value != default:
+            raise UsageError(
+                f"{flag} does not apply with --layers (the scene file gives every region's mesh and medium)"
+            )
+    if args.model not in ("pbd", OWN_SHAPE):
+        raise UsageError(
+            "with --layers the render is exact transport through the regions (--model own-shape)"
+        )
+    spec = _layers_spec(args.layers)
+    scene = _layered_scene(spec, args.size, args.light)
+    t0 = time.perf_counter()
+    target = data_synth.make_target(
+        scene, None, backend="paths", spp=args.paths, seed=args.seed, progress=True
+    )
+    seconds = time.perf_counter() - t0
+    settings = {
+        "layers": spec,
+        "lights": args.light,
+        "paths": args.paths,
+        "seed": args.seed,
+        "model": OWN_SHAPE,
+    }
+    io.write_image(args.out, target.image, attributes={"bssrdf_settings": json.dumps(settings)})
+    if args.png:
+        exposure = args.exposure if args.exposure is not None else io.auto_exposure(target.image, target.mask)
+        io.write_image(args.png, target.image, exposure=exposure)
+    regions = ", ".join(
+        f"{r.name} (eta {r.eta:g}{'' if r.medium is not None else ', clear'})" for r in scene.regions
+    )
+    print(f"{regions}: walk {seconds:.1f} s -> {args.out}" + (f", {args.png}" if args.png else ""))
+    return 0
+
+
 def _render(args) -> int:
     _check_suffix(args.out, (".exr",), "--out")
     _check_suffix(args.png, (".png",), "--png")
+    if args.layers:
+        return _render_layers(args)
+    args.mesh = args.mesh or "cube"
+    args.material = args.material or "marble"
     import bssrdf_jax as bj
     import data_synth
     from bssrdf_jax import io
@@ -218,10 +294,39 @@ def _synth_one(scene_name, material_name, backend, out, args, eta=None, progress
 SUITE_SMALL = [("cube", "marble"), ("cube", "skin1"), ("sphere", "ketchup"), ("cylinder", "wholemilk")]
 
 
+def _synth_layers(args) -> int:
+    import data_synth
+    from bssrdf_jax import io
+
+    if args.backend not in ("mitsuba", "paths"):
+        raise UsageError("--layers renders with --backend mitsuba or paths (exact transport), not bssrdf")
+    if args.suite or args.eta is not None or args.environment:
+        raise UsageError(
+            "--suite, --eta and --environment do not apply with --layers (the scene file gives them)"
+        )
+    spec = _layers_spec(args.layers)
+    scene = _layered_scene(spec, args.size)
+    target = data_synth.make_target(
+        scene, None, backend=args.backend, noise=args.noise, seed=args.seed, spp=args.spp, passes=args.passes,
+        progress=True, scene_spec={"layers": spec, "size": args.size},
+    )  # fmt: skip
+    path = data_synth.save_target(target, Path(args.out))
+    if args.png:
+        io.write_image(args.png, target.image, exposure=io.auto_exposure(target.image, target.mask))
+    print(path)
+    return 0
+
+
 def _synth(args) -> int:
     _check_suffix(args.png, (".png",), "--png")
     import data_synth
     from bssrdf_jax import io
+
+    data_synth.parse_noise(args.noise)  # a bad --noise fails here, before any rendering
+    if args.layers:
+        return _synth_layers(args)
+    if args.backend == "paths":
+        raise UsageError("--backend paths renders a layered object (--layers)")
 
     data_synth.parse_noise(args.noise)  # a bad --noise fails here, before any rendering
     if args.suite:
@@ -305,10 +410,58 @@ def _fit_own_shape(args):
     return target, out
 
 
+def _fit_layers(args):
+    """(target, LayeredFit) of a layered target (--layers, or the target's own scene spec)."""
+    import data_synth
+    import fitting
+
+    path = Path(args.target)
+    sidecar = path.with_suffix(".json")
+    spec, size = None, None
+    if sidecar.exists():
+        target = data_synth.load_target(path)
+        stored = target.metadata.get("scene_spec") or {}
+        spec, size = stored.get("layers"), stored.get("size")
+    else:
+        from bssrdf_jax import io
+
+        if not path.is_file():
+            raise UsageError(f"target: no saved target ({sidecar.name}) and no image at {path}")
+        target = io.read_image(path)[..., :3]
+    if args.layers:
+        spec = _layers_spec(args.layers)
+    if spec is None:
+        raise UsageError("the target is not of a layered object: pass --layers")
+    image = getattr(target, "image", target)
+    scene = _layered_scene(spec, int(size or image.shape[1]))
+    if not args.free:
+        raise UsageError(
+            f"--free: name the region(s) to fit, of {scene.names} (comma-separated, at most two)"
+        )
+    free = [x for x in args.free.split(",") if x]
+    for name in free:
+        if name not in scene.names:
+            raise UsageError(f"--free: no region {name!r}; the scene has {scene.names}")
+    out = fitting.fit_layers(
+        target, scene, free, spp=args.paths, seed=args.seed, solver=getattr(args, "solver", "lm")
+    )
+    return target, out
+
+
 def _fit(args) -> int:
     import fitting
     from bssrdf_jax import io
 
+    if args.layers or args.free:
+        _, out = _fit_layers(args)
+        summary = out.summary()
+        io.write_json(args.out, summary)
+        print(json.dumps(summary["materials_per_mm"]))
+        print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
+        print(f"layered fit ({out.rounds} table{'s' if out.rounds > 1 else ''}): {out.adequacy.message}")
+        for note in out.warnings:
+            print(f"note: {note}")
+        return 0
     model = _model(args.model, own_shape=True)
     if model == OWN_SHAPE:
         _, out = _fit_own_shape(args)
@@ -335,6 +488,28 @@ def _mcmc(args) -> int:
     from bssrdf_jax import io
 
     model = _model(args.model, own_shape=True)
+    if args.layers or args.free:
+        args.solver = "lm"
+        _, out_fit = _fit_layers(args)
+        chain = fitting.mcmc_layers(out_fit, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
+        out = Path(args.out)
+        chain.save(out / "chain.npz")
+        io.write_json(
+            out / "summary.json",
+            {
+                "fit": out_fit.summary(),
+                "summary": chain.summary,
+                "acceptance_fraction": chain.acceptance_fraction,
+                "autocorr_time": chain.autocorr_time.tolist(),
+                "burn_in": chain.burn_in,
+                "thin": chain.thin,
+                "seconds": chain.seconds,
+                "warnings": chain.warnings,
+            },
+        )
+        print(json.dumps(chain.summary))
+        print(f"layered fit: {out_fit.adequacy.message}")
+        return 0
     if model == OWN_SHAPE:
         args.solver = "lm"
         target, out = _fit_own_shape(args)
@@ -384,10 +559,19 @@ def build_parser() -> argparse.ArgumentParser:
         "object's own mesh (path tables; eta = 1 with any light, eta != 1 with --light env only)"
     )
     paths_help = "--model own-shape: camera paths per pixel and extinction node"
+    layers_help = (
+        "a layered object: glass_of_milk, two_layer_sphere, or a JSON scene file of nested regions "
+        "(see data_synth.scenes.layered_from_spec); rendered with exact transport (--paths per pixel)"
+    )
 
     render = sub.add_parser("render", help="render a translucent mesh to EXR (and PNG)")
-    render.add_argument("--mesh", default="cube", help="cube, cylinder, sphere, torus, or a mesh file in mm")
-    render.add_argument("--material", default="marble", help="a preset name (see `bssrdf materials`)")
+    render.add_argument(
+        "--mesh", default=None, help="cube (default), cylinder, sphere, torus, or a mesh file in mm"
+    )
+    render.add_argument(
+        "--material", default=None, help="a preset name (see `bssrdf materials`; default marble)"
+    )
+    render.add_argument("--layers", help=layers_help)
     render.add_argument(
         "--size", type=_positive_int(1, 8192), default=256, help="image width and height, pixels"
     )
@@ -420,7 +604,11 @@ def build_parser() -> argparse.ArgumentParser:
     synth = sub.add_parser("synth", help="make a synthetic target (image + mask + noise + JSON sidecar)")
     synth.add_argument("--scene", default="cube", help="cube, cylinder, sphere, torus or slab")
     synth.add_argument("--material", default="marble")
-    synth.add_argument("--backend", default="bssrdf", choices=("bssrdf", "mitsuba"))
+    synth.add_argument(
+        "--backend", default="bssrdf", choices=("bssrdf", "mitsuba", "paths"),
+        help="bssrdf (profile model), mitsuba (volpath), paths (this package's exact walk; --layers only)",
+    )  # fmt: skip
+    synth.add_argument("--layers", help=layers_help.replace("--paths per pixel", "--spp per pixel"))
     synth.add_argument("--size", type=_positive_int(1, 8192), default=128)
     synth.add_argument("--noise", default="none", help="none | gaussian:STD | shot:PHOTONS[:READ_STD]")
     synth.add_argument("--spp", type=_positive_int(1), default=256, help="mitsuba samples per pixel per pass")
@@ -461,6 +649,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", required=True)
         p.add_argument("--model", default="pbd", help=own_help)
         p.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
+        p.add_argument(
+            "--layers", help="a layered object's scene (default: the target's own): " + layers_help
+        )
+        p.add_argument(
+            "--free", help="with a layered object: the region(s) to fit, comma-separated (at most two)"
+        )
         if name == "fit":
             p.add_argument("--solver", default="lm", choices=("lm", "gauss_newton", "bfgs"))
         else:

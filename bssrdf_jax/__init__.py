@@ -6,7 +6,8 @@ Units are mm and mm^-1 throughout.  Layout (each group a subpackage, its public 
   ``single`` (single scattering);
 - ``models``: the profile-model interface :class:`models.ProfileModel` and the named models;
   ``profiles``: the same quantities as functions;
-- ``scene``: :class:`Scene`, :class:`Camera`, the lights, and :func:`prepare` (all geometry, once);
+- ``scene``: :class:`Scene`, :class:`Camera`, the lights, layered objects (:class:`LayeredScene`
+  of nested :class:`Region` s), and :func:`prepare` (all geometry, once);
 - ``rendering``: :func:`render` and its linear form, tabulated single scattering;
 - ``transport``: exact transport in the object's own shape (:func:`trace_paths` ->
   :class:`PathTable`, rendered by :func:`render` like a prepared scene);
@@ -31,23 +32,28 @@ from .scene import (
     Camera,
     DirectionalLight,
     EnvironmentLight,
+    LayeredScene,
     PointLight,
     Prepared,
+    Region,
     Scene,
     parse_light,
     prepare,
 )
-from .transport import PathTable, trace_paths
+from .transport import JointPathTable, PathTable, trace_joint_paths, trace_paths
 
 __all__ = [
     "Camera",
     "DirectionalLight",
     "EnvironmentLight",
+    "JointPathTable",
+    "LayeredScene",
     "LinearForm",
     "PathTable",
     "Material",
     "PointLight",
     "Prepared",
+    "Region",
     "Scene",
     "SingleScatteringTable",
     "evaluate_linear",
@@ -65,6 +71,7 @@ __all__ = [
     "render_pixels",
     "single",
     "tabulate_single_scattering",
+    "trace_joint_paths",
     "trace_paths",
     "transport",
 ]

@@ -3,7 +3,10 @@
 Conventions map one to one (see ``bssrdf_jax._scene``): ``perspective`` sensor with
 ``fov_axis="x"`` and ``look_at``; ``directional.irradiance``; ``point.intensity``;
 ``constant.radiance``.  The object is a homogeneous medium (sigma_t, albedo, HG phase) inside a
-``null`` boundary for eta = 1 or a smooth ``dielectric`` for eta != 1.
+``null`` boundary for eta = 1 or a smooth ``dielectric`` for eta != 1.  A
+:class:`bssrdf_jax.LayeredScene` maps to Mitsuba's nested media: one shape per region, its BSDF a
+``dielectric`` with the region's index inside and the enclosing region's outside (``null`` where
+they are equal), its ``interior`` the region's medium and its ``exterior`` the enclosing one's.
 """
 
 from __future__ import annotations
@@ -70,32 +73,66 @@ def _rgb(value):
     return {"type": "rgb", "value": [float(v) for v in np.asarray(value)]}
 
 
-def scene_dict(
-    scene: bj.Scene, material: bj.Material, mesh_path: str, max_depth: int, spp: int, seed: int = 0
-):
-    """The Mitsuba scene dictionary equivalent to ``scene`` with ``material``."""
+def _medium(material: bj.Material) -> dict:
+    sigma_t = np.asarray(material.sigma_t, float)
+    albedo = np.asarray(material.albedo, float)
+    g = np.asarray(material.g, float)
+    if np.ptp(g) > 0:
+        raise ValueError("the mitsuba backend supports one HG g for all channels")
+    scale = float(np.max(sigma_t))  # RGB textures must lie in [0, 1]: carry the magnitude in scale
+    return {
+        "type": "homogeneous",
+        "scale": scale,
+        "sigma_t": _rgb(sigma_t / scale),
+        "albedo": _rgb(albedo),
+        "phase": {"type": "hg", "g": float(g[0])},
+    }
+
+
+def _layered_shapes(scene: bj.LayeredScene, mesh_paths: dict) -> dict:
+    """One Mitsuba shape per region: nested dielectrics with interior and exterior media."""
+    shapes = {}
+    for k, region in enumerate(scene.regions):
+        parent = None if region.inside is None else scene.region(region.inside)
+        eta_out = 1.0 if parent is None else parent.eta
+        if region.eta == eta_out:
+            bsdf = {"type": "null"}
+        else:
+            bsdf = {"type": "dielectric", "int_ior": float(region.eta), "ext_ior": float(eta_out)}
+        shape = {"type": "ply", "filename": mesh_paths[region.name], "face_normals": True, "bsdf": bsdf}
+        if region.medium is not None:
+            shape["interior"] = _medium(region.medium)
+        if parent is not None and parent.medium is not None:
+            shape["exterior"] = _medium(parent.medium)
+        shapes[f"region{k}"] = shape
+    return shapes
+
+
+def scene_dict(scene, material, mesh_path, max_depth: int, spp: int, seed: int = 0):
+    """The Mitsuba scene dictionary equivalent to ``scene`` with ``material`` (a
+    :class:`bssrdf_jax.LayeredScene`: ``material`` None and ``mesh_path`` a dict of each
+    region's mesh file)."""
     cam = scene.camera
     import mitsuba as mi
 
-    if isinstance(material, bj.Material):
-        sigma_t = np.asarray(material.sigma_t, float)
-        albedo = np.asarray(material.albedo, float)
-        g = np.asarray(material.g, float)
-        if np.ptp(g) > 0:
-            raise ValueError("the mitsuba backend supports one HG g for all channels")
-        scale = float(np.max(sigma_t))  # RGB textures must lie in [0, 1]: carry the magnitude in scale
-        medium = {
-            "type": "homogeneous",
-            "scale": scale,
-            "sigma_t": _rgb(sigma_t / scale),
-            "albedo": _rgb(albedo),
-            "phase": {"type": "hg", "g": float(g[0])},
-        }
+    if isinstance(scene, bj.LayeredScene):
+        objects = _layered_shapes(scene, mesh_path)
+    elif isinstance(material, bj.Material):
+        medium = _medium(material)
         eta = float(material.eta)
         bsdf = {"type": "null"} if eta == 1.0 else {"type": "dielectric", "int_ior": eta, "ext_ior": 1.0}
-        shape_extra = {"bsdf": bsdf, "interior": medium}
+        objects = {
+            "object": {
+                "type": "ply",
+                "filename": mesh_path,
+                "face_normals": True,
+                "bsdf": bsdf,
+                "interior": medium,
+            }
+        }
     else:
-        shape_extra = {"bsdf": {"type": "diffuse", "reflectance": _rgb(material)}}
+        bsdf = {"type": "diffuse", "reflectance": _rgb(material)}
+        objects = {"object": {"type": "ply", "filename": mesh_path, "face_normals": True, "bsdf": bsdf}}
     d = {
         "type": "scene",
         "integrator": {"type": "volpath", "max_depth": int(max_depth), "rr_depth": int(RR_DEPTH)},
@@ -117,7 +154,7 @@ def scene_dict(
             },
             "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed)},
         },
-        "object": {"type": "ply", "filename": mesh_path, "face_normals": True, **shape_extra},
+        **objects,
     }
     for i, light in enumerate(scene.lights):
         if isinstance(light, bj.DirectionalLight):
@@ -137,9 +174,19 @@ def scene_dict(
     return d
 
 
+def _grey(material: bj.Material, c: int) -> bj.Material:
+    """Channel ``c``'s coefficients in all three channels."""
+    return bj.Material(
+        np.full(3, float(material.sigma_a[c])),
+        np.full(3, float(material.sigma_s[c])),
+        float(np.asarray(material.g)[c]),
+        float(material.eta),
+    )
+
+
 def render_mitsuba(
-    scene: bj.Scene,
-    material,
+    scene,
+    material=None,
     spp: int = 256,
     max_depth: int = -1,
     passes: int = 1,
@@ -166,13 +213,38 @@ def render_mitsuba(
     its ``moment`` integrator records them in XYZ in the RGB variants, and the RGB variance needs
     the cross moments it does not keep.
 
+    A :class:`bssrdf_jax.LayeredScene` carries its media: ``material`` must be None, and
+    ``per_channel`` (None: whenever any region's medium is chromatic) renders each channel with
+    every medium grey in that channel's coefficients.
+
     Args:
         spp: samples per pixel of each pass.
         max_depth: volpath depth (-1: unbounded; 2: single scattering only with a null boundary).
         passes: independent passes (seeds ``seed .. seed + passes - 1``); their spread gives the
             Monte Carlo error.
     """
-    if isinstance(material, bj.Material):
+    if isinstance(scene, bj.LayeredScene):
+        if material is not None:
+            raise ValueError("a LayeredScene carries its media: pass material=None")
+        media = [r.medium for r in scene.regions if r.medium is not None]
+        chromatic = any(np.ptp(np.asarray(m.sigma_t)) > 0 or np.ptp(np.asarray(m.albedo)) > 0 for m in media)
+        if per_channel is None:
+            per_channel = chromatic
+        if per_channel:
+            means, errors = [], []
+            for c in range(3):
+                grey = scene
+                for r in scene.regions:
+                    if r.medium is not None:
+                        grey = grey.with_medium(r.name, _grey(r.medium, c))
+                mean, err = render_mitsuba(
+                    grey, None, spp, max_depth, passes, seed + 7919 * c, variant, progress, per_channel=False
+                )
+                means.append(mean[..., c])
+                errors.append(None if err is None else err[..., c])
+            stderr = None if errors[0] is None else np.stack(errors, -1)
+            return np.stack(means, -1), stderr
+    elif isinstance(material, bj.Material):
         sigma_t = np.asarray(material.sigma_t, float)
         albedo = np.asarray(material.albedo, float)
         chromatic = bool(np.ptp(sigma_t) > 0 or np.ptp(albedo) > 0)
@@ -181,12 +253,7 @@ def render_mitsuba(
         if per_channel:
             means, errors = [], []
             for c in range(3):
-                grey = bj.Material(
-                    np.full(3, float(material.sigma_a[c])),
-                    np.full(3, float(material.sigma_s[c])),
-                    float(np.asarray(material.g)[c]),
-                    float(material.eta),
-                )
+                grey = _grey(material, c)
                 mean, err = render_mitsuba(
                     scene, grey, spp, max_depth, passes, seed + 7919 * c, variant, progress, per_channel=False
                 )
@@ -198,8 +265,14 @@ def render_mitsuba(
     from tqdm.auto import tqdm
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "mesh.ply")
-        scene.mesh.export(path)
+        if isinstance(scene, bj.LayeredScene):
+            path = {}
+            for k, region in enumerate(scene.regions):
+                path[region.name] = os.path.join(tmp, f"region{k}.ply")
+                region.mesh.export(path[region.name])
+        else:
+            path = os.path.join(tmp, "mesh.ply")
+            scene.mesh.export(path)
         images = []
         for k in tqdm(range(passes), desc="mitsuba passes", disable=not progress, leave=False):
             loaded = mi.load_dict(scene_dict(scene, material, path, max_depth, spp, seed + k))

@@ -138,6 +138,29 @@ def scene_description(scene: bj.Scene) -> dict:
         entry = {"type": type(light).__name__}
         entry.update({k: np.asarray(v).tolist() for k, v in dataclasses.asdict(light).items()})
         lights.append(entry)
+    if isinstance(scene, bj.LayeredScene):
+        geometry = {
+            "regions": [
+                {
+                    "name": r.name,
+                    "inside": r.inside,
+                    "eta": r.eta,
+                    "medium": None if r.medium is None else _material_dict(r.medium),
+                    "vertices": len(r.mesh.vertices),
+                    "faces": len(r.mesh.faces),
+                    "area_mm2": float(r.mesh.area),
+                }
+                for r in scene.regions
+            ]
+        }
+    else:
+        geometry = {
+            "mesh": {
+                "vertices": len(scene.mesh.vertices),
+                "faces": len(scene.mesh.faces),
+                "area_mm2": float(scene.mesh.area),
+            }
+        }
     return {
         "camera": {
             "origin": cam.origin.tolist(),
@@ -148,17 +171,13 @@ def scene_description(scene: bj.Scene) -> dict:
             "height": cam.height,
         },
         "lights": lights,
-        "mesh": {
-            "vertices": len(scene.mesh.vertices),
-            "faces": len(scene.mesh.faces),
-            "area_mm2": float(scene.mesh.area),
-        },
+        **geometry,
     }
 
 
 def make_target(
-    scene: bj.Scene,
-    material: bj.Material,
+    scene,
+    material: bj.Material | None,
     backend: str = "bssrdf",
     noise: NoiseModel | str | None = None,
     seed: int = 0,
@@ -172,6 +191,10 @@ def make_target(
     model=bj.models.DEFAULT_MODEL,
 ) -> Target:
     """Render a synthetic target of ``material`` in ``scene``.
+
+    A :class:`bssrdf_jax.LayeredScene` carries its media (``material`` None) and renders with
+    ``"mitsuba"`` or ``"paths"`` (this package's exact walk through the regions,
+    :func:`bssrdf_jax.transport.walk_direct`, ``spp`` paths per pixel).
 
     Args:
         backend: ``"bssrdf"`` (this renderer; ``n_samples`` surface samples, sample seed
@@ -190,7 +213,33 @@ def make_target(
     rng = np.random.default_rng(seed)
     mask = None
     mc_std = None
-    if backend == "bssrdf":
+    layered = isinstance(scene, bj.LayeredScene)
+    if layered:
+        if material is not None:
+            raise ValueError("a LayeredScene carries its media: pass material=None")
+        if backend not in ("mitsuba", "paths"):
+            raise ValueError(f"a LayeredScene renders with backend 'mitsuba' or 'paths', got {backend!r}")
+    if backend == "paths":
+        if not layered:
+            raise ValueError("backend 'paths' is for a LayeredScene (use 'bssrdf' or 'mitsuba')")
+        from bssrdf_jax.transport import walk_direct
+        from bssrdf_jax.transport._path_table import _pixels_of_object
+
+        values, variance = walk_direct(scene, spp=spp, seed=seed)
+        rows = _pixels_of_object(scene.outer_mesh, scene.camera)
+        flat = np.zeros((scene.camera.height * scene.camera.width, 3))
+        env = [x for x in scene.lights if isinstance(x, bj.EnvironmentLight)]
+        if env:
+            flat[:] = env[0].radiance
+        flat[rows] = values
+        var = np.zeros_like(flat)
+        var[rows] = variance
+        clean = flat.reshape(scene.camera.height, scene.camera.width, 3)
+        mc_std = np.sqrt(var).reshape(clean.shape)
+        origins, directions = scene.camera.rays()
+        mask = (scene.outer_mesh.ray.intersects_first(origins, directions) >= 0).reshape(clean.shape[:2])
+        settings = {"spp": spp, "seed": seed}
+    elif backend == "bssrdf":
         model = bj.models.resolve_model(model)
         sample_seed = 1_000_003 + seed
         prepared = bj.prepare(
@@ -207,7 +256,11 @@ def make_target(
     elif backend == "mitsuba":
         from ._mitsuba import render_mitsuba
 
-        if float(material.eta) != 1.0 and not any(isinstance(x, bj.EnvironmentLight) for x in scene.lights):
+        if (
+            not layered
+            and float(material.eta) != 1.0
+            and not any(isinstance(x, bj.EnvironmentLight) for x in scene.lights)
+        ):
             raise ValueError(
                 "the mitsuba backend cannot render directional or point lights through a smooth dielectric "
                 f"boundary (eta = {float(material.eta)}): no sampled path reaches a delta light through a delta "
@@ -225,7 +278,8 @@ def make_target(
         )
         clean = clean.astype(np.float64)
         origins, directions = scene.camera.rays()
-        mask = (scene.mesh.ray.intersects_first(origins, directions) >= 0).reshape(
+        outer = scene.outer_mesh if layered else scene.mesh
+        mask = (outer.ray.intersects_first(origins, directions) >= 0).reshape(
             scene.camera.height, scene.camera.width
         )
         import mitsuba as mi
@@ -238,7 +292,7 @@ def make_target(
             "seed": seed,
         }
     else:
-        raise ValueError(f"backend must be 'bssrdf' or 'mitsuba', got {backend!r}")
+        raise ValueError(f"backend must be 'bssrdf', 'mitsuba' or 'paths', got {backend!r}")
     noisy = noise.sample(clean, rng)
     std = noise.std(clean)
     floored = noise.floored(clean)
@@ -257,7 +311,7 @@ def make_target(
         settings["pixels_left_out_zero_noise"] = int(silent.sum())
     noisy = np.where(mask[..., None], noisy, 0.0)
     metadata = {
-        "material": _material_dict(material),
+        "material": None if layered else _material_dict(material),
         "scene": scene_description(scene),
         "scene_spec": scene_spec,
         "backend": backend,

@@ -1,6 +1,8 @@
-"""Scenes in mm: the seed's marble cube and glass of milk, a sphere, a torus, a back-lit slab.
+"""Scenes in mm: the seed's marble cube and glass of milk, a sphere, a torus, a back-lit slab; and
+layered objects: the glass of milk with real glass, a sphere of two layers.
 
-Each function returns a :class:`bssrdf_jax.Scene` with a sensible camera and lights.
+Each function returns a :class:`bssrdf_jax.Scene` (or :class:`bssrdf_jax.LayeredScene`) with a
+sensible camera and lights.
 """
 
 from __future__ import annotations
@@ -10,7 +12,22 @@ import trimesh
 
 import bssrdf_jax as bj
 
-__all__ = ["MESHES", "SCENES", "cube", "cylinder", "framing_camera", "get", "mesh", "slab", "sphere", "torus"]
+__all__ = [
+    "LAYERED",
+    "MESHES",
+    "SCENES",
+    "cube",
+    "cylinder",
+    "framing_camera",
+    "get",
+    "glass_of_milk",
+    "layered_from_spec",
+    "mesh",
+    "slab",
+    "sphere",
+    "torus",
+    "two_layer_sphere",
+]
 
 
 def framing_camera(mesh, size: int, direction=(1.0, 0.9, 1.3), fov_deg: float = 40.0, margin: float = 1.15):
@@ -129,8 +146,216 @@ def slab(
 SCENES = {"cube": cube, "cylinder": cylinder, "sphere": sphere, "torus": torus, "slab": slab}
 
 
-def get(name: str, **kwargs) -> bj.Scene:
-    """A scene by name (``cube``, ``cylinder``, ``sphere``, ``torus``, ``slab``)."""
+def get(name: str, **kwargs):
+    """A scene by name (``cube``, ``cylinder``, ``sphere``, ``torus``, ``slab``; layered:
+    ``glass_of_milk``, ``two_layer_sphere``)."""
+    if name in LAYERED:
+        return LAYERED[name](**kwargs)
     if name not in SCENES:
-        raise KeyError(f"unknown scene {name!r}; choose from {sorted(SCENES)}")
+        raise KeyError(f"unknown scene {name!r}; choose from {sorted(SCENES) + sorted(LAYERED)}")
     return SCENES[name](**kwargs)
+
+
+def glass_of_milk(
+    size: int = 64,
+    milk: bj.Material | None = None,
+    radius_mm: float = 8.0,
+    height_mm: float = 24.0,
+    wall_mm: float = 1.0,
+    glass_eta: float = 1.5,
+    radiance: float = 1.0,
+    camera_direction=(0.0, 0.6, 1.0),
+) -> bj.LayeredScene:
+    """The seed's glass of milk with real glass: a closed clear glass cylinder (index
+    ``glass_eta``) of wall ``wall_mm`` around a milk cylinder (default: Narasimhan et al.'s
+    lowfat milk, index 1.33, g 0), under a uniform environment of ``radiance`` (a delta light
+    cannot be seen through glass)."""
+    if milk is None:
+        milk = bj.materials.get("Lowfat Milk")
+    if not 0 < wall_mm < min(radius_mm, height_mm / 2):
+        raise ValueError(f"wall_mm must lie in (0, {min(radius_mm, height_mm / 2)}) mm, got {wall_mm}")
+    glass = _upright_cylinder(radius_mm, height_mm)
+    inner = _upright_cylinder(radius_mm - wall_mm, height_mm - 2 * wall_mm)
+    regions = [
+        bj.Region("glass", glass, None, eta=glass_eta),
+        bj.Region("milk", inner, milk, inside="glass"),
+    ]
+    return bj.LayeredScene(
+        regions, framing_camera(glass, size, camera_direction), [bj.EnvironmentLight(radiance)]
+    )
+
+
+def two_layer_sphere(
+    size: int = 64,
+    outer: bj.Material | None = None,
+    core: bj.Material | None = None,
+    radius_mm: float = 10.0,
+    thickness_mm: float = 1.0,
+    light_direction=(0.5, -1.0, -0.4),
+    strength: float = 1.0,
+    environment: float | None = None,
+    camera_direction=(0.0, 0.3, 1.0),
+) -> bj.LayeredScene:
+    """A sphere of two layers: an outer layer of ``thickness_mm`` (default: skin1) over a core
+    (default: skin2), both at eta 1.3.  Lit by a directional light when every index is 1
+    (``outer`` and ``core`` with eta 1), else (or with ``environment``) by a uniform environment
+    of that radiance (default 1)."""
+    outer = bj.materials.get("Skin1") if outer is None else outer
+    core = bj.materials.get("Skin2") if core is None else core
+    if not 0 < thickness_mm < radius_mm:
+        raise ValueError(f"thickness_mm must lie in (0, {radius_mm}) mm, got {thickness_mm}")
+    shell = _sphere(radius_mm)
+    inner = _sphere(radius_mm - thickness_mm)
+    regions = [bj.Region("outer", shell, outer), bj.Region("core", inner, core, inside="outer")]
+    matched = float(np.asarray(outer.eta)) == 1.0 and float(np.asarray(core.eta)) == 1.0
+    if environment is not None or not matched:
+        lights = [bj.EnvironmentLight(1.0 if environment is None else environment)]
+    else:
+        lights = [_light(light_direction, strength)]
+    return bj.LayeredScene(regions, framing_camera(shell, size, camera_direction), lights)
+
+
+LAYERED = {"glass_of_milk": glass_of_milk, "two_layer_sphere": two_layer_sphere}
+
+
+def _spec_material(value, where: str) -> bj.Material:
+    if isinstance(value, str):
+        try:
+            return bj.materials.get(value)
+        except KeyError as error:
+            raise ValueError(f"{where}: {error.args[0]}") from None
+    if not isinstance(value, dict):
+        raise ValueError(
+            f"{where} must be a preset name or {{'sigma_a': ..., 'sigma_s': ..., 'g': ..., 'eta': ...}}"
+        )
+    unknown = set(value) - {"preset", "sigma_a", "sigma_s", "g", "eta"}
+    if unknown:
+        raise ValueError(
+            f"{where}: unknown keys {sorted(unknown)} (allowed: preset, sigma_a, sigma_s, g, eta; mm^-1)"
+        )
+    if "preset" in value:
+        base = _spec_material(value["preset"], where)
+        sigma_a, sigma_s, g, eta = base.sigma_a, base.sigma_s, base.g, base.eta
+    else:
+        for key in ("sigma_a", "sigma_s"):
+            if key not in value:
+                raise ValueError(f"{where} needs {key} (mm^-1) or a preset")
+        sigma_a, sigma_s, g, eta = None, None, 0.0, 1.0
+    try:
+        return bj.Material(
+            value.get("sigma_a", sigma_a),
+            value.get("sigma_s", sigma_s),
+            value.get("g", np.asarray(g).tolist() if g is not None else 0.0),
+            value.get("eta", float(np.asarray(eta))),
+        )
+    except ValueError as error:
+        raise ValueError(f"{where}: {error}") from None
+
+
+def _spec_mesh(entry: dict, where: str) -> trimesh.Trimesh:
+    spec = entry.get("mesh")
+    if spec in MESHES:
+        result = mesh(spec)
+    elif isinstance(spec, str):
+        try:
+            result = trimesh.load(spec, force="mesh")
+        except Exception as error:  # trimesh raises many kinds for unreadable files
+            raise ValueError(
+                f"{where}.mesh: {spec!r} is neither one of {sorted(MESHES)} nor a readable mesh file ({error})"
+            ) from None
+        if not isinstance(result, trimesh.Trimesh) or len(result.faces) == 0:
+            raise ValueError(f"{where}.mesh: {spec} holds no triangle mesh")
+    else:
+        raise ValueError(f"{where}.mesh must be one of {sorted(MESHES)} or a mesh file path (mm)")
+    scale = np.asarray(entry.get("scale", 1.0), np.float64)
+    if scale.shape not in ((), (3,)) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+        raise ValueError(f"{where}.scale must be a positive number or three, got {entry.get('scale')}")
+    translate = np.asarray(entry.get("translate", (0.0, 0.0, 0.0)), np.float64)
+    if translate.shape != (3,) or not np.all(np.isfinite(translate)):
+        raise ValueError(f"{where}.translate must be three numbers (mm), got {entry.get('translate')}")
+    matrix = np.diag(np.append(np.broadcast_to(scale, (3,)), 1.0))
+    matrix[:3, 3] = translate
+    result = result.copy()
+    result.apply_transform(matrix)
+    return result
+
+
+def layered_from_spec(spec: dict, size: int = 64) -> bj.LayeredScene:
+    """A :class:`bssrdf_jax.LayeredScene` from its JSON form (what ``bssrdf --layers`` reads).
+
+    Either a built-in, ``{"scene": "glass_of_milk" | "two_layer_sphere", "kwargs": {...}}``, or
+    Mitsuba-like nested shapes::
+
+        {"regions": [
+            {"name": "glass", "mesh": "cylinder", "eta": 1.5},
+            {"name": "milk", "mesh": "cylinder", "scale": [0.875, 0.917, 0.875],
+             "inside": "glass", "material": "lowfat milk"}],
+         "lights": ["env:1"], "camera_direction": [0, 0.6, 1], "fov_deg": 40}
+
+    Each region: ``mesh`` (a built-in name or a mesh file, mm; then ``scale`` and ``translate``
+    mm), ``inside`` (the enclosing region), and ``material`` (a preset name, or ``sigma_a``,
+    ``sigma_s`` mm^-1, ``g``, ``eta`` relative to air; or ``{"preset": ..., "sigma_a": ...}``)
+    or, for clear glass, only ``eta``.  ``lights``: the command line's light strings (default
+    ``env:1``).
+
+    Raises:
+        ValueError: naming the entry and field that is wrong.
+    """
+    if not isinstance(spec, dict):
+        raise ValueError("a layered scene must be a JSON object with 'regions' or 'scene'")
+    if "scene" in spec:
+        name = spec["scene"]
+        if name not in LAYERED:
+            raise ValueError(f"layered scene {name!r} is not built in; choose from {sorted(LAYERED)}")
+        kwargs = dict(spec.get("kwargs", {}))
+        kwargs.setdefault("size", size)
+        for key in ("milk", "outer", "core"):
+            if key in kwargs and not isinstance(kwargs[key], bj.Material):
+                kwargs[key] = _spec_material(kwargs[key], f"kwargs.{key}")
+        try:
+            return LAYERED[name](**kwargs)
+        except TypeError as error:
+            raise ValueError(f"layered scene {name!r}: {error}") from None
+    unknown = set(spec) - {"regions", "lights", "camera_direction", "fov_deg", "size"}
+    if unknown:
+        raise ValueError(
+            f"unknown keys {sorted(unknown)} (allowed: regions, lights, camera_direction, fov_deg, size)"
+        )
+    entries = spec.get("regions")
+    if not isinstance(entries, list) or not entries:
+        raise ValueError("'regions' must be a non-empty list")
+    regions = []
+    for k, entry in enumerate(entries):
+        where = f"regions[{k}]"
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where} must be an object")
+        unknown = set(entry) - {"name", "mesh", "scale", "translate", "inside", "material", "eta"}
+        if unknown:
+            raise ValueError(f"{where}: unknown keys {sorted(unknown)}")
+        if "name" not in entry:
+            raise ValueError(f"{where} needs a name")
+        medium = (
+            None if entry.get("material") is None else _spec_material(entry["material"], f"{where}.material")
+        )
+        if medium is not None and "eta" in entry:
+            medium = bj.Material(medium.sigma_a, medium.sigma_s, medium.g, entry["eta"])
+        try:
+            regions.append(
+                bj.Region(
+                    str(entry["name"]),
+                    _spec_mesh(entry, where),
+                    medium,
+                    inside=entry.get("inside"),
+                    eta=None if medium is not None else entry.get("eta"),
+                )
+            )
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{where}: {error}") from None
+    size = int(spec.get("size", size))
+    outer = [r.mesh for r in regions if r.inside is None]
+    frame = outer[0] if len(outer) == 1 else trimesh.util.concatenate(outer)
+    camera = framing_camera(
+        frame, size, spec.get("camera_direction", (0.0, 0.6, 1.0)), float(spec.get("fov_deg", 40.0))
+    )
+    lights = [bj.parse_light(text) for text in spec.get("lights", ["env:1"])]
+    return bj.LayeredScene(regions, camera, lights)

@@ -3,6 +3,8 @@
 ``fit(targets, prepared, ...)`` returns a :class:`FitResult` (optimistix Levenberg-Marquardt by
 default, Laplace covariance, identifiability diagnostics); ``fit_own_shape(targets, scene)``
 fits with exact transport in the object's own shape (path tables, :mod:`bssrdf_jax.transport`);
+``fit_layers(targets, layered_scene, free)`` the coefficients of one or two regions of a layered
+object (``mcmc_layers`` samples them);
 ``renderer_error(targets, scene, prepared, fit_result)`` the binned renderer's own error as a
 low-rank covariance that ``fit(..., renderer_error=...)`` carries into the likelihood, and
 ``model_discrepancy(targets, prepared, fit_result)`` a smooth multiplicative model error
@@ -16,6 +18,7 @@ over any log-probability).
 from ._adequacy import Adequacy
 from ._batch import fit_batch
 from ._discrepancy import ModelDiscrepancy, model_discrepancy
+from ._layers import LayeredFit, fit_layers, mcmc_layers
 from ._least_squares import (
     SOLVERS,
     TABLE_RELATIVE_STD,
@@ -47,6 +50,7 @@ __all__ = [
     "FitResult",
     "IdentifiabilityWarning",
     "InadequateModelWarning",
+    "LayeredFit",
     "LogPosterior",
     "OutsideTableError",
     "OwnShapeFit",
@@ -56,9 +60,11 @@ __all__ = [
     "default_initial_material",
     "fit",
     "fit_batch",
+    "fit_layers",
     "fit_own_shape",
     "log_posterior",
     "mcmc",
+    "mcmc_layers",
     "model_discrepancy",
     "renderer_error",
     "sample",

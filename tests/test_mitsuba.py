@@ -79,3 +79,29 @@ def test_path_table_behind_a_dielectric_matches_mitsuba():
     z = (values[noisy, 0] - ref[noisy]) / np.sqrt(variance[noisy, 0] + ref_var[noisy])
     assert noisy.sum() > 100
     assert abs(z.mean()) < 0.25 and 0.6 < z.std() < 1.5, (z.mean(), z.std())
+
+
+@pytest.mark.parametrize("name", ["glass_of_milk", "two_layer_sphere"])
+def test_layered_objects_match_mitsuba(name):
+    """Nested media against Mitsuba's own (a dielectric per interface with interior and exterior
+    media) under a uniform environment: the glass of milk (clear eta 1.5 glass around eta 1.33
+    milk) and the two-layer sphere (skin1 over skin2, eta 1.3): mean radiance within 2%, and the
+    per-pixel z-scores of the difference centred and of unit spread."""
+    import data_synth
+    from bssrdf_jax.transport._path_table import _pixels_of_object
+
+    scene = data_synth.scenes.get(name, size=20)
+    reference, stderr = render_mitsuba(scene, None, spp=128, passes=8, seed=5, variant=VARIANT)
+    values, variance = bj.transport.walk_direct(scene, spp=512, seed=3)
+    rows = _pixels_of_object(scene.outer_mesh, scene.camera)
+    ref = reference.reshape(-1, 3)[rows].astype(np.float64)
+    ref_var = stderr.reshape(-1, 3)[rows].astype(np.float64) ** 2
+    assert np.all(np.abs(values.mean(0) / ref.mean(0) - 1) < 0.02)
+    # a pixel whose paths all miss the media is exact in both (value 1): no z-score
+    noisy = np.all(variance + ref_var > 1e-6 * ref**2, axis=1)
+    z = (values - ref)[noisy] / np.sqrt(variance + ref_var)[noisy]
+    assert noisy.sum() >= 80
+    assert np.all(np.abs(z.mean(0)) < 0.3) and np.all((z.std(0) > 0.6) & (z.std(0) < 1.5)), (
+        z.mean(0),
+        z.std(0),
+    )

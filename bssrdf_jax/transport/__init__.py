@@ -1,9 +1,20 @@
 """Exact transport in the object's own shape: camera paths through the mesh, stored per pixel on a
-(sigma_t, albedo) grid, evaluated in JAX (:class:`PathTable`, made by :func:`trace_paths`).
+(sigma_t, albedo) grid, evaluated in JAX (:class:`PathTable`, made by :func:`trace_paths`); for a
+layered object (:class:`bssrdf_jax.LayeredScene`) the same per free region, or for two regions at
+once (:class:`JointPathTable`, made by :func:`trace_joint_paths`).
 
 Units: mm, mm^-1.
 """
 
+from ._joint_table import JointPathTable, trace_joint_paths
 from ._path_table import DEFAULT_SIGMA_T_RATIO, PathTable, ladder_nodes, trace_paths, walk_direct
 
-__all__ = ["DEFAULT_SIGMA_T_RATIO", "PathTable", "ladder_nodes", "trace_paths", "walk_direct"]
+__all__ = [
+    "DEFAULT_SIGMA_T_RATIO",
+    "JointPathTable",
+    "PathTable",
+    "ladder_nodes",
+    "trace_joint_paths",
+    "trace_paths",
+    "walk_direct",
+]

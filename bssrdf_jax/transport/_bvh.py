@@ -34,8 +34,9 @@ class Bvh:
         return self.lower, self.upper, self.first, self.count, self.v0, self.e1, self.e2
 
 
-def build_bvh(vertices: np.ndarray, faces: np.ndarray) -> Bvh:
-    """The hierarchy of a triangle mesh (vertices (V, 3) mm, faces (T, 3) int)."""
+def build_bvh(vertices: np.ndarray, faces: np.ndarray, return_order: bool = False):
+    """The hierarchy of a triangle mesh (vertices (V, 3) mm, faces (T, 3) int); with
+    ``return_order`` also the input face index of each triangle in BVH order."""
     triangles = np.asarray(vertices, np.float64)[np.asarray(faces)]  # (T, 3, 3)
     centroids = triangles.mean(axis=1)
     lo, hi = triangles.min(axis=1), triangles.max(axis=1)
@@ -65,7 +66,7 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray) -> Bvh:
     first = np.array([n[2] for n in nodes], np.int64)
     count = np.array([n[3] for n in nodes], np.int64)
     tri = triangles[order]
-    return Bvh(
+    bvh = Bvh(
         lower,
         upper,
         first,
@@ -74,6 +75,7 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray) -> Bvh:
         np.ascontiguousarray(tri[:, 1] - tri[:, 0]),
         np.ascontiguousarray(tri[:, 2] - tri[:, 0]),
     )
+    return (bvh, order.copy()) if return_order else bvh
 
 
 @numba.njit(cache=True, inline="always")

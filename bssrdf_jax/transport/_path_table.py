@@ -27,8 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..physics._material import Material, _is_traced
+from ..scene._layered import LayeredScene
 from ..scene._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
 from ._bvh import build_bvh
+from ._layered_walk import walk_layered_pixels
 from ._walk import walk_pixels
 
 __all__ = ["PathTable", "ladder_nodes", "trace_paths", "walk_direct"]
@@ -43,14 +45,18 @@ class PathTable(eqx.Module):
     """Per-pixel images of one scene on a (sigma_t, albedo) grid (a pytree; P pixels, S light slots).
 
     Attributes:
-        image: interpax ``Interpolator2D`` over (ln sigma_t, s) of the (J, K, P * S) table.
-        variance: (J, K, P * S) the variance of each entry's Monte Carlo mean.
+        image: interpax ``Interpolator2D`` over (ln sigma_t, s) of the (J, K, C * P * S) table.
+        variance: (J, K, C * P * S) the variance of each entry's Monte Carlo mean.
         light_color: (S, 3) RGB of each light slot (irradiance, intensity or radiance).
         pixel_index: (P,) rows of the flattened (height * width) image.
         background: (3,) radiance of pixels that miss the object (the environment's).
         log_sigma_t: (J,) ln of the extinction nodes (mm^-1); s_nodes: (K,) albedo nodes in s.
         alpha0: the top albedo walked; g, eta: the fixed phase asymmetry and index.
         stats: settings and cost of the trace (spp, events, seconds, leaks, cut paths).
+        n_channels: C, 1 (every channel reads the same table) or 3 (one per channel: a layered
+            scene whose fixed regions are coloured).
+        region: for a :class:`bssrdf_jax.LayeredScene`, the region whose material the table
+            varies (the others are the scene's); None for a single mesh.
     """
 
     image: interpax.Interpolator2D
@@ -67,6 +73,10 @@ class PathTable(eqx.Module):
     g: float = eqx.field(static=True)
     eta: float = eqx.field(static=True)
     stats: tuple = eqx.field(static=True)
+    # 1: the channels share the table (their own coefficients only move along it); 3: one table
+    # per channel (a layered object whose fixed regions differ between channels)
+    n_channels: int = eqx.field(static=True, default=1)
+    region: str | None = eqx.field(static=True, default=None)  # a layered scene's free region
 
     @property
     def sigma_t_range(self) -> tuple[float, float]:
@@ -140,12 +150,16 @@ class PathTable(eqx.Module):
                 ~jnp.all(self._inside(log_sigma_t, s)),
                 "material outside the path table (sigma_t outside the ladder or albedo above alpha0)",
             )
-        n_slots = self.light_color.shape[0]
         channels = []
         for c in range(3):
-            values = self.image(log_sigma_t[c], s[c]).reshape(-1, n_slots)  # (P, S)
+            values = self._channel(self.image(log_sigma_t[c], s[c]), c)  # (P, S)
             channels.append(values @ self.light_color[:, c])
         return jnp.stack(channels, axis=-1)
+
+    def _channel(self, flat, c):
+        """Channel ``c``'s (P, S) block of a flat (C * P * S,) table row."""
+        block = flat.reshape(self.n_channels, self.n_pixels, -1)
+        return block[c if self.n_channels == 3 else 0]
 
     def pixel_variance(self, material: Material):
         """Monte Carlo variance of :meth:`render_pixels` (P, 3).
@@ -160,14 +174,13 @@ class PathTable(eqx.Module):
         x = jnp.asarray(self.log_sigma_t, log_sigma_t.dtype)
         y = jnp.asarray(self.s_nodes, log_sigma_t.dtype)
         identity = jnp.eye(len(self.log_sigma_t), dtype=log_sigma_t.dtype)
-        n_slots = self.light_color.shape[0]
         channels = []
         for c in range(3):
             weights = interpax.interp1d(log_sigma_t[c], x, identity, method="cubic2", extrap=True)  # (J,)
             per_node = interpax.interp1d(
                 s[c], y, jnp.moveaxis(self.variance, 1, 0), method="linear", extrap=True
             )
-            var = jnp.maximum(jnp.tensordot(weights**2, per_node, axes=1), 0.0).reshape(-1, n_slots)
+            var = self._channel(jnp.maximum(jnp.tensordot(weights**2, per_node, axes=1), 0.0), c)
             channels.append(var @ (self.light_color[:, c] ** 2))
         return jnp.stack(channels, axis=-1)
 
@@ -188,10 +201,10 @@ def ladder_nodes(low: float, high: float, ratio: float) -> np.ndarray:
     return np.geomspace(low, high, count)
 
 
-def _pixels_of_object(scene: Scene) -> np.ndarray:
+def _pixels_of_object(mesh, camera) -> np.ndarray:
     """Rows of the pixels whose footprint may see the object: centre-ray hits and their neighbours."""
-    origins, directions = scene.camera.rays()
-    hit = scene.mesh.ray.intersects_any(origins, directions).reshape(scene.camera.height, scene.camera.width)
+    origins, directions = camera.rays()
+    hit = mesh.ray.intersects_any(origins, directions).reshape(camera.height, camera.width)
     grown = hit.copy()
     grown[1:] |= hit[:-1]
     grown[:-1] |= hit[1:]
@@ -200,7 +213,7 @@ def _pixels_of_object(scene: Scene) -> np.ndarray:
     return np.flatnonzero(grown.reshape(-1))
 
 
-def _lights(scene: Scene):
+def _lights(scene):
     """(directions (D, 3), positions (Q, 3), has_env, colours (S, 3)): slots in the walk's order."""
     directional = [x for x in scene.lights if isinstance(x, DirectionalLight)]
     point = [x for x in scene.lights if isinstance(x, PointLight)]
@@ -231,23 +244,94 @@ class _Walker:
             )
         self.eta = float(eta)
         self.bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
-        self.rows = _pixels_of_object(scene).astype(np.int64)
-        cam = scene.camera
-        self.camera = (
-            cam.width,
-            cam.height,
-            cam.origin,
-            *cam.frame(),
-            float(np.tan(np.radians(cam.fov_deg) / 2)),
-        )
+        self.rows = _pixels_of_object(scene.mesh, scene.camera).astype(np.int64)
+        self.camera = _camera_arguments(scene.camera)
         # the step past a crossed surface, far below any feature of the mesh
         self.eps = 1e-7 * float(np.linalg.norm(scene.mesh.bounds[1] - scene.mesh.bounds[0]))
 
-    def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0):
+    def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0, channel=0):
         return walk_pixels(
             rows, *self.camera, int(spp), int(first_sample), int(seed), float(sigma_t), float(alpha0),
             float(g), self.eta, ratios,
             self.dirs, self.points, self.has_env, self.eps, int(max_scatter), *self.bvh.arrays(),
+        )  # fmt: skip
+
+
+def _camera_arguments(cam):
+    return (cam.width, cam.height, cam.origin, *cam.frame(), float(np.tan(np.radians(cam.fov_deg) / 2)))
+
+
+class _LayeredWalker:
+    """The same for a :class:`LayeredScene` with one or two free regions: every region's faces in
+    one BVH, labelled with the regions on their two sides; the fixed regions' coefficients per
+    channel (``n_channels`` 1 when they are grey)."""
+
+    def __init__(self, scene: LayeredScene, region):
+        self.dirs, self.points, self.has_env, self.colors = _lights(scene)
+        names = scene.names
+        free = (region,) if isinstance(region, str) else tuple(region)
+        for name in free:
+            if name not in names:
+                raise ValueError(f"region must name one of the scene's regions {names}, got {name!r}")
+        index = {name: i + 1 for i, name in enumerate(names)}  # 0: the air around the object
+        self.free_regions = tuple(index[name] for name in free)
+        vertices, faces, inner, outer = [], [], [], []
+        offset = 0
+        for r in scene.regions:
+            vertices.append(np.asarray(r.mesh.vertices, np.float64))
+            faces.append(np.asarray(r.mesh.faces) + offset)
+            offset += len(r.mesh.vertices)
+            inner.append(np.full(len(r.mesh.faces), index[r.name], np.int64))
+            outer.append(np.full(len(r.mesh.faces), 0 if r.inside is None else index[r.inside], np.int64))
+        vertices, faces = np.concatenate(vertices), np.concatenate(faces)
+        self.bvh, order = build_bvh(vertices, faces, return_order=True)
+        self.face_inner = np.ascontiguousarray(np.concatenate(inner)[order])
+        self.face_outer = np.ascontiguousarray(np.concatenate(outer)[order])
+        outer_mesh = scene.outer_mesh
+        self.rows = _pixels_of_object(outer_mesh, scene.camera).astype(np.int64)
+        self.camera = _camera_arguments(scene.camera)
+        self.eps = 1e-7 * float(np.linalg.norm(outer_mesh.bounds[1] - outer_mesh.bounds[0]))
+        n = len(names) + 1
+        self.eta = np.ones(n)
+        self.g = np.zeros(n)
+        sigma_t = np.zeros((3, n))
+        albedo = np.zeros((3, n))
+        for r in scene.regions:
+            i = index[r.name]
+            self.eta[i] = r.eta
+            if r.medium is not None:
+                self.g[i] = float(np.asarray(r.medium.g, np.float64)[0])
+                sigma_t[:, i] = np.asarray(r.medium.sigma_t, np.float64)
+                albedo[:, i] = np.asarray(r.medium.albedo, np.float64)
+        fixed = ~np.isin(np.arange(n), self.free_regions)
+        grey = np.all(np.ptp(sigma_t[:, fixed], axis=0) == 0) and np.all(
+            np.ptp(albedo[:, fixed], axis=0) == 0
+        )
+        self.n_channels = 1 if grey else 3
+        self.sigma_t, self.albedo = sigma_t[: self.n_channels], albedo[: self.n_channels]
+
+    def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0, channel=0):
+        sums, squares, *rest = self.walk_joint(
+            rows, spp, seed, (sigma_t,), (alpha0,), (g,), (ratios,), max_scatter, first_sample, channel
+        )
+        return (sums[..., 0], squares[..., 0], *rest)
+
+    def walk_joint(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0, channel=0):
+        """The walk with each free region's (sigma_t, alpha0, g, ratios) given per region in
+        ``self.free_regions`` order: sums (P, S, K1, K2)."""
+        sigma_t_regions = self.sigma_t[channel].copy()
+        albedo_regions = self.albedo[channel].copy()
+        g_regions = self.g.copy()
+        for i, index in enumerate(self.free_regions):
+            sigma_t_regions[index], albedo_regions[index], g_regions[index] = sigma_t[i], alpha0[i], g[i]
+        second = self.free_regions[1] if len(self.free_regions) == 2 else -1
+        ratios2 = ratios[1] if len(self.free_regions) == 2 else np.ones(1)
+        return walk_layered_pixels(
+            rows, *self.camera, int(spp), int(first_sample), int(seed), sigma_t_regions, albedo_regions,
+            g_regions, self.eta, int(self.free_regions[0]), np.asarray(ratios[0], np.float64), int(second),
+            np.asarray(ratios2, np.float64),
+            self.dirs, self.points, self.has_env, self.eps, int(max_scatter), self.face_inner, self.face_outer,
+            *self.bvh.arrays(),
         )  # fmt: skip
 
 
@@ -264,45 +348,86 @@ def _check_material(around):
     return g, float(eta)
 
 
+def _walker_for(scene, material, region):
+    """(walker, g, free material) for a Scene or a LayeredScene (``material`` None: the region's
+    own medium)."""
+    if isinstance(scene, LayeredScene):
+        if region not in scene.names:
+            raise ValueError(
+                f"a LayeredScene needs region= (the region to vary), one of {scene.names}; got {region!r}"
+            )
+        own = scene.region(region)
+        if own.medium is None:
+            raise ValueError(f"region {region!r} is clear (no medium): choose a region with a medium")
+        material = own.medium if material is None else material
+        g, eta = _check_material(material)
+        if abs(eta - own.eta) > 1e-9:
+            raise ValueError(
+                f"the material's eta {eta} must be region {region!r}'s index {own.eta} (relative to air)"
+            )
+        return _LayeredWalker(scene, region), g, material
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a bssrdf_jax.Scene or LayeredScene, got {type(scene).__name__}")
+    if region is not None:
+        raise ValueError("region= is for a LayeredScene; a Scene has one medium")
+    if material is None:
+        raise ValueError("a Scene's walk needs its material")
+    g, eta = _check_material(material)
+    return _Walker(scene, eta), g, material
+
+
 def walk_direct(
-    scene: Scene,
-    material: Material,
+    scene,
+    material: Material | None = None,
     spp: int = DEFAULT_SPP,
     seed: int = 0,
     alpha0: float | None = None,
     max_scatter: int = 10**6,
+    region: str | None = None,
+    progress: bool = False,
 ):
     """The walk at ``material``'s exact per-channel extinction and albedo, no table: (values (P,
     3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order).
 
-    What a :class:`PathTable` interpolates, for checking it.  ``alpha0``: the top albedo walked
-    (default: each channel's albedo itself, no reweighting); with a table's ``alpha0``, ``seed``
-    and ``spp`` the walks are the table's own, so the two differ only by the interpolation in
-    sigma_t.
+    What a :class:`PathTable` interpolates, for checking it; with a :class:`LayeredScene`, its
+    exact render (``material`` None: every region's own medium; else region ``region``'s
+    replaced by it).  ``alpha0``: the top albedo walked (default: each channel's albedo itself,
+    no reweighting); with a table's ``alpha0``, ``seed`` and ``spp`` the walks are the table's
+    own, so the two differ only by the interpolation in sigma_t.
     """
-    g, eta = _check_material(material)
-    walker = _Walker(scene, eta)
+    if isinstance(scene, LayeredScene) and region is None:
+        media = [r.name for r in scene.regions if r.medium is not None]
+        if not media:
+            raise ValueError("the LayeredScene has no region with a medium")
+        region = media[0]
+    walker, g, material = _walker_for(scene, material, region)
     values = np.zeros((len(walker.rows), 3))
     variance = np.zeros_like(values)
-    for c in range(3):
-        albedo = float(material.albedo[c])
-        top = albedo if alpha0 is None else float(alpha0)
-        if albedo > top:
-            raise ValueError(f"alpha0 = {top} is below the material's albedo {albedo} (channel {c})")
-        sums, squares, *_ = walker.walk(
-            walker.rows, spp, seed, material.sigma_t[c], top, g[0], np.array([albedo / top]), max_scatter
-        )
-        m = sums[:, :, 0] / spp
-        values[:, c] = m @ walker.colors[:, c]
-        variance[:, c] = (np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)) @ walker.colors[
-            :, c
-        ] ** 2
+    from tqdm.auto import tqdm
+
+    chunks = np.array_split(np.arange(len(walker.rows)), max(1, min(16, len(walker.rows) // 64)))
+    with tqdm(total=3 * len(chunks), desc="walking paths", disable=not progress, leave=False) as bar:
+        for c in range(3):
+            albedo = float(material.albedo[c])
+            top = albedo if alpha0 is None else float(alpha0)
+            if albedo > top:
+                raise ValueError(f"alpha0 = {top} is below the material's albedo {albedo} (channel {c})")
+            for chunk in chunks:
+                sums, squares, *_ = walker.walk(
+                    walker.rows[chunk], spp, seed, material.sigma_t[c], top, g[0], np.array([albedo / top]),
+                    max_scatter, channel=min(c, getattr(walker, "n_channels", 1) - 1),
+                )  # fmt: skip
+                m = sums[:, :, 0] / spp
+                values[chunk, c] = m @ walker.colors[:, c]
+                spread = np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)
+                variance[chunk, c] = spread @ walker.colors[:, c] ** 2
+                bar.update()
     return values, variance
 
 
 def trace_paths(
-    scene: Scene,
-    around: Material,
+    scene,
+    around: Material | None = None,
     sigma_t_range: tuple[float, float] | None = None,
     sigma_t_ratio: float = DEFAULT_SIGMA_T_RATIO,
     alpha0: float | None = None,
@@ -313,14 +438,18 @@ def trace_paths(
     progress: bool = True,
     max_spp: int | None = None,
     relative_std: float = DEFAULT_RELATIVE_STD,
+    region: str | None = None,
 ) -> PathTable:
     """Trace the path table of ``scene`` for materials near ``around``.
 
     Args:
-        scene: closed mesh (mm), camera, lights (directional, point, at most one environment).
+        scene: a :class:`Scene` (closed mesh in mm, camera, lights: directional, point, at most
+            one environment), or a :class:`LayeredScene` with ``region``: the table varies that
+            region's material, the other regions keep the scene's.
         around: a material guess (mm^-1): its g and eta are the table's (eta != 1: environment
-            light only, the boundary a smooth dielectric); its
-            extinctions set the default ladder and its albedos the default alpha0.
+            light only, the boundary a smooth dielectric; for a layered region, eta must be the
+            region's index); its extinctions set the default ladder and its albedos the default
+            alpha0.  For a layered scene, None: the region's own medium.
         sigma_t_range: (low, high) extinction covered, mm^-1 (default: the guess's lowest sigma_t
             / 2 to its highest x 2).
         sigma_t_ratio: largest ratio of neighbouring extinction nodes (> 1).
@@ -335,13 +464,15 @@ def trace_paths(
             paths at every node, so the interpolation stays smooth).  Dim pixels far from the
             light need them: there a camera path rarely reaches the lit region and the estimate
             is heavy-tailed (see benchmarks/own_shape.py).
+        region: with a :class:`LayeredScene`, the name of the region whose material varies.
+            When the other regions' coefficients differ between channels, each channel is
+            walked (and tabulated) separately: three times the cost.
     Raises:
         ValueError: naming the argument, for delta lights with eta != 1, a non-uniform g, or
             values out of range.
     """
-    if not isinstance(scene, Scene):
-        raise TypeError(f"scene must be a bssrdf_jax.Scene, got {type(scene).__name__}")
-    g, eta = _check_material(around)
+    walker, g, around = _walker_for(scene, around, region)
+    eta = float(np.asarray(around.eta))
     for name, value, low in (("n_albedos", n_albedos, 4), ("spp", spp, 2), ("max_scatter", max_scatter, 1)):
         if int(value) != value or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value}")
@@ -371,33 +502,37 @@ def trace_paths(
     ratios = -np.expm1(-s_nodes) / alpha0
     ratios[-1] = 1.0
 
-    walker = _Walker(scene, eta)
     rows, colors = walker.rows, walker.colors
+    n_channels = getattr(walker, "n_channels", 1)
     from tqdm.auto import tqdm
 
     n_slots = len(colors)
-    sums = np.zeros((len(nodes), len(s_nodes), len(rows), n_slots))
+    sums = np.zeros((len(nodes), len(s_nodes), n_channels, len(rows), n_slots))
     squares = np.zeros_like(sums)
     counts = np.full(len(rows), int(spp))
     tally = {"events": 0, "cut": 0, "lost": 0}
 
+    def n_chunks(select):
+        return max(1, min(8, len(select) // 64))
+
     def walk(select, n, first, bar):
-        chunks = np.array_split(select, max(1, min(8, len(select) // 64)))
+        chunks = np.array_split(select, n_chunks(select))
         for j, sigma_t_node in enumerate(nodes):
-            for chunk in chunks:
-                part, part_sq, ev, cut, lost = walker.walk(
-                    rows[chunk], n, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter, first
-                )
-                sums[j, :, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
-                squares[j, :, chunk] += part_sq.transpose(0, 2, 1)
-                tally["events"] += int(ev.sum())
-                tally["cut"] += int(cut.sum())
-                tally["lost"] += int(lost.sum())
-                bar.update()
+            for c in range(n_channels):
+                for chunk in chunks:
+                    part, part_sq, ev, cut, lost = walker.walk(
+                        rows[chunk], n, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter, first, c
+                    )
+                    sums[j, :, c, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
+                    squares[j, :, c, chunk] += part_sq.transpose(0, 2, 1)
+                    tally["events"] += int(ev.sum())
+                    tally["cut"] += int(cut.sum())
+                    tally["lost"] += int(lost.sum())
+                    bar.update()
 
     start = time.perf_counter()
-    with tqdm(total=len(nodes), desc="tracing paths", disable=not progress, leave=False) as bar:
-        bar.total = len(nodes) * max(1, min(8, len(rows) // 64))
+    with tqdm(total=0, desc="tracing paths", disable=not progress, leave=False) as bar:
+        bar.total = len(nodes) * n_channels * n_chunks(rows)
         walk(np.arange(len(rows)), int(spp), 0, bar)
     refined = {}
     if max_spp is not None and max_spp > spp:
@@ -405,8 +540,9 @@ def trace_paths(
         m = sums / spp
         v = np.maximum(squares / spp - m * m, 0.0) / (spp - 1)
         k = np.clip(np.searchsorted(s_nodes, -np.log1p(-np.minimum(albedo, alpha0))), 0, len(s_nodes) - 1)
-        value = np.abs(m[:, k].sum(-1))  # (nodes, channels, pixels)
-        spread = np.sqrt(v[:, k].sum(-1))
+        table_of = np.arange(3) if n_channels == 3 else np.zeros(3, int)
+        value = np.abs(m[:, k, table_of].sum(-1))  # (nodes, channels, pixels)
+        spread = np.sqrt(v[:, k, table_of].sum(-1))
         # a pixel no path lit (off the object, or beyond any light) has nothing to refine
         rel = np.median(np.where(value > 0, spread / np.maximum(value, 1e-300), 0.0), axis=0).max(0)
         wanted = np.minimum(spp * (rel / relative_std) ** 2, max_spp)
@@ -414,13 +550,13 @@ def trace_paths(
         level = np.minimum(level * spp, max_spp).astype(np.int64)
         groups = [(int(n), np.flatnonzero(level == n)) for n in np.unique(level) if n > spp]
         with tqdm(total=0, desc="more paths", disable=not progress, leave=False) as bar:
-            bar.total = sum(len(nodes) * max(1, min(8, len(sel) // 64)) for _, sel in groups)
+            bar.total = sum(len(nodes) * n_channels * n_chunks(sel) for _, sel in groups)
             for n, select in groups:
                 walk(select, n - int(spp), int(spp), bar)
                 counts[select] = n
                 refined[n] = len(select)
     seconds = time.perf_counter() - start
-    n = counts[None, None, :, None]
+    n = counts[None, None, None, :, None]
     mean = sums / n
     var = np.maximum(squares / n - mean * mean, 0.0) / (n - 1)
     events, truncated, leaks = tally["events"], tally["cut"], tally["lost"]
@@ -434,7 +570,7 @@ def trace_paths(
         ("sigma_t_nodes", [float(v) for v in nodes]),
         ("n_albedos", int(n_albedos)),
         ("alpha0", float(alpha0)),
-        ("paths", int(counts.sum()) * len(nodes)),
+        ("paths", int(counts.sum()) * len(nodes) * n_channels),
         ("max_spp", None if max_spp is None else int(max_spp)),
         ("relative_std", float(relative_std)),
         ("pixels_with_more_paths", tuple((int(k), int(v)) for k, v in sorted(refined.items()))),
@@ -458,4 +594,6 @@ def trace_paths(
         float(g[0]),
         eta,
         stats,
+        n_channels,
+        region,
     )

@@ -1,0 +1,302 @@
+"""Camera random walks through nested regions, tallied on a grid of one region's albedos.
+
+The walk of :mod:`._walk` generalised to a layered object (:class:`bssrdf_jax.LayeredScene`):
+the faces of all the regions' meshes sit in one BVH, each labelled with the region inside it and
+the region around it, so a crossing moves the path from one to the other.  Region 0 is the air
+around the object.  Per region: extinction ``sigma_t`` (mm^-1; 0 for air and clear regions: the
+path flies straight to the next interface), albedo, HG ``g`` and index ``eta``.  At an interface
+whose two indices differ the path reflects with the Fresnel reflectance's probability (total
+internal reflection included) or refracts with the ratio of the two indices; where they are
+equal it crosses straight.
+
+One or two regions are *free*: each is walked at its top albedo ``alpha0`` and each of its
+scatterings multiplies its weights w_k by albedo_k / alpha0 (exact at every albedo node, as in
+:mod:`._walk`), so a path adds its contribution times w1_k * w2_l to every pair of nodes (k, l);
+the other regions absorb by weight (each scattering multiplies the path's weight by their
+albedo; Russian roulette once it falls below 0.05: unbiased, and far less noisy than roulette at
+every scattering: the table's noise is what limits a layered fit).  Next-event connections to delta lights (only with every interface
+index-matched: the caller checks) count the optical depth of every region the shadow ray
+crosses.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ._bvh import closest_hit
+from ._walk import _GOLDEN, _M1, _fresnel, _hg, _mix, _sample_hg, _uniform
+
+__all__ = ["walk_layered_pixels"]
+
+_ROULETTE_BELOW = 0.05
+
+
+@numba.njit(cache=True, inline="always")
+def _other_side(region, face, face_inner, face_outer):
+    """The region across ``face`` from ``region`` (-1: the path was not on either side: lost)."""
+    if region == face_inner[face]:
+        return face_outer[face]
+    if region == face_outer[face]:
+        return face_inner[face]
+    return -1
+
+
+@numba.njit(cache=True, inline="always")
+def _interface(x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2):
+    """The path at the interface hit ``t_hit``; ``ratio`` = eta_from / eta_to.  Returns the point
+    just past the surface on the new side, the new direction and whether the path crossed."""
+    if ratio == 1.0:
+        step = t_hit + eps
+        return x + step * dx, y + step * dy, z + step * dz, dx, dy, dz, True
+    hx, hy, hz = x + t_hit * dx, y + t_hit * dy, z + t_hit * dz
+    nx = e1[face, 1] * e2[face, 2] - e1[face, 2] * e2[face, 1]
+    ny = e1[face, 2] * e2[face, 0] - e1[face, 0] * e2[face, 2]
+    nz = e1[face, 0] * e2[face, 1] - e1[face, 1] * e2[face, 0]
+    norm = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx * norm, ny * norm, nz * norm
+    cos_i = -(nx * dx + ny * dy + nz * dz)
+    if cos_i < 0.0:
+        nx, ny, nz, cos_i = -nx, -ny, -nz, -cos_i
+    reflectance, cos_t = _fresnel(cos_i, ratio)
+    if u < reflectance:
+        rx, ry, rz = dx + 2.0 * cos_i * nx, dy + 2.0 * cos_i * ny, dz + 2.0 * cos_i * nz
+        return hx + eps * rx, hy + eps * ry, hz + eps * rz, rx, ry, rz, False
+    c = ratio * cos_i - cos_t
+    tx, ty, tz = ratio * dx + c * nx, ratio * dy + c * ny, ratio * dz + c * nz
+    norm = 1.0 / np.sqrt(tx * tx + ty * ty + tz * tz)
+    tx, ty, tz = tx * norm, ty * norm, tz * norm
+    return hx + eps * tx, hy + eps * ty, hz + eps * tz, tx, ty, tz, True
+
+
+@numba.njit(cache=True)
+def _optical_depth(
+    x,
+    y,
+    z,
+    dx,
+    dy,
+    dz,
+    region,
+    t_stop,
+    sigma_t,
+    face_inner,
+    face_outer,
+    eps,
+    lower,
+    upper,
+    first,
+    count,
+    v0,
+    e1,
+    e2,
+):
+    """Optical depth along the ray from a point in ``region`` up to distance ``t_stop`` (inf: to
+    infinity), summing each crossed region's extinction; stops early beyond 40."""
+    depth = 0.0
+    travelled = 0.0
+    while True:
+        t, face = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+        if t == np.inf or region < 0:
+            return depth  # leaves (or a leak: counts as open)
+        if travelled + t >= t_stop:
+            return depth + sigma_t[region] * (t_stop - travelled)
+        depth += sigma_t[region] * t
+        if depth > 40.0:
+            return depth
+        travelled += t + eps
+        x, y, z = x + (t + eps) * dx, y + (t + eps) * dy, z + (t + eps) * dz
+        region = _other_side(region, face, face_inner, face_outer)
+
+
+@numba.njit(cache=True, inline="always")
+def _add(acc, slot, c, w, w2):
+    """acc[slot, k, l] += c * w[k] * w2[l]."""
+    for k in range(w.shape[0]):
+        ck = c * w[k]
+        for m in range(w2.shape[0]):
+            acc[slot, k, m] += ck * w2[m]
+
+
+@numba.njit(parallel=True, cache=True)
+def walk_layered_pixels(
+    pixel_rows,
+    width,
+    height,
+    origin,
+    left,
+    up,
+    forward,
+    tan_half,
+    spp,
+    first_sample,
+    seed,
+    sigma_t,
+    albedo,
+    g,
+    eta,
+    free,
+    ratios,
+    free2,
+    ratios2,
+    light_dirs,
+    point_positions,
+    has_env,
+    eps,
+    max_scatter,
+    face_inner,
+    face_outer,
+    lower,
+    upper,
+    first,
+    count,
+    v0,
+    e1,
+    e2,
+):
+    """Sums and sums of squares (P, slots, K, L) of the paths' totals per light slot and albedo
+    node pair of the free regions, over samples ``first_sample .. first_sample + spp - 1`` of
+    each pixel.
+
+    ``sigma_t``, ``albedo``, ``g``, ``eta``: (R + 1,) per region, region 0 the air (sigma_t 0,
+    eta 1); a free region's albedo is its top albedo alpha0.  ``free``, ``ratios`` (K,): the
+    first free region's index and node ratios albedo_k / alpha0; ``free2``, ``ratios2`` (L,):
+    the second's (-1 and [1.0] for one free region).
+    ``face_inner``, ``face_outer``: (T,) per face in BVH order, the regions on its two sides.
+    Slots as in :func:`._walk.walk_pixels`.  Also returns per pixel the scattering events, the
+    paths cut at ``max_scatter`` scatterings or interface hits, and the paths that lost their
+    region (leaks).
+    """
+    n_pixels = pixel_rows.shape[0]
+    n_nodes = ratios.shape[0]
+    n_nodes2 = ratios2.shape[0]
+    n_dir = light_dirs.shape[0]
+    n_point = point_positions.shape[0]
+    n_slots = n_dir + n_point + (1 if has_env else 0)
+    sums = np.zeros((n_pixels, n_slots, n_nodes, n_nodes2))
+    squares = np.zeros((n_pixels, n_slots, n_nodes, n_nodes2))
+    events = np.zeros(n_pixels, np.int64)
+    truncated = np.zeros(n_pixels, np.int64)
+    leaks = np.zeros(n_pixels, np.int64)
+    aspect = width / height
+    for ip in numba.prange(n_pixels):
+        row = pixel_rows[ip] // width
+        col = pixel_rows[ip] % width
+        acc = np.zeros((n_slots, n_nodes, n_nodes2))
+        w = np.empty(n_nodes)
+        w2 = np.empty(n_nodes2)
+        for s in range(spp):
+            sample = np.uint64(first_sample + s)
+            state = _mix(np.uint64(seed) * _GOLDEN ^ _mix(np.uint64(pixel_rows[ip]) + sample * _M1))
+            acc[:] = 0.0
+            w[:] = 1.0
+            w2[:] = 1.0
+            fixed_weight = 1.0  # the fixed regions' absorption so far
+            u1, state = _uniform(state)
+            u2, state = _uniform(state)
+            px = (1.0 - 2.0 * (col + u1) / width) * tan_half
+            py = (1.0 - 2.0 * (row + u2) / height) * tan_half / aspect
+            dx = px * left[0] + py * up[0] + forward[0]
+            dy = px * left[1] + py * up[1] + forward[1]
+            dz = px * left[2] + py * up[2] + forward[2]
+            norm = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = dx * norm, dy * norm, dz * norm
+            x, y, z = origin[0], origin[1], origin[2]
+            region = 0
+            n = 0
+            hits = 0
+            while True:
+                t_hit, face = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+                if t_hit == np.inf:
+                    if region == 0:  # escapes: the environment
+                        if has_env:
+                            _add(acc, n_slots - 1, fixed_weight, w, w2)
+                    else:  # lost the mesh from inside (a crack): drop the path
+                        leaks[ip] += 1
+                    break
+                scatters = False
+                t = 0.0
+                if sigma_t[region] > 0.0:
+                    u, state = _uniform(state)
+                    t = -np.log(u) / sigma_t[region]
+                    scatters = t < t_hit
+                if not scatters:
+                    beyond = _other_side(region, face, face_inner, face_outer)
+                    if beyond < 0:
+                        leaks[ip] += 1
+                        break
+                    ratio = eta[region] / eta[beyond]
+                    u = 0.0
+                    if ratio != 1.0:
+                        u, state = _uniform(state)
+                    x, y, z, dx, dy, dz, crossed = _interface(
+                        x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2
+                    )
+                    if crossed:
+                        region = beyond
+                    hits += 1
+                    if hits >= max_scatter:  # trapped by total internal reflection
+                        truncated[ip] += 1
+                        break
+                    continue
+                x, y, z = x + t * dx, y + t * dy, z + t * dz
+                n += 1
+                events[ip] += 1
+                if region == free:
+                    for k in range(n_nodes):
+                        w[k] *= ratios[k]
+                elif region == free2:
+                    for k in range(n_nodes2):
+                        w2[k] *= ratios2[k]
+                a = albedo[region]
+                a_weight = a * fixed_weight  # the throughput after this scattering, but the free weights
+                for j in range(n_dir):
+                    lx, ly, lz = light_dirs[j, 0], light_dirs[j, 1], light_dirs[j, 2]
+                    depth = _optical_depth(
+                        x, y, z, -lx, -ly, -lz, region, np.inf, sigma_t, face_inner, face_outer, eps,
+                        lower, upper, first, count, v0, e1, e2,
+                    )  # fmt: skip
+                    if depth <= 40.0:
+                        c = a_weight * _hg(-(lx * dx + ly * dy + lz * dz), g[region]) * np.exp(-depth)
+                        _add(acc, j, c, w, w2)
+                for j in range(n_point):
+                    lx = x - point_positions[j, 0]
+                    ly = y - point_positions[j, 1]
+                    lz = z - point_positions[j, 2]
+                    r = np.sqrt(lx * lx + ly * ly + lz * lz)
+                    lx, ly, lz = lx / r, ly / r, lz / r
+                    depth = _optical_depth(
+                        x, y, z, -lx, -ly, -lz, region, r, sigma_t, face_inner, face_outer, eps,
+                        lower, upper, first, count, v0, e1, e2,
+                    )  # fmt: skip
+                    if depth <= 40.0:
+                        c = (
+                            a_weight
+                            * _hg(-(lx * dx + ly * dy + lz * dz), g[region])
+                            * np.exp(-depth)
+                            / (r * r)
+                        )
+                        _add(acc, n_dir + j, c, w, w2)
+                if region == free or region == free2:  # walked at alpha0: absorption by roulette
+                    u, state = _uniform(state)
+                    if u > a:
+                        break
+                else:  # a fixed region absorbs by weight (less variance than roulette at its albedo)
+                    fixed_weight = a_weight
+                    if fixed_weight < _ROULETTE_BELOW:  # then roulette, unbiased
+                        u, state = _uniform(state)
+                        if u * _ROULETTE_BELOW > fixed_weight:
+                            break
+                        fixed_weight = _ROULETTE_BELOW
+                if n >= max_scatter:
+                    truncated[ip] += 1
+                    break
+                u1, state = _uniform(state)
+                u2, state = _uniform(state)
+                dx, dy, dz = _sample_hg(dx, dy, dz, g[region], u1, u2)
+            for j in range(n_slots):
+                for k in range(n_nodes):
+                    for m in range(n_nodes2):
+                        sums[ip, j, k, m] += acc[j, k, m]
+                        squares[ip, j, k, m] += acc[j, k, m] * acc[j, k, m]
+    return sums, squares, events, truncated, leaks

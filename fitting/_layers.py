@@ -1,0 +1,534 @@
+"""Fits of a layered object's coefficients: one region with the others known, or two together.
+
+The scene (:class:`bssrdf_jax.LayeredScene`) holds every region's medium: the known ones and a
+guess for the free ones.  :func:`fit_layers` traces path tables around the guess (one free
+region: a :class:`bssrdf_jax.PathTable` of it; two: a :class:`bssrdf_jax.JointPathTable`),
+fits by Levenberg-Marquardt on the log coefficients, and traces again around the optimum while it
+lies outside a table or near a ladder's end.  The likelihood is the targets' noise plus each
+table's Monte Carlo variance at the current coefficients (re-evaluated at the optimum, as in
+:func:`fitting.fit`); pixels whose table estimate is unreliable are left out
+(:data:`fitting.TABLE_RELATIVE_STD`).  The result carries the Laplace covariance, the
+identifiability report (the parameter combinations the images constrain poorly, named by region)
+and the adequacy verdict; :func:`mcmc_layers` samples the same likelihood with emcee.
+
+Parameters: theta = per free region (log sigma_a[R, G, B], log sigma_s[R, G, B]), log mm^-1,
+named ``<region>.log_sigma_a[R]`` ....
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import bssrdf_jax as bj
+from bssrdf_jax.transport import JointPathTable
+
+from ._adequacy import Adequacy, adequacy
+from ._least_squares import (
+    TABLE_RELATIVE_STD,
+    IdentifiabilityWarning,
+    InadequateModelWarning,
+    OutsideTableError,
+    _identifiability,
+    _solver,
+    laplace,
+    residual_images,
+    residual_resolution,
+)
+from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, sample
+from ._problem import CHANNELS, _as_target, floored_mask
+
+__all__ = ["LayeredFit", "fit_layers", "mcmc_layers"]
+
+_REWEIGHTS = 4
+_EDGE_STEPS = 2
+
+
+class _LayeredProblem(eqx.Module):
+    """Fixed data of a layered fit (a pytree): per target its table, fitted pixels, data, weights."""
+
+    prepared: tuple  # per target: a PathTable (one free region) or a JointPathTable (two)
+    select: tuple
+    data: tuple
+    weight: tuple
+    base: tuple  # per free region: a Material with its fixed g and eta
+    regions: tuple = eqx.field(static=True)
+    noise_known: bool = eqx.field(static=True)
+
+    @property
+    def names(self) -> list[str]:
+        return [f"{r}.log_{k}[{c}]" for r in self.regions for k in ("sigma_a", "sigma_s") for c in CHANNELS]
+
+    def materials(self, theta) -> list:
+        out = []
+        for i, base in enumerate(self.base):
+            part = theta[6 * i : 6 * i + 6]
+            out.append(bj.Material.unchecked(jnp.exp(part[:3]), jnp.exp(part[3:]), base.g, base.eta))
+        return out
+
+    def predictions(self, theta):
+        materials = self.materials(theta)
+        return [_render(table, materials)[s] for table, s in zip(self.prepared, self.select, strict=True)]
+
+    def residuals(self, theta):
+        parts = [
+            ((p - d) * w).reshape(-1)
+            for p, d, w in zip(self.predictions(theta), self.data, self.weight, strict=True)
+        ]
+        return jnp.concatenate(parts)
+
+
+def _render(table, materials, check=False):
+    if isinstance(table, JointPathTable):
+        return table.render_pixels(materials, check=check)
+    return table.render_pixels(materials[0], check=check)
+
+
+def _variance(table, materials):
+    if isinstance(table, JointPathTable):
+        return table.pixel_variance(materials)
+    return table.pixel_variance(materials[0])
+
+
+def _theta_of(materials) -> np.ndarray:
+    return np.concatenate(
+        [
+            np.concatenate(
+                [np.log(np.asarray(m.sigma_a, np.float64)), np.log(np.asarray(m.sigma_s, np.float64))]
+            )
+            for m in materials
+        ]
+    )
+
+
+def _build(targets, tables, regions, base, at, screen) -> _LayeredProblem:
+    selects, data, weights, known = [], [], [], []
+    for k, (target, table) in enumerate(zip(targets, tables, strict=True)):
+        image, mask, std = _as_target(target)
+        if image.shape[:2] != (table.height, table.width):
+            raise ValueError(
+                f"target {k} has shape {image.shape[:2]} but its scene renders {(table.height, table.width)}"
+            )
+        rows = np.asarray(table.pixel_index)
+        use = np.ones(table.n_pixels, bool)
+        if mask is not None:
+            use &= np.asarray(mask, bool).reshape(-1)[rows]
+        value = np.abs(np.asarray(_render(table, at), np.float64))
+        table_var = np.asarray(_variance(table, at), np.float64)
+        if screen:
+            use &= np.all(np.sqrt(table_var) <= screen * value, axis=1)
+        if not np.any(use):
+            raise ValueError(
+                f"target {k}: no pixel is in its mask with a reliable path-table estimate: trace with more spp"
+            )
+        values = image.reshape(-1, 3)[rows[use]]
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"target {k} has NaN or inf pixels inside the object")
+        if std is not None and np.any(std > 0):
+            pixel_std = std.reshape(-1, 3)[rows[use]]
+            if np.any(pixel_std <= 0):
+                raise ValueError(
+                    f"target {k}: noise_std must be > 0 at every fitted pixel (or 0 everywhere: unknown)"
+                )
+            w = 1.0 / np.sqrt(pixel_std**2 + table_var[use])
+            known.append(True)
+        else:
+            w = np.ones_like(values)
+            known.append(False)
+        dtype = jnp.result_type(float)
+        selects.append(jnp.asarray(np.flatnonzero(use), jnp.int32))
+        data.append(jnp.asarray(values, dtype))
+        weights.append(jnp.asarray(w, dtype))
+    if any(known) and not all(known):
+        raise ValueError("either every target carries a positive noise std or none does")
+    return _LayeredProblem(
+        tuple(tables), tuple(selects), tuple(data), tuple(weights), tuple(base), tuple(regions), all(known)
+    )
+
+
+@eqx.filter_jit
+def _solve(theta0, problem: _LayeredProblem, solver, max_steps: int):
+    import optimistix as optx
+
+    scale = solver.atol / residual_resolution(problem.data, problem.weight, problem.noise_known)
+    sol = optx.least_squares(
+        lambda theta, args: problem.residuals(theta) * scale, solver, theta0, max_steps=max_steps, throw=False
+    )
+    return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+
+
+@dataclasses.dataclass(frozen=True)
+class LayeredFit:
+    """Outcome of :func:`fit_layers`.
+
+    Attributes:
+        materials: per free region name, the fitted :class:`bssrdf_jax.Material` (mm^-1).
+        scene: the first target's scene with the fitted media.
+        params, names: the fitted log coefficients (``<region>.log_sigma_a[R]`` ...).
+        covariance: Laplace covariance of ``params``; stderr: per region, ``sigma_a`` and
+            ``sigma_s`` standard errors (mm^-1).
+        singular_values, condition_number: of the weighted Jacobian; warnings: the
+            identifiability report (poorly constrained combinations, named) and other notes.
+        adequacy: whether the tables explain the images (:class:`fitting.Adequacy`).
+        residual_norm, iterations, converged, seconds (least squares, tracing excluded),
+        trace_seconds, rounds (tables traced per scene), tables, noise_known, residual_scale.
+        problem: the fitted likelihood (what :func:`mcmc_layers` samples).
+    """
+
+    materials: dict
+    scene: object
+    params: np.ndarray
+    names: list
+    covariance: np.ndarray
+    stderr: dict
+    singular_values: np.ndarray
+    condition_number: float
+    warnings: list
+    adequacy: Adequacy
+    residual_norm: float
+    iterations: int
+    converged: bool
+    seconds: float
+    trace_seconds: float
+    rounds: int
+    tables: list
+    noise_known: bool
+    residual_scale: float
+    problem: object
+
+    def summary(self) -> dict:
+        return {
+            "materials_per_mm": {
+                name: {"sigma_a": np.asarray(m.sigma_a).tolist(), "sigma_s": np.asarray(m.sigma_s).tolist()}
+                for name, m in self.materials.items()
+            },
+            "stderr_per_mm": {
+                name: {k: np.asarray(v).tolist() for k, v in e.items()} for name, e in self.stderr.items()
+            },
+            "condition_number": self.condition_number,
+            "adequacy": self.adequacy.to_dict(),
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "seconds": self.seconds,
+            "trace_seconds": self.trace_seconds,
+            "rounds": self.rounds,
+            "warnings": self.warnings,
+        }
+
+
+def _why_retrace(materials, tables) -> str | None:
+    """Why the optimum needs new tables (outside one, or within two node steps of a ladder's
+    end), or None."""
+    table = tables[0]
+    for i, m in enumerate(materials):
+        sigma_t = np.asarray(m.sigma_t, np.float64)
+        if isinstance(table, JointPathTable):
+            low, high = table.sigma_t_range(i)
+            log_nodes, name = table.log_sigma_t[i], table.regions[i]
+        else:
+            low, high = table.sigma_t_range
+            log_nodes, name = table.log_sigma_t, table.region
+        step = float(np.exp(_EDGE_STEPS * np.max(np.diff(log_nodes))))
+        if np.any(sigma_t < low * step) or np.any(sigma_t > high / step):
+            return (
+                f"region {name!r}: the optimum's sigma_t {np.round(sigma_t, 4).tolist()} mm^-1 lies within "
+                f"{_EDGE_STEPS} node steps of the ladder's ends [{low:.4g}, {high:.4g}]"
+            )
+    try:
+        for t in tables:
+            if isinstance(t, JointPathTable):
+                t.check_materials(materials)
+            else:
+                t.check_material(materials[0])
+    except ValueError as error:
+        return str(error)
+    return None
+
+
+def _trace(scene, regions, around, spread, spp, seed, progress, joint_albedos, max_spp):
+    ranges = []
+    for m in around:
+        sigma_t = np.asarray(m.sigma_t, np.float64)
+        ranges.append((float(sigma_t.min()) / spread, float(sigma_t.max()) * spread))
+    if len(regions) == 1:
+        return bj.trace_paths(
+            scene,
+            around[0],
+            sigma_t_range=ranges[0],
+            spp=spp,
+            seed=seed,
+            progress=progress,
+            region=regions[0],
+        )
+    return bj.trace_joint_paths(
+        scene,
+        regions,
+        around,
+        sigma_t_ranges=ranges,
+        spp=spp,
+        seed=seed,
+        progress=progress,
+        n_albedos=joint_albedos,
+    )
+
+
+def fit_layers(
+    targets,
+    scenes,
+    free,
+    init=None,
+    spp: int = 256,
+    max_spp: int | None = 2048,
+    spread: float = 2.0,
+    max_rounds: int = 3,
+    solver: str = "lm",
+    max_steps: int = 200,
+    condition_threshold: float = 50.0,
+    max_table_relative_std: float | None = TABLE_RELATIVE_STD,
+    joint_albedos: int = 12,
+    seed: int = 0,
+    progress: bool = True,
+) -> LayeredFit:
+    """Fit the sigma_a, sigma_s (mm^-1) of one or two regions of a layered object, the others known.
+
+    Args:
+        targets: one target (image or ``data_synth`` target) or a list (views, lights).
+        scenes: the matching :class:`bssrdf_jax.LayeredScene` (one, or one per target): its
+            regions' media are the known ones and, for the free regions, the start (unless
+            ``init``).
+        free: a region name, or two.
+        init: per free region name, a starting :class:`bssrdf_jax.Material` (its g and index
+            are the region's: they stay fixed).
+        spp: camera paths per pixel and extinction node (pair) of each table.
+        max_spp: one free region: pixels whose estimate is noisier than 5% get more paths, up to
+            this (see :func:`bssrdf_jax.trace_paths`; their estimates are heavy-tailed, and
+            without it a table's realisation can pull the fit several sigma: measured in
+            benchmarks/layered.py).  Two regions: unused (every pixel gets ``spp``).
+        spread: a table's ladder covers the guess's extinctions / spread .. x spread.
+        max_rounds: tables traced at most (the fit refits on a new table around its optimum
+            while that lies outside, or within two node steps of a ladder's end).
+        joint_albedos: albedo nodes per region of a two-region table.
+        max_table_relative_std: pixels whose table estimate has a larger relative Monte Carlo
+            std at the current coefficients are left out (None: keep all).
+    Raises:
+        ValueError: naming the argument, before any tracing.
+    """
+    scene_list = list(scenes) if isinstance(scenes, list | tuple) else [scenes]
+    target_list = list(targets) if isinstance(targets, list | tuple) else [targets]
+    for k, s in enumerate(scene_list):
+        if not isinstance(s, bj.LayeredScene):
+            raise TypeError(f"scenes[{k}] must be a bssrdf_jax.LayeredScene, got {type(s).__name__}")
+    if len(scene_list) == 1 and len(target_list) > 1:
+        scene_list = scene_list * len(target_list)
+    if len(scene_list) != len(target_list):
+        raise ValueError(f"got {len(target_list)} targets but {len(scene_list)} scenes")
+    regions = (free,) if isinstance(free, str) else tuple(free)
+    if len(regions) not in (1, 2) or len(set(regions)) != len(regions):
+        raise ValueError(f"free must name one region or two different ones, got {free!r}")
+    for s in scene_list:
+        for name in regions:
+            if name not in s.names:
+                raise ValueError(f"free: no region {name!r}; the scene has {s.names}")
+            if s.region(name).medium is None:
+                raise ValueError(f"free region {name!r} is clear (no medium): nothing to fit")
+    init = dict(init or {})
+    for name in init:
+        if name not in regions:
+            raise ValueError(f"init gives region {name!r}, which is not free ({list(regions)})")
+    start = []
+    for name in regions:
+        region = scene_list[0].region(name)
+        m = init.get(name, region.medium)
+        if not isinstance(m, bj.Material):
+            raise TypeError(f"init[{name!r}] must be a bssrdf_jax.Material, got {type(m).__name__}")
+        if abs(float(np.asarray(m.eta)) - region.eta) > 1e-9:
+            raise ValueError(
+                f"init[{name!r}].eta = {float(np.asarray(m.eta))} must be the region's index {region.eta}"
+            )
+        if np.ptp(np.asarray(m.g)) > 0:
+            raise ValueError(f"init[{name!r}] needs one g for all channels")
+        if not (np.all(np.asarray(m.sigma_a) > 0) and np.all(np.asarray(m.sigma_s) > 0)):
+            raise ValueError(f"init[{name!r}] must have sigma_a > 0 and sigma_s > 0 (the fit works in logs)")
+        start.append(m)
+    for k, (target, s) in enumerate(zip(target_list, scene_list, strict=True)):
+        image, _, _ = _as_target(target)
+        floored_mask(target)
+        if image.shape[:2] != (s.camera.height, s.camera.width):
+            raise ValueError(
+                f"target {k} has shape {image.shape[:2]} but its scene renders {(s.camera.height, s.camera.width)}"
+            )
+    if int(max_rounds) != max_rounds or max_rounds < 1:
+        raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds}")
+    if not spread > 1:
+        raise ValueError(f"spread must be > 1, got {spread}")
+    if max_table_relative_std is not None and not max_table_relative_std > 0:
+        raise ValueError(f"max_table_relative_std must be > 0 or None, got {max_table_relative_std}")
+    solve_with = _solver(solver, None, None)
+
+    unique = {id(s): s for s in scene_list}
+    around = start
+    trace_seconds = 0.0
+    base = [bj.Material(1.0, 1.0, float(np.asarray(m.g)[0]), float(np.asarray(m.eta))) for m in start]
+    for round_ in range(1, int(max_rounds) + 1):
+        t0 = time.perf_counter()
+        tables = {
+            k: _trace(s, regions, around, spread, spp, seed, progress, joint_albedos, max_spp)
+            for k, s in unique.items()
+        }
+        trace_seconds += time.perf_counter() - t0
+        table_list = [tables[id(s)] for s in scene_list]
+        theta = _theta_of(around)
+        t0 = time.perf_counter()
+        steps, converged = 0, False
+        for _ in range(_REWEIGHTS + 1):  # IRLS: the tables' variance (and screen) at the current optimum
+            at = [bj.Material(m.sigma_a, m.sigma_s, m.g, m.eta) for m in _materials_of(theta, base)]
+            problem = _build(target_list, table_list, regions, base, at, max_table_relative_std)
+            previous = theta
+            value, converged, more = _solve(
+                jnp.asarray(theta, jnp.result_type(float)), problem, solve_with, max_steps
+            )
+            theta = np.asarray(value, np.float64)
+            steps += int(more)
+            if not np.all(np.isfinite(theta)):
+                raise FloatingPointError(f"the {solver} solver produced non-finite parameters")
+            if np.max(np.abs(theta - previous)) < 1e-3:
+                break
+        seconds = time.perf_counter() - t0
+        optimum = _materials_of(theta, base)
+        reason = _why_retrace(optimum, table_list)
+        if reason is None:
+            break
+        if round_ == max_rounds:
+            outside = _outside(optimum, table_list)
+            if outside:
+                raise OutsideTableError(f"after {round_} tables: {outside}", optimum)
+            warnings.warn(f"fit_layers: after {round_} tables, {reason}", stacklevel=2)
+            break
+        around = [bj.Material(m.sigma_a, m.sigma_s, b.g, b.eta) for m, b in zip(optimum, base, strict=True)]
+        print(f"fit_layers: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
+    r, jac, cov, s, vt, scale = laplace(problem, theta)
+    names = problem.names
+    notes, cond = _identifiability(names, s, vt, condition_threshold)
+    data = np.concatenate(
+        [
+            np.asarray(d, np.float64).reshape(-1) * np.asarray(w).reshape(-1)
+            for d, w in zip(problem.data, problem.weight, strict=True)
+        ]
+    )
+    relative_rms = float(np.sqrt(np.mean(r**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
+    verdict = adequacy(
+        residual_images(problem, r / np.sqrt(scale)),
+        len(theta),
+        problem.noise_known,
+        relative_rms,
+        [floored_mask(t) for t in target_list],
+    )
+    if verdict.verdict != "consistent":
+        warnings.warn(verdict.message, InadequateModelWarning, stacklevel=2)
+    if not bool(converged):
+        notes.append(f"the solver did not converge in {steps} steps")
+    var = np.diag(cov)
+    materials, stderr = {}, {}
+    for i, name in enumerate(regions):
+        m = optimum[i]
+        materials[name] = bj.Material(m.sigma_a, m.sigma_s, base[i].g, base[i].eta)
+        stderr[name] = {
+            "sigma_a": np.asarray(m.sigma_a, np.float64) * np.sqrt(var[6 * i : 6 * i + 3]),
+            "sigma_s": np.asarray(m.sigma_s, np.float64) * np.sqrt(var[6 * i + 3 : 6 * i + 6]),
+        }
+    for message in notes:
+        warnings.warn(message, IdentifiabilityWarning, stacklevel=2)
+    fitted_scene = scene_list[0]
+    for name, m in materials.items():
+        fitted_scene = fitted_scene.with_medium(name, m)
+    return LayeredFit(
+        materials, fitted_scene, theta, names, cov, stderr, s, cond, notes, verdict, float(np.linalg.norm(r)),
+        steps, bool(converged), seconds, trace_seconds, round_, table_list, problem.noise_known, scale, problem,
+    )  # fmt: skip
+
+
+def _materials_of(theta, base):
+    theta = np.asarray(theta, np.float64)
+    return [
+        bj.Material(np.exp(theta[6 * i : 6 * i + 3]), np.exp(theta[6 * i + 3 : 6 * i + 6]), b.g, b.eta)
+        for i, b in enumerate(base)
+    ]
+
+
+def _outside(materials, tables) -> str | None:
+    try:
+        for t in tables:
+            if isinstance(t, JointPathTable):
+                t.check_materials(materials)
+            else:
+                t.check_material(materials[0])
+    except ValueError as error:
+        return str(error)
+    return None
+
+
+def mcmc_layers(
+    layered_fit: LayeredFit,
+    n_walkers: int = 32,
+    n_steps: int = 5000,
+    seed: int = 0,
+    progress: bool = True,
+    init_scale: float = 0.1,
+    prior_bounds=DEFAULT_PRIOR_BOUNDS,
+) -> MCMCResult:
+    """Sample the posterior of :func:`fit_layers`'s coefficients with emcee (:func:`fitting.sample`)
+    under the same likelihood (the targets' noise and the tables' variance at the optimum) and a
+    log-uniform prior over ``prior_bounds`` (mm^-1).  The result's ``samples`` and ``summary``
+    are keyed ``<region>.sigma_a`` and ``<region>.sigma_s`` ((n, 3) mm^-1)."""
+    if not isinstance(layered_fit, LayeredFit):
+        raise TypeError(f"layered_fit must be a fitting.LayeredFit, got {type(layered_fit).__name__}")
+    low, high = prior_bounds
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low < high):
+        raise ValueError(f"prior_bounds must satisfy 0 < low < high (mm^-1), got {prior_bounds}")
+    problem = layered_fit.problem
+    scale = 1.0 if problem.noise_known else layered_fit.residual_scale
+    batch = jax.jit(jax.vmap(lambda t: -0.5 * jnp.sum(problem.residuals(t) ** 2)))
+    log_low, log_high = np.log(low), np.log(high)
+
+    def log_prob(thetas):
+        thetas = np.atleast_2d(thetas)
+        inside = np.all((thetas >= log_low) & (thetas <= log_high), axis=1)
+        values = np.asarray(batch(jnp.asarray(thetas, jnp.result_type(float))), np.float64) / scale
+        out = np.where(inside, values, -np.inf)
+        return np.where(np.isfinite(out), out, -np.inf)
+
+    ndim = len(layered_fit.names)
+    rng = np.random.default_rng(seed)
+    cov = np.asarray(layered_fit.covariance, np.float64)
+    std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
+    start = np.asarray(layered_fit.params) + init_scale * std * rng.standard_normal((n_walkers, ndim))
+    result = sample(
+        log_prob,
+        start,
+        n_steps,
+        names=layered_fit.names,
+        seed=int(rng.integers(2**31)),
+        progress=progress,
+        likelihood="direct",
+    )
+    flat = result.chain[result.burn_in :: result.thin].reshape(-1, ndim)
+    samples, summary = {}, {}
+    for i, name in enumerate(problem.regions):
+        for j, key in enumerate(("sigma_a", "sigma_s")):
+            values = np.exp(flat[:, 6 * i + 3 * j : 6 * i + 3 * j + 3])
+            samples[f"{name}.{key}"] = values
+            summary[f"{name}.{key}"] = {
+                "mean": values.mean(0).tolist(),
+                "std": values.std(0, ddof=1).tolist(),
+                "q16": np.quantile(values, 0.16, axis=0).tolist(),
+                "q50": np.quantile(values, 0.50, axis=0).tolist(),
+                "q84": np.quantile(values, 0.84, axis=0).tolist(),
+            }
+    return dataclasses.replace(result, samples=samples, summary=summary, adequacy=layered_fit.adequacy)
