@@ -1,0 +1,262 @@
+"""Layered objects (nested media) against Mitsuba 3, forward and inverse.
+
+    python -m benchmarks.layered [--size 32] [--spp 1024] [--mitsuba-spp 128] [--passes 16]
+                                 [--fit-spp 256,1024] [--joint-spp 192] [--calibration 4]
+                                 [--mcmc-steps 3000]
+
+Forward: the exact walk through the regions (:func:`bssrdf_jax.transport.walk_direct`, ``spp``
+paths per pixel) against Mitsuba volpath with nested media (a dielectric per interface, interior
+and exterior media; ``passes`` x ``mitsuba-spp``, each channel a grey medium), for
+- the glass of milk: clear eta 1.5 glass (1 mm wall) around lowfat milk (eta 1.33), environment;
+- the two-layer sphere: 1 mm of skin1 over skin2, eta 1.3, environment;
+- the same sphere index-matched (eta 1) under the directional light (the inverse's set-up).
+Per case: mean radiance ratio per channel; per-pixel z-scores of the difference over the
+combined Monte Carlo std, over the pixels where either estimate has a relative std of 1e-3 or
+more (below it a pixel's paths nearly all miss the media: there Mitsuba's image lies up to 5e-4
+below the exact 1 of a clear path (float32 leaks at mesh edges), many sigma of a near-zero
+error); and over all pixels.
+
+Inverse: Mitsuba targets of the index-matched sphere (shot noise 1e5), fitted by
+:func:`fitting.fit_layers` from 1.3 x the truth's sigma_a and sigma_s / 1.3: the core with the
+outer layer known, the outer layer with the core known (each at every ``fit-spp``), and both
+together (a joint table at ``joint-spp``): bias, Laplace z-score, reduced chi^2, the
+identifiability report, tables traced, seconds; emcee on each (``mcmc-steps``, 32 walkers):
+whether its 68% interval covers the truth.  Calibration: ``calibration`` more targets (other
+Mitsuba seeds), each with its own table (other seeds), per single-region case at the first
+``fit-spp``: the Laplace z-scores and the fraction of 68% intervals covering the truth.
+Writes benchmarks/results/layered.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+from benchmarks._common import machine, peak_rss_mb, write_json
+
+
+def _forward(scene, args, seed):
+    import bssrdf_jax as bj
+    import data_synth
+    from bssrdf_jax.transport._path_table import _pixels_of_object
+
+    t0 = time.perf_counter()
+    values, variance = bj.transport.walk_direct(scene, spp=args.spp, seed=seed + 101)
+    walk_seconds = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    reference, stderr = data_synth.render_mitsuba(
+        scene, None, spp=args.mitsuba_spp, passes=args.passes, seed=seed
+    )
+    mitsuba_seconds = time.perf_counter() - t0
+    rows = _pixels_of_object(scene.outer_mesh, scene.camera)
+    ref = reference.reshape(-1, 3)[rows].astype(np.float64)
+    ref_var = stderr.reshape(-1, 3)[rows].astype(np.float64) ** 2
+    total = variance + ref_var
+    entry = {
+        "pixels": int(len(rows)),
+        "mean_ratio": (values.mean(0) / ref.mean(0)).tolist(),
+        "mean_ratio_error": (np.sqrt(total.sum(0)) / ref.sum(0)).tolist(),
+        "walk_seconds": walk_seconds,
+        "mitsuba_seconds": mitsuba_seconds,
+        "walk_spp": args.spp,
+        "mitsuba_spp": args.mitsuba_spp * args.passes,
+    }
+    for label, keep in (
+        ("noisy", np.all(np.sqrt(total) >= 1e-3 * np.abs(ref), axis=1) & np.all(total > 0, axis=1)),
+        ("all", np.all(total > 0, axis=1)),
+    ):
+        z = (values - ref)[keep] / np.sqrt(total[keep])
+        entry[f"z_{label}"] = {
+            "pixels": int(keep.sum()),
+            "mean": z.mean(0).tolist(),
+            "std": z.std(0).tolist(),
+        }
+    return entry
+
+
+def _coefficients(fitted, truth, stderr):
+    out = {}
+    for key in ("sigma_a", "sigma_s"):
+        value = np.asarray(getattr(fitted, key), np.float64)
+        true = np.asarray(getattr(truth, key), np.float64)
+        out[key] = {
+            "fitted": value.tolist(),
+            "truth": true.tolist(),
+            "bias": (value / true - 1).tolist(),
+            "z": ((value - true) / stderr[key]).tolist(),
+        }
+    return out
+
+
+def _start(material, factor=1.3):
+    import bssrdf_jax as bj
+
+    return bj.Material(
+        np.asarray(material.sigma_a) * factor, np.asarray(material.sigma_s) / factor, material.g, material.eta
+    )
+
+
+def _fit_case(target, scene, free, spp, seed, mcmc_steps):
+    import fitting
+
+    init = {name: _start(scene.region(name).medium) for name in free}
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = fitting.fit_layers(target, scene, free, init=init, spp=spp, seed=seed, progress=False)
+    seconds = time.perf_counter() - t0
+    entry = {
+        "free": list(free),
+        "spp": spp,
+        "seconds": seconds,
+        "trace_seconds": out.trace_seconds,
+        "fit_seconds": out.seconds,
+        "rounds": out.rounds,
+        "reduced_chi2": out.adequacy.reduced_chi2,
+        "verdict": out.adequacy.verdict,
+        "condition_number": out.condition_number,
+        "notes": out.warnings,
+        "fitted_pixels": int(sum(int(s.shape[0]) for s in out.problem.select)),
+        "regions": {
+            name: _coefficients(out.materials[name], scene.region(name).medium, out.stderr[name])
+            for name in free
+        },
+    }
+    if mcmc_steps:
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            chain = fitting.mcmc_layers(out, n_steps=mcmc_steps, progress=False, seed=seed)
+        entry["mcmc"] = {
+            "seconds": time.perf_counter() - t0,
+            "acceptance": chain.acceptance_fraction,
+            "max_autocorr_steps": float(np.nanmax(chain.autocorr_time)),
+            "covered_68": {},
+        }
+        for name in free:
+            truth = scene.region(name).medium
+            for key in ("sigma_a", "sigma_s"):
+                s = chain.summary[f"{name}.{key}"]
+                t = np.asarray(getattr(truth, key), np.float64)
+                entry["mcmc"]["covered_68"][f"{name}.{key}"] = (
+                    (np.asarray(s["q16"]) <= t) & (t <= np.asarray(s["q84"]))
+                ).tolist()
+    return entry
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--size", type=int, default=32)
+    parser.add_argument("--spp", type=int, default=1024, help="forward: paths per pixel of the exact walk")
+    parser.add_argument("--mitsuba-spp", type=int, default=128)
+    parser.add_argument("--passes", type=int, default=16)
+    parser.add_argument(
+        "--fit-spp", default="256,1024", help="single-region fits: table paths per pixel and node"
+    )
+    parser.add_argument(
+        "--joint-spp", type=int, default=192, help="both regions: joint table paths (0: skip)"
+    )
+    parser.add_argument("--calibration", type=int, default=4, help="more targets per single-region case")
+    parser.add_argument("--mcmc-steps", type=int, default=3000)
+    args = parser.parse_args(argv)
+
+    import bssrdf_jax as bj
+    import data_synth
+
+    report = {"machine": machine(), "settings": vars(args), "forward": {}, "inverse": [], "calibration": {}}
+    skin1, skin2 = bj.materials.get("Skin1"), bj.materials.get("Skin2")
+    matched = data_synth.scenes.two_layer_sphere(
+        size=args.size,
+        outer=bj.Material(skin1.sigma_a, skin1.sigma_s, 0.0, 1.0),
+        core=bj.Material(skin2.sigma_a, skin2.sigma_s, 0.0, 1.0),
+    )
+    cases = {
+        "glass of milk (eta 1.5 glass, 1.33 milk), environment": data_synth.scenes.glass_of_milk(
+            size=args.size
+        ),
+        "two-layer sphere (skin1 1 mm over skin2, eta 1.3), environment": data_synth.scenes.two_layer_sphere(
+            size=args.size
+        ),
+        "two-layer sphere, index-matched, directional light": matched,
+    }
+    for k, (label, scene) in enumerate(cases.items()):
+        report["forward"][label] = entry = _forward(scene, args, seed=10 * k)
+        print(
+            label,
+            "mean ratio",
+            np.round(entry["mean_ratio"], 4),
+            "z",
+            np.round(entry["z_noisy"]["mean"], 2),
+            np.round(entry["z_noisy"]["std"], 2),
+            flush=True,
+        )
+
+    def target_of(seed):
+        return data_synth.make_target(
+            matched,
+            None,
+            backend="mitsuba",
+            noise="shot:1e5",
+            spp=args.mitsuba_spp,
+            passes=args.passes,
+            seed=seed,
+            progress=False,
+        )
+
+    target = target_of(1000)
+    spps = [int(v) for v in args.fit_spp.split(",") if v]
+    for free in (("core",), ("outer",)):
+        for spp in spps:
+            entry = _fit_case(target, matched, free, spp, 0, args.mcmc_steps if spp == spps[-1] else 0)
+            report["inverse"].append(entry)
+            print(
+                free,
+                spp,
+                {
+                    n: {k: np.round(v["bias"], 3).tolist() for k, v in r.items()}
+                    for n, r in entry["regions"].items()
+                },
+                f"{entry['seconds']:.0f} s",
+                flush=True,
+            )
+    if args.joint_spp:
+        entry = _fit_case(target, matched, ("outer", "core"), args.joint_spp, 0, args.mcmc_steps)
+        report["inverse"].append(entry)
+        print(
+            "joint",
+            {
+                n: {k: np.round(v["bias"], 3).tolist() for k, v in r.items()}
+                for n, r in entry["regions"].items()
+            },
+            f"{entry['seconds']:.0f} s",
+            flush=True,
+        )
+        print("  notes", entry["notes"], flush=True)
+    for free in (("core",), ("outer",)):
+        zs, seconds = [], []
+        for k in range(args.calibration):
+            entry = _fit_case(target_of(2000 + k), matched, free, spps[0], 1 + k, 0)
+            region = entry["regions"][free[0]]
+            zs.append(region["sigma_a"]["z"] + region["sigma_s"]["z"])
+            seconds.append(entry["seconds"])
+        z = np.asarray(zs)
+        report["calibration"][free[0]] = {
+            "spp": spps[0],
+            "targets": args.calibration,
+            "z": z.tolist(),
+            "z_mean": float(z.mean()) if z.size else None,
+            "z_std": float(z.std()) if z.size else None,
+            "covered_68": float(np.mean(np.abs(z) <= 1)) if z.size else None,
+            "covered_95": float(np.mean(np.abs(z) <= 1.96)) if z.size else None,
+            "seconds_per_fit": float(np.mean(seconds)) if seconds else None,
+        }
+        print("calibration", free, report["calibration"][free[0]]["covered_68"], flush=True)
+    report["peak_rss_mb"] = peak_rss_mb()
+    print(f"wrote {write_json('layered.json', report)}")
+
+
+if __name__ == "__main__":
+    main()
