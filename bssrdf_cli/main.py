@@ -137,7 +137,7 @@ def _layered_scene(spec: dict, size: int, lights=None):
 
 
 def _render_layers(args) -> int:
-    import data_synth
+    import bssrdf_jax as bj
     from bssrdf_jax import io
 
     for flag, value, default in (
@@ -156,9 +156,7 @@ def _render_layers(args) -> int:
     spec = _layers_spec(args.layers)
     scene = _layered_scene(spec, args.size, args.light)
     t0 = time.perf_counter()
-    target = data_synth.make_target(
-        scene, None, backend="paths", spp=args.paths, seed=args.seed, progress=True
-    )
+    image, _ = bj.transport.render_direct(scene, spp=args.paths, seed=args.seed, progress=True)
     seconds = time.perf_counter() - t0
     settings = {
         "layers": spec,
@@ -167,10 +165,12 @@ def _render_layers(args) -> int:
         "seed": args.seed,
         "model": OWN_SHAPE,
     }
-    io.write_image(args.out, target.image, attributes={"bssrdf_settings": json.dumps(settings)})
+    io.write_image(args.out, image, attributes={"bssrdf_settings": json.dumps(settings)})
     if args.png:
-        exposure = args.exposure if args.exposure is not None else io.auto_exposure(target.image, target.mask)
-        io.write_image(args.png, target.image, exposure=exposure)
+        origins, directions = scene.camera.rays()
+        mask = scene.outer_mesh.ray.intersects_any(origins, directions).reshape(image.shape[:2])
+        exposure = args.exposure if args.exposure is not None else io.auto_exposure(image, mask)
+        io.write_image(args.png, image, exposure=exposure)
     regions = ", ".join(
         f"{r.name} (eta {r.eta:g}{'' if r.medium is not None else ', clear'})" for r in scene.regions
     )

@@ -222,20 +222,9 @@ def make_target(
     if backend == "paths":
         if not layered:
             raise ValueError("backend 'paths' is for a LayeredScene (use 'bssrdf' or 'mitsuba')")
-        from bssrdf_jax.transport import walk_direct
-        from bssrdf_jax.transport._path_table import _pixels_of_object
+        from bssrdf_jax.transport import render_direct
 
-        values, variance = walk_direct(scene, spp=spp, seed=seed)
-        rows = _pixels_of_object(scene.outer_mesh, scene.camera)
-        flat = np.zeros((scene.camera.height * scene.camera.width, 3))
-        env = [x for x in scene.lights if isinstance(x, bj.EnvironmentLight)]
-        if env:
-            flat[:] = env[0].radiance
-        flat[rows] = values
-        var = np.zeros_like(flat)
-        var[rows] = variance
-        clean = flat.reshape(scene.camera.height, scene.camera.width, 3)
-        mc_std = np.sqrt(var).reshape(clean.shape)
+        clean, mc_std = render_direct(scene, spp=spp, seed=seed, progress=progress)
         origins, directions = scene.camera.rays()
         mask = (scene.outer_mesh.ray.intersects_first(origins, directions) >= 0).reshape(clean.shape[:2])
         settings = {"spp": spp, "seed": seed}

@@ -7,13 +7,21 @@ Units: mm, mm^-1.
 """
 
 from ._joint_table import JointPathTable, trace_joint_paths
-from ._path_table import DEFAULT_SIGMA_T_RATIO, PathTable, ladder_nodes, trace_paths, walk_direct
+from ._path_table import (
+    DEFAULT_SIGMA_T_RATIO,
+    PathTable,
+    ladder_nodes,
+    render_direct,
+    trace_paths,
+    walk_direct,
+)
 
 __all__ = [
     "DEFAULT_SIGMA_T_RATIO",
     "JointPathTable",
     "PathTable",
     "ladder_nodes",
+    "render_direct",
     "trace_joint_paths",
     "trace_paths",
     "walk_direct",

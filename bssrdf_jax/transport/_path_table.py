@@ -33,7 +33,7 @@ from ._bvh import build_bvh
 from ._layered_walk import walk_layered_pixels
 from ._walk import walk_pixels
 
-__all__ = ["PathTable", "ladder_nodes", "trace_paths", "walk_direct"]
+__all__ = ["PathTable", "ladder_nodes", "render_direct", "trace_paths", "walk_direct"]
 
 DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (benchmarks/own_shape.py measures it)
 DEFAULT_ALBEDO_NODES = 48
@@ -324,11 +324,13 @@ class _LayeredWalker:
         g_regions = self.g.copy()
         for i, index in enumerate(self.free_regions):
             sigma_t_regions[index], albedo_regions[index], g_regions[index] = sigma_t[i], alpha0[i], g[i]
+        first = self.free_regions[0] if self.free_regions else -1
+        ratios1 = ratios[0] if self.free_regions else np.ones(1)
         second = self.free_regions[1] if len(self.free_regions) == 2 else -1
         ratios2 = ratios[1] if len(self.free_regions) == 2 else np.ones(1)
         return walk_layered_pixels(
             rows, *self.camera, int(spp), int(first_sample), int(seed), sigma_t_regions, albedo_regions,
-            g_regions, self.eta, int(self.free_regions[0]), np.asarray(ratios[0], np.float64), int(second),
+            g_regions, self.eta, int(first), np.asarray(ratios1, np.float64), int(second),
             np.asarray(ratios2, np.float64),
             self.dirs, self.points, self.has_env, self.eps, int(max_scatter), self.face_inner, self.face_outer,
             *self.bvh.arrays(),
@@ -390,16 +392,21 @@ def walk_direct(
     3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order).
 
     What a :class:`PathTable` interpolates, for checking it; with a :class:`LayeredScene`, its
-    exact render (``material`` None: every region's own medium; else region ``region``'s
-    replaced by it).  ``alpha0``: the top albedo walked (default: each channel's albedo itself,
-    no reweighting); with a table's ``alpha0``, ``seed`` and ``spp`` the walks are the table's
-    own, so the two differ only by the interpolation in sigma_t.
+    exact render: with ``region`` (and ``material``, default the region's own medium) that
+    region walked as a table walks it; without, every region's own medium, each absorbing by
+    weight (the least noisy estimate: what renders and targets use).  ``alpha0``: the top albedo
+    walked (default: each channel's albedo itself, no reweighting); with a table's ``alpha0``,
+    ``seed`` and ``spp`` the walks are the table's own, so the two differ only by the
+    interpolation in sigma_t.
     """
     if isinstance(scene, LayeredScene) and region is None:
-        media = [r.name for r in scene.regions if r.medium is not None]
-        if not media:
+        if material is not None:
+            raise ValueError(
+                "walk_direct: a material for a LayeredScene needs region= (the region it replaces)"
+            )
+        if not any(r.medium is not None for r in scene.regions):
             raise ValueError("the LayeredScene has no region with a medium")
-        region = media[0]
+        return _walk_layered_media(scene, spp, seed, max_scatter, progress)
     walker, g, material = _walker_for(scene, material, region)
     values = np.zeros((len(walker.rows), 3))
     variance = np.zeros_like(values)
@@ -423,6 +430,53 @@ def walk_direct(
                 variance[chunk, c] = spread @ walker.colors[:, c] ** 2
                 bar.update()
     return values, variance
+
+
+def _walk_layered_media(scene, spp, seed, max_scatter, progress):
+    """walk_direct of a LayeredScene with every region fixed (no free region)."""
+    from tqdm.auto import tqdm
+
+    walker = _LayeredWalker(scene, ())
+    values = np.zeros((len(walker.rows), 3))
+    variance = np.zeros_like(values)
+    chunks = np.array_split(np.arange(len(walker.rows)), max(1, min(16, len(walker.rows) // 64)))
+    with tqdm(
+        total=walker.n_channels * len(chunks), desc="walking paths", disable=not progress, leave=False
+    ) as bar:
+        for c in range(walker.n_channels):
+            for chunk in chunks:
+                sums, squares, *_ = walker.walk_joint(
+                    walker.rows[chunk], spp, seed, (), (), (), (), max_scatter, 0, c
+                )
+                m = sums[:, :, 0, 0] / spp  # (pixels, slots)
+                spread = np.maximum(squares[:, :, 0, 0] / spp - m * m, 0) / (spp - 1)
+                channels = range(3) if walker.n_channels == 1 else (c,)
+                for k in channels:
+                    values[chunk, k] = m @ walker.colors[:, k]
+                    variance[chunk, k] = spread @ walker.colors[:, k] ** 2
+                bar.update()
+    return values, variance
+
+
+def render_direct(scene, spp: int = DEFAULT_SPP, seed: int = 0, progress: bool = True):
+    """The exact image of a :class:`LayeredScene` (every region's own medium): (image (H, W, 3),
+    its Monte Carlo std (H, W, 3)); pixels that miss the object see the environment (or 0).
+    Units: radiance of the lights' units."""
+    if not isinstance(scene, LayeredScene):
+        raise TypeError(f"render_direct renders a bssrdf_jax.LayeredScene, got {type(scene).__name__}")
+    if int(spp) != spp or spp < 2:
+        raise ValueError(f"spp must be an integer >= 2, got {spp}")
+    values, variance = walk_direct(scene, spp=int(spp), seed=seed, progress=progress)
+    rows = _pixels_of_object(scene.outer_mesh, scene.camera)
+    cam = scene.camera
+    image = np.zeros((cam.height * cam.width, 3))
+    env = [x for x in scene.lights if isinstance(x, EnvironmentLight)]
+    if env:
+        image[:] = env[0].radiance
+    std = np.zeros_like(image)
+    image[rows] = values
+    std[rows] = np.sqrt(variance)
+    return image.reshape(cam.height, cam.width, 3), std.reshape(cam.height, cam.width, 3)
 
 
 def trace_paths(
