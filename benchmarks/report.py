@@ -587,6 +587,8 @@ def write_report(quick: bool = False) -> Path:
             "",
         ]
 
+    lines += _layered_section()
+
     table, name = _load("single_table.json", "single_table_quick.json")
     if table:
         lines += [
@@ -684,6 +686,91 @@ def write_report(quick: bool = False) -> Path:
     path.write_text("\n".join(lines) + "\n")
     write_readme_figures()
     return path
+
+
+def _fits_line(entry):
+    """Per region of a layered fit: signed biases and Laplace z (R / G / B) per coefficient."""
+    parts = []
+    for name, region in entry["regions"].items():
+        for key in ("sigma_a", "sigma_s"):
+            c = region[key]
+            parts.append(
+                f"{name} {'σ_a' if key == 'sigma_a' else 'σ_s'} {' / '.join(_spct(b) for b in c['bias'])} "
+                f"(z {' / '.join(f'{z:+.1f}' for z in c['z'])})"
+            )
+    return "; ".join(parts)
+
+
+def _layered_section() -> list:
+    layered, _ = _load("layered.json")
+    if not layered:
+        return []
+    st = layered["settings"]
+    lines = [
+        "## Layered objects (nested media) vs Mitsuba 3",
+        "",
+        _machine_line(layered, "layered.json"),
+        "",
+        f"{st['size']} px. Forward: the exact walk through the regions (`bssrdf_jax.transport.walk_direct`, "
+        f"{st['spp']} paths per pixel, every region absorbing by weight) against Mitsuba volpath with nested "
+        f"media (a dielectric per interface with interior and exterior media, {st['passes']} passes of "
+        f"{st['mitsuba_spp']} spp, each channel a grey medium). z = difference / combined Monte Carlo std, over "
+        "the pixels where the combined relative std is at least 1e-3 (below it a pixel's paths nearly all "
+        "miss the media; there Mitsuba's image lies up to 5e-4 below the exact 1 of a path through clear "
+        "glass, a float32 leak at mesh edges, many sigma of a near-zero error) and over all pixels. "
+        "Goals (issue 17): mean within 2%, z mean within ±0.1, z std 0.8–1.25.",
+        "",
+        "| case | pixels | mean ratio (R/G/B) | z mean (R/G/B) | z std (R/G/B) | z mean, all pixels | walk s | Mitsuba s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, f in layered["forward"].items():
+        zn, za = f["z_noisy"], f["z_all"]
+        lines.append(
+            f"| {label} | {zn['pixels']} of {f['pixels']} | {' / '.join(f'{r:.4f}' for r in f['mean_ratio'])} | "
+            f"{' / '.join(f'{z:+.2f}' for z in zn['mean'])} | {' / '.join(f'{z:.2f}' for z in zn['std'])} | "
+            f"{' / '.join(f'{z:+.2f}' for z in za['mean'])} | {f['walk_seconds']:.1f} | {f['mitsuba_seconds']:.1f} |"
+        )
+    lines += [
+        "",
+        "Inverse: a Mitsuba target of the index-matched two-layer sphere (skin1 1 mm over skin2) under the "
+        "directional light, shot noise 1e5, fitted by `fitting.fit_layers` from 1.3× the truth's σ_a and "
+        "σ_s / 1.3 (tables traced around the start; a new one when the optimum lies near a ladder's end). "
+        "Bias and Laplace z per channel R / G / B.",
+        "",
+        "| free | table spp | result | reduced χ² | verdict | tables | fit s (tracing) | MCMC 68% covers | notes |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in layered["inverse"]:
+        cover = "–"
+        if "mcmc" in e:
+            cover = "; ".join(
+                f"{k.replace('sigma_a', 'σ_a').replace('sigma_s', 'σ_s')} {''.join('✓' if c else '✗' for c in v)}"
+                for k, v in e["mcmc"]["covered_68"].items()
+            )
+        notes = " ".join(
+            n.split(":")[0] + (":" + n.split(":", 1)[1] if "combination" in n else "") for n in e["notes"]
+        )
+        chi2 = e["reduced_chi2"]
+        lines.append(
+            f"| {' + '.join(e['free'])} | {e['spp']} | {_fits_line(e)} | {'–' if chi2 is None else f'{chi2:.2f}'} | "
+            f"{e['verdict']} | {e['rounds']} | {e['seconds']:.0f} ({e['trace_seconds']:.0f}) | {cover} | {notes or '–'} |"
+        )
+    cal = layered.get("calibration", {})
+    if cal:
+        lines += [
+            "",
+            "Calibration of the one-region fits: more Mitsuba targets (other seeds), each fitted with its own "
+            "table (other seeds), Laplace z over every coefficient: "
+            + "; ".join(
+                f"{name} ({c['targets']} targets, {c['spp']} spp): z mean {c['z_mean']:+.2f}, std {c['z_std']:.2f}, "
+                f"68% intervals cover {100 * c['covered_68']:.0f}%, 95% cover {100 * c['covered_95']:.0f}%, "
+                f"{c['seconds_per_fit']:.0f} s per fit"
+                for name, c in cal.items()
+                if c.get("z_mean") is not None
+            )
+            + f". Peak memory {layered['peak_rss_mb']:.0f} MiB.",
+        ]
+    return lines + [""]
 
 
 def _calibration_section() -> list:

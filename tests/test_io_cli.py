@@ -159,3 +159,59 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
     # skin1 (Jensen et al. 2001), within 15% from a coarse 24 px target
     np.testing.assert_allclose(summary["material_per_mm"]["sigma_a"], [0.032, 0.17, 0.48], rtol=0.15)
     np.testing.assert_allclose(summary["material_per_mm"]["sigma_s"], [0.74, 0.88, 1.01], rtol=0.15)
+
+
+def test_cli_layered_render_synth_fit(tmp_path, capsys):
+    """--layers: a built-in layered object rendered (exact walk), synthesised with the paths
+    backend, and one region fitted with the others known; bad usage in one line."""
+    image = tmp_path / "milk.exr"
+    assert (
+        main(["render", "--layers", "glass_of_milk", "--size", "12", "--paths", "8", "--out", str(image)])
+        == 0
+    )
+    rendered = io.read_image(image)
+    assert rendered.shape == (12, 12, 3) and np.all(np.isfinite(rendered))
+    assert float(rendered[0, 0, 0]) == 1.0  # a corner sees the uniform environment
+    spec = tmp_path / "sphere.json"
+    spec.write_text(
+        json.dumps(
+            {
+                "regions": [
+                    {
+                        "name": "outer",
+                        "mesh": "sphere",
+                        "material": {"sigma_a": 0.05, "sigma_s": 0.9, "eta": 1.0},
+                    },
+                    {
+                        "name": "core",
+                        "mesh": "sphere",
+                        "scale": 0.8,
+                        "inside": "outer",
+                        "material": {"sigma_a": 0.04, "sigma_s": 1.3, "eta": 1.0},
+                    },
+                ],
+                "lights": ["dir:0.3,-1,-0.5"],
+            }
+        )
+    )
+    target = tmp_path / "sphere"
+    synth = ["synth", "--layers", str(spec), "--backend", "paths", "--size", "12", "--spp", "512"]
+    assert main([*synth, "--noise", "shot:1e5", "--out", str(target)]) == 0
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(target), "--free", "core", "--paths", "128", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert set(summary["materials_per_mm"]) == {"core"}
+    np.testing.assert_allclose(summary["materials_per_mm"]["core"]["sigma_s"], 1.3, rtol=0.5)
+    capsys.readouterr()
+    assert main(["fit", str(target), "--free", "skin", "--out", str(out)]) == 2
+    assert "no region 'skin'" in capsys.readouterr().err
+    assert main(["render", "--layers", "nope", "--out", str(image)]) == 2
+    assert "neither one of" in capsys.readouterr().err
+    assert main(["render", "--layers", "glass_of_milk", "--mesh", "cube", "--out", str(image)]) == 2
+    assert "does not apply with --layers" in capsys.readouterr().err
+    assert main(["synth", "--layers", "glass_of_milk", "--out", str(target)]) == 2
+    assert "--backend mitsuba or paths" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"regions": [{"name": "a", "mesh": "sphere", "material": {"sigma_a": 0.1}}]}))
+    assert main(["render", "--layers", str(bad), "--out", str(image)]) == 2
+    assert "regions[0].material needs sigma_s" in capsys.readouterr().err
