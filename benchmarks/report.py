@@ -1075,6 +1075,35 @@ def readme_figures() -> list:
             "coefficient (docs/benchmarks.md, with the renderer's own sampling error by sample count).",
             "",
         ]
+    layered, _ = _load("layered.json")
+    if layered:
+        forward = layered["forward"]
+        ratios = [r for f in forward.values() for r in f["mean_ratio"]]
+        z_means = [z for f in forward.values() for z in f["z_noisy"]["mean"]]
+        z_stds = [z for f in forward.values() for z in f["z_noisy"]["std"]]
+        best = {}
+        for e in layered["inverse"]:
+            key = " + ".join(e["free"])
+            if key not in best or e["spp"] > best[key]["spp"]:
+                best[key] = e
+        fits = []
+        for key, e in best.items():
+            worst_a = max(abs(b) for r in e["regions"].values() for b in r["sigma_a"]["bias"])
+            worst_s = max(abs(b) for r in e["regions"].values() for b in r["sigma_s"]["bias"])
+            worst_z = max(abs(z) for r in e["regions"].values() for c in r.values() for z in c["z"])
+            fits.append(
+                f"{key} free ({e['spp']} spp): σ_s within {100 * worst_s:.0f}%, σ_a within {100 * worst_a:.0f}%, "
+                f"|z| ≤ {worst_z:.1f}, {e['seconds']:.0f} s"
+            )
+        out += [
+            f"**Layered objects** ({_stamp(layered, 'layered.json')}; {layered['settings']['size']} px): against "
+            "Mitsuba's nested media (glass of milk, two-layer sphere), mean radiance ratio "
+            f"{min(ratios):.4f}-{max(ratios):.4f}, per-pixel z mean {min(z_means):+.2f}…{max(z_means):+.2f}, std "
+            f"{min(z_stds):.2f}-{max(z_stds):.2f}. Fits from a Mitsuba target of the two-layer sphere: "
+            + "; ".join(fits)
+            + " (docs/benchmarks.md).",
+            "",
+        ]
     tables, _ = _load("halfspace_tables.json")
     cache, _ = _load("halfspace_tables_cache.json")
     if tables:
