@@ -35,6 +35,7 @@ SCRIPTS = [
         ["--size", "24", "--spp", "256", "--fit-spp", "256", "--joint-spp", "0", "--calibration", "2"],
         [],
     ),
+    ("benchmarks.layered_fast", ["--size", "16", "--spp", "128"], []),
     ("benchmarks.calibration", ["--quick"], []),
     ("benchmarks.demo", [], []),
 ]

@@ -2,7 +2,9 @@
 
 ``ProfileModel`` is the interface (an abstract equinox module); ``Jensen2001``, ``BetterDipole``
 and ``PhotonBeamDiffusion`` implement it; :func:`resolve_model` turns a name from :data:`MODELS`
-into a model; :mod:`profiles` has the same quantities as plain functions.
+into a model; :mod:`profiles` has the same quantities as plain functions.  ``TwoLayerDiffusion``
+(a planar layer over a base, the fast layered approximation) is built with its layer's thickness
+and the fixed material, so it has no name.
 """
 
 from . import profiles
@@ -12,6 +14,7 @@ from ._dipole import Jensen2001
 from ._pbd import PhotonBeamDiffusion
 from ._registry import DEFAULT_MODEL, MODELS, describe_models, resolve_model
 from ._tabulated import TableSettings, TabulatedHalfSpace, half_space_table
+from ._two_layer import TwoLayerDiffusion
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -23,6 +26,7 @@ __all__ = [
     "ProfileModel",
     "TableSettings",
     "TabulatedHalfSpace",
+    "TwoLayerDiffusion",
     "describe_models",
     "half_space_table",
     "profiles",

@@ -1,0 +1,229 @@
+"""A planar layer over a half-space: the two-layer diffusion solution, in frequency space.
+
+The fast approximation for layered objects (the exact one is ``bssrdf_jax.transport``'s walk of
+nested regions).  The diffusion equation of a layer (thickness d) over a semi-infinite base, with
+the seed's boundary condition on top (the fluence vanishes at the extrapolated boundary
+``z_b = 2 A D``, Jensen 2001), fluence over n^2 and flux continuous at the interface, has a closed
+form in 2-D Fourier space (Kienle et al. 1998, Appl. Opt. 37, 779, steady state); with
+``alpha_i = sqrt(sigma_tr,i^2 + k^2)``, ``m = (n_base / n_layer)^2``, ``gamma = D1 alpha1 / (D2 alpha2)``
+and ``beta = m / gamma``, a unit source at depth z0 gives the exitance ``D1 dphi/dz`` at z = 0:
+
+    in the layer: (e^{-a1 z0} + e^{-a1 (z0 + 2 z_b)}) / 2
+                  x [(1 + beta) + (1 - beta) e^{-2 a1 (d - z0)}] / [(1 + beta) + (1 - beta) e^{-2 a1 (d + z_b)}]
+    in the base:  gamma (e^{-a1 d} + e^{-a1 (d + 2 z_b)}) e^{-a2 (z0 - d)}
+                  / [(m + gamma) + (gamma - m) e^{-2 a1 (d + z_b)}]
+
+Both reduce to the classical dipole's transform when the two media are one (``beta = gamma = m = 1``).
+The source is the classical dipole's: one reduced mean free path deep (strength alpha1'), or, under
+a layer thinner than that, the rest of that optical depth into the base (strength alpha2').  A
+thick layer gives the layer's classical dipole (seed eq. 10), a vanishing one the base's under the
+layer's boundary, and one medium split in two its own dipole at any thickness.
+
+Tried first and measured worse (skin1 over skin2, eta 1.3, against the exact walk, 1 mm layer):
+Donner & Jensen 2005 (multipole slabs added by Kubelka-Munk in frequency space), which changes
+one medium split in two by -6 to +24% in total reflectance; and a source spread like the beam
+(first interactions in the layer at their mean depth, the rest in the base): blue +25%, against
++3% for this.
+
+R(r) comes back from frequency space with a fast Hankel transform (FFTLog, Hamilton 2000: the
+coefficients from ``scipy.fft.fht``, the FFTs in JAX).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.fft
+
+from ..physics import optics
+from ..physics._material import Material
+from ..physics._numerics import sqrt0
+from ._base import ProfileModel
+
+__all__ = ["TwoLayerDiffusion", "two_layer_hat"]
+
+# FFTLog grid: points per decade and decades either side of k = 1 / (shortest mean free path)
+_PER_DECADE = 256
+_DECADES = 8
+_N = 2 * _DECADES * _PER_DECADE
+_DLN = float(np.log(10.0) / _PER_DECADE)
+_OFFSET = float(scipy.fft.fhtoffset(_DLN, mu=0.0, initial=0.0))
+# radii below this many shortest mean free paths take the profile's value there
+_FLOOR = 1e-4
+_LOG_NODES = (np.arange(_N) - (_N - 1) / 2) * _DLN  # ln(k L) on input; ln(r / L) - offset on output
+
+
+def _fht_coefficients() -> np.ndarray:
+    """The order-0 FFTLog coefficients u_m (rfft layout), read off scipy's transform of an impulse:
+    ``fht(a) = flip(irfft(rfft(a) u))``, and ``rfft`` of the unit impulse is all ones."""
+    impulse = np.zeros(_N)
+    impulse[0] = 1.0
+    return np.fft.rfft(np.flip(scipy.fft.fht(impulse, _DLN, mu=0.0, offset=_OFFSET)))
+
+
+_U = _fht_coefficients()
+
+
+def _diffuse_fresnel(eta):
+    """F_dr for diffuse light inside a medium of relative index ``eta`` on either side of 1: Egan &
+    Hilgeman's fits as Jensen et al. 2001 quote them (the eta >= 1 one is ``optics``')."""
+    eta = jnp.asarray(eta)
+    inner = jnp.maximum(eta, 1.0)
+    outer = jnp.minimum(eta, 1.0)
+    above = optics.diffuse_fresnel_reflectance(inner)
+    below = -0.4399 + 0.7099 / outer - 0.3319 / outer**2 + 0.0636 / outer**3
+    return jnp.where(eta >= 1.0, above, below)
+
+
+def _extrapolation(material: Material, eta):
+    """z_b = 2 A D, ``A = (1 + F_dr) / (1 - F_dr)``, ``D = 1 / (3 sigma_t')`` (Jensen 2001), mm
+    (3,): the extrapolated boundary's distance for relative index ``eta`` (inside over outside)."""
+    f_dr = _diffuse_fresnel(eta)
+    return 2.0 * (1.0 + f_dr) / (1.0 - f_dr) / (3.0 * material.sigma_t_reduced)
+
+
+def _in_layer(a1, z0, thickness, z_b, beta):
+    """Exitance (3, K) of a unit source at depth z0 inside the layer."""
+    dipole = 0.5 * (jnp.exp(-a1 * z0) + jnp.exp(-a1 * (z0 + 2.0 * z_b)))
+    top = (1.0 + beta) + (1.0 - beta) * jnp.exp(-2.0 * a1 * (thickness - z0))
+    bottom = (1.0 + beta) + (1.0 - beta) * jnp.exp(-2.0 * a1 * (thickness + z_b))
+    return dipole * top / bottom
+
+
+def _in_base(a1, a2, below, thickness, z_b, beta):
+    """Exitance (3, K) of a unit source ``below`` mm under the interface, in the base."""
+    through = jnp.exp(-a1 * thickness) + jnp.exp(-a1 * (thickness + 2.0 * z_b))
+    bottom = (1.0 + beta) + (1.0 - beta) * jnp.exp(-2.0 * a1 * (thickness + z_b))
+    return through * jnp.exp(-a2 * below) / bottom
+
+
+def _wavenumber(material: Material, k):
+    """``s = sqrt(sigma_tr^2 + k^2)`` (3, K) for k (3, K) mm^-1 (finite slope at 0)."""
+    return sqrt0(material.sigma_tr_squared[:, None] + k * k)
+
+
+def two_layer_hat(k, layer: Material, base: Material, thickness):
+    """The layered medium's diffuse reflectance (3, K) in frequency space for k (3, K) mm^-1, k > 0
+    (this module's docstring); as k -> 0 the total diffuse reflectance."""
+    a1, a2 = _wavenumber(layer, k), _wavenumber(base, k)
+    d1 = 1.0 / (3.0 * layer.sigma_t_reduced[:, None])
+    d2 = 1.0 / (3.0 * base.sigma_t_reduced[:, None])
+    beta = (base.eta / layer.eta) ** 2 * d2 * a2 / (d1 * a1)
+    z_b = _extrapolation(layer, layer.eta)[:, None]
+    sigma1 = layer.sigma_t_reduced[:, None]
+    sigma2 = base.sigma_t_reduced[:, None]
+    tau = sigma1 * thickness
+    # one source one reduced mean free path deep (Jensen 2001), in whichever medium that is
+    inside = tau > 1.0
+    depth = jnp.where(inside, 1.0 / sigma1, thickness)
+    below = jnp.where(inside, 1.0 / sigma2, (1.0 - tau) / sigma2)
+    upper = layer.albedo_reduced[:, None] * _in_layer(a1, depth, thickness, z_b, beta)
+    lower = base.albedo_reduced[:, None] * _in_base(a1, a2, below, thickness, z_b, beta)
+    return jnp.where(inside, upper, lower)
+
+
+class _LogRadiusRows(eqx.Module):
+    """R(r) per channel on uniform ln r nodes (their own per channel), linear in ln r between
+    them.  Flat below ``log_floor`` (1e-4 shortest mean free paths: the profile is flat there, and
+    the transform's division by r would amplify its rounding) and beyond the last node."""
+
+    log_r0: jax.Array  # (3,) ln of the first node, mm
+    log_floor: jax.Array  # (3,) ln of the radius below which R is taken flat, mm
+    values: jax.Array  # (3, N) mm^-2
+
+    def __call__(self, r):
+        r = jnp.asarray(r)[..., None]  # (..., 1) against channels
+        t = (jnp.maximum(jnp.log(jnp.maximum(r, 1e-30)), self.log_floor) - self.log_r0) / _DLN
+        t = jnp.clip(t, 0.0, _N - 1.0)
+        j = jnp.clip(jnp.floor(t), 0, _N - 2).astype(jnp.int32)
+        f = t - j
+        channel = jnp.arange(3)
+        return (1.0 - f) * self.values[channel, j] + f * self.values[channel, j + 1]
+
+
+class TwoLayerDiffusion(ProfileModel):
+    """A planar layer of given thickness over a semi-infinite base: the two-layer diffusion
+    solution with the seed's boundary condition (this module's docstring).
+
+    Every order of scattering, approximately (no separate single scattering); the renderer's
+    radiance is the seed's ``F_t(cos_o) R / pi`` (exit scale 1, as ``"jensen2001"``).  Thick layers
+    give the layer's classical dipole, vanishing ones the base's; one medium split in two gives
+    its own classical dipole at any thickness.
+
+    Exactly one of ``layer`` and ``base`` is given; the material passed to the renderer and the
+    fits is the other one, so a fit frees that one.  The top boundary's relative index is the
+    layer's ``eta`` (the scene's); at the inner interface the fluence jumps by
+    ``(base.eta / layer.eta)^2`` (no Fresnel reflection there).
+
+    Args:
+        thickness: the layer's thickness, mm, > 0 (a leaf: differentiable).
+        layer: the top layer's material, or None when it is the free one.
+        base: the base's material, or None when it is the free one.
+    """
+
+    thickness: jax.Array
+    layer: Material | None = None
+    base: Material | None = None
+    name: ClassVar[str] = "two_layer_diffusion"
+    separates_single: ClassVar[bool] = False
+
+    def __check_init__(self):
+        if (self.layer is None) == (self.base is None):
+            raise ValueError(
+                "TwoLayerDiffusion needs exactly one of layer= and base= (the other is the material "
+                "the renderer and the fits pass in)"
+            )
+        for field in ("layer", "base"):
+            value = getattr(self, field)
+            if value is not None and not isinstance(value, Material):
+                raise ValueError(
+                    f"TwoLayerDiffusion.{field} must be a bssrdf_jax.Material or None, got {value!r}"
+                )
+        if not isinstance(self.thickness, jax.core.Tracer):
+            value = np.asarray(self.thickness, dtype=float)
+            if value.shape != () or not np.isfinite(value) or value <= 0.0:
+                raise ValueError(
+                    f"TwoLayerDiffusion.thickness must be one finite number > 0 mm, got {self.thickness!r}"
+                )
+
+    def pair(self, material: Material) -> tuple[Material, Material]:
+        """(layer, base), with ``material`` in the free place."""
+        if self.layer is None:
+            return material, self.base
+        return self.layer, material
+
+    def pointwise(self, material: Material, r_min=None, r_max=None):
+        del r_min, r_max  # the grid spans 1e-8 to 1e8 shortest mean free paths
+        layer, base = self.pair(material)
+        dtype = material.sigma_a.dtype
+        thickness = jnp.asarray(self.thickness, dtype)
+        # the grid's scale: the shortest reduced mean free path (a numerical choice, not differentiated)
+        scale = jax.lax.stop_gradient(jnp.minimum(1.0 / layer.sigma_t_reduced, 1.0 / base.sigma_t_reduced))
+        nodes = jnp.asarray(_LOG_NODES, dtype)
+        k = jnp.exp(nodes)[None, :] / scale[:, None]  # (3, N) mm^-1, > 0
+        # int R(k) J0(k r) k dk / (2 pi) = fht(k R)(r) / (2 pi r)
+        complex_dtype = jnp.result_type(dtype, jnp.complex64)
+        spectrum = jnp.fft.rfft(k * two_layer_hat(k, layer, base, thickness), axis=-1)
+        transformed = jnp.flip(jnp.fft.irfft(spectrum * jnp.asarray(_U, complex_dtype), _N, axis=-1), axis=-1)
+        log_r = nodes[None, :] + _OFFSET + jnp.log(scale)[:, None]  # (3, N) ln r, mm
+        values = transformed / (2.0 * jnp.pi * jnp.exp(log_r))
+        floor = jnp.log(_FLOOR * scale)
+        return _LogRadiusRows(log_r[:, 0], floor, values.astype(dtype))
+
+    def profile(self, r, material: Material):
+        return self.pointwise(material)(r)
+
+    def total(self, material: Material):
+        layer, base = self.pair(material)
+        # k -> 0: a wavenumber far below any medium's (finite where sigma_a = 0)
+        scale = jnp.minimum(1.0 / layer.sigma_t_reduced, 1.0 / base.sigma_t_reduced)
+        k = jax.lax.stop_gradient(1e-12 / scale)[:, None]
+        thickness = jnp.asarray(self.thickness, k.dtype)
+        return two_layer_hat(k, layer, base, thickness)[:, 0]
+
+    def exit_scale(self, material: Material):
+        return jnp.ones((), material.sigma_a.dtype)
