@@ -15,7 +15,8 @@ and ``beta = m / gamma``, a unit source at depth z0 gives the exitance ``D1 dphi
 
 Both reduce to the classical dipole's transform when the two media are one (``beta = gamma = m = 1``).
 The source is the classical dipole's: one reduced mean free path deep (strength alpha1'), or, under
-a layer thinner than that, the rest of that optical depth into the base (strength alpha2').  A
+a layer of optical depth tau = sigma_t1' d < 1, the rest of that depth into the base, with strength
+``alpha2' + (alpha1' - alpha2') tau`` (continuous where it crosses; a kink there).  A
 thick layer gives the layer's classical dipole (seed eq. 10), a vanishing one the base's under the
 layer's boundary, and one medium split in two its own dipole at any thickness.
 
@@ -46,7 +47,7 @@ from ._base import ProfileModel
 
 __all__ = ["TwoLayerDiffusion", "two_layer_hat"]
 
-# FFTLog grid: points per decade and decades either side of k = 1 / (shortest mean free path)
+# FFTLog grid: points per decade and decades either side of k = 1 mm^-1
 _PER_DECADE = 256
 _DECADES = 8
 _N = 2 * _DECADES * _PER_DECADE
@@ -54,7 +55,7 @@ _DLN = float(np.log(10.0) / _PER_DECADE)
 _OFFSET = float(scipy.fft.fhtoffset(_DLN, mu=0.0, initial=0.0))
 # radii below this many shortest mean free paths take the profile's value there
 _FLOOR = 1e-4
-_LOG_NODES = (np.arange(_N) - (_N - 1) / 2) * _DLN  # ln(k L) on input; ln(r / L) - offset on output
+_LOG_NODES = (np.arange(_N) - (_N - 1) / 2) * _DLN  # ln(k mm) on input; ln(r / mm) - offset on output
 
 
 def _fht_coefficients() -> np.ndarray:
@@ -117,12 +118,15 @@ def two_layer_hat(k, layer: Material, base: Material, thickness):
     sigma1 = layer.sigma_t_reduced[:, None]
     sigma2 = base.sigma_t_reduced[:, None]
     tau = sigma1 * thickness
-    # one source one reduced mean free path deep (Jensen 2001), in whichever medium that is
+    # one source one reduced mean free path deep (Jensen 2001), in whichever medium that is; under a
+    # thinner layer its strength goes from the base's albedo to the layer's with the optical depth
+    # spent in the layer, so that nothing jumps where the source crosses the interface
     inside = tau > 1.0
     depth = jnp.where(inside, 1.0 / sigma1, thickness)
     below = jnp.where(inside, 1.0 / sigma2, (1.0 - tau) / sigma2)
-    upper = layer.albedo_reduced[:, None] * _in_layer(a1, depth, thickness, z_b, beta)
-    lower = base.albedo_reduced[:, None] * _in_base(a1, a2, below, thickness, z_b, beta)
+    albedo1, albedo2 = layer.albedo_reduced[:, None], base.albedo_reduced[:, None]
+    upper = albedo1 * _in_layer(a1, depth, thickness, z_b, beta)
+    lower = (albedo2 + (albedo1 - albedo2) * tau) * _in_base(a1, a2, below, thickness, z_b, beta)
     return jnp.where(inside, upper, lower)
 
 
@@ -197,21 +201,23 @@ class TwoLayerDiffusion(ProfileModel):
         return self.layer, material
 
     def pointwise(self, material: Material, r_min=None, r_max=None):
-        del r_min, r_max  # the grid spans 1e-8 to 1e8 shortest mean free paths
+        del r_min, r_max  # the grid spans 1e-8 to 1e8 mm
         layer, base = self.pair(material)
         dtype = material.sigma_a.dtype
         thickness = jnp.asarray(self.thickness, dtype)
-        # the grid's scale: the shortest reduced mean free path (a numerical choice, not differentiated)
-        scale = jax.lax.stop_gradient(jnp.minimum(1.0 / layer.sigma_t_reduced, 1.0 / base.sigma_t_reduced))
+        # one fixed grid, 1e-8 to 1e8 mm^-1 (any medium's range): nothing moves with the material,
+        # so derivatives are those of exactly what is evaluated
         nodes = jnp.asarray(_LOG_NODES, dtype)
-        k = jnp.exp(nodes)[None, :] / scale[:, None]  # (3, N) mm^-1, > 0
+        k = jnp.broadcast_to(jnp.exp(nodes), (3, _N))  # mm^-1, > 0
         # int R(k) J0(k r) k dk / (2 pi) = fht(k R)(r) / (2 pi r)
         complex_dtype = jnp.result_type(dtype, jnp.complex64)
         spectrum = jnp.fft.rfft(k * two_layer_hat(k, layer, base, thickness), axis=-1)
         transformed = jnp.flip(jnp.fft.irfft(spectrum * jnp.asarray(_U, complex_dtype), _N, axis=-1), axis=-1)
-        log_r = nodes[None, :] + _OFFSET + jnp.log(scale)[:, None]  # (3, N) ln r, mm
+        log_r = jnp.broadcast_to(nodes + _OFFSET, (3, _N))  # ln r, mm
         values = transformed / (2.0 * jnp.pi * jnp.exp(log_r))
-        floor = jnp.log(_FLOOR * scale)
+        # below 1e-4 shortest mean free paths R is flat (a numerical choice, not differentiated)
+        shortest = jnp.minimum(1.0 / layer.sigma_t_reduced, 1.0 / base.sigma_t_reduced)
+        floor = jax.lax.stop_gradient(jnp.log(_FLOOR * shortest))
         return _LogRadiusRows(log_r[:, 0], floor, values.astype(dtype))
 
     def profile(self, r, material: Material):
