@@ -17,6 +17,11 @@ what ignoring the layer costs, ``pbd`` with the layer's material alone and with 
 Per model: the mean radiance ratio to the exact walk per channel (with the walk's standard error),
 and the RMS of the per-pixel relative difference (the walk's own noise included; its RMS is given).
 The environment's mirror reflection (identical in both) is removed from every image first.
+Inverse (``point`` set-up, where the image constrains sigma_a and sigma_s apart): one medium's
+coefficients fitted (``fitting.fit``, LM, from 1.3 x the truth's sigma_a and sigma_s / 1.3) to the
+exact walk's image, the base with the layer known and the layer with the base known, each with the
+two-layer model and with pbd as if the object were that medium alone; relative errors against
+that medium's truth.
 Render times: steady state of the jitted render (binned), two-layer model beside pbd, compile apart.
 Writes benchmarks/results/layered_fast.json.
 """
@@ -69,6 +74,41 @@ def _steady(fn, arg, repeat=5):
         jax.block_until_ready(fn(arg))
         times.append(time.perf_counter() - t0)
     return float(np.median(times)), compile_seconds
+
+
+def _inverse(exact, prepared, layer, base, thickness):
+    import bssrdf_jax as bj
+    import fitting
+    from bssrdf_jax.models import TwoLayerDiffusion
+
+    out = {}
+    for free, truth in (("base", base), ("layer", layer)):
+        init = bj.Material(
+            np.asarray(truth.sigma_a) * 1.3, np.asarray(truth.sigma_s) / 1.3, truth.g, truth.eta
+        )
+        fixed = {"layer": layer} if free == "base" else {"base": base}
+        models = (
+            ("two_layer_diffusion", TwoLayerDiffusion(thickness=thickness, **fixed)),
+            (f"pbd_{free}_only", "pbd"),
+        )
+        for name, model in models:
+            t0 = time.perf_counter()
+            key = f"{free}_free/{name}"
+            try:
+                result = fitting.fit(exact.astype(np.float32), prepared, init=init, model=model)
+            except Exception as error:  # a failed fit is a result too
+                out[key] = {"error": f"{type(error).__name__}: {error}"}
+                continue
+            out[key] = {
+                "sigma_a_rel_error": (
+                    np.asarray(result.material.sigma_a) / np.asarray(truth.sigma_a) - 1
+                ).tolist(),
+                "sigma_s_rel_error": (
+                    np.asarray(result.material.sigma_s) / np.asarray(truth.sigma_s) - 1
+                ).tolist(),
+                "seconds": time.perf_counter() - t0,
+            }
+    return out
 
 
 def main(argv=None):
@@ -132,6 +172,8 @@ def main(argv=None):
                     "mean_ratio": (image.mean(axis=(0, 1)) / exact.mean(axis=(0, 1))).tolist(),
                     "pixel_rel_rms": np.sqrt(np.mean((image / exact - 1.0) ** 2, axis=(0, 1))).tolist(),
                 }
+            if setup == "point":
+                entry["inverse"] = _inverse(exact, prepared, layer, base, d)
             rows.append(entry)
             print(
                 setup,
@@ -140,6 +182,15 @@ def main(argv=None):
                 f"walk {walk_seconds:.0f} s",
                 flush=True,
             )
+            if "inverse" in entry:
+                print(
+                    "  inverse",
+                    {
+                        k: {q: np.round(v, 3).tolist() for q, v in r.items() if q != "seconds"}
+                        for k, r in entry["inverse"].items()
+                    },
+                    flush=True,
+                )
         report["setups"][setup] = {"eta": eta, "rows": rows}
 
     # evaluation cost: the jitted binned render, two-layer model beside pbd (same prepared scene)
