@@ -588,6 +588,7 @@ def write_report(quick: bool = False) -> Path:
         ]
 
     lines += _layered_section()
+    lines += _layered_fast_section()
 
     table, name = _load("single_table.json", "single_table_quick.json")
     if table:
@@ -699,6 +700,88 @@ def _fits_line(entry):
                 f"(z {' / '.join(f'{z:+.1f}' for z in c['z'])})"
             )
     return "; ".join(parts)
+
+
+def _ratios(values):
+    return " / ".join(f"{v:.3f}" for v in values)
+
+
+def _layered_fast_section() -> list:
+    fast, _ = _load("layered_fast.json")
+    if not fast:
+        return []
+    st = fast["settings"]
+    lines = [
+        "## The fast layered model (two-layer diffusion) vs the exact walk",
+        "",
+        _machine_line(fast, "layered_fast.json"),
+        "",
+        f"A planar layer of {st['layer']} over {st['base']} (a {st['box_mm'][0]:g} × {st['box_mm'][1]:g} × "
+        f"{st['box_mm'][2]:g} mm box whose shell of thickness d is the layer), {st['size']} px over the middle "
+        f"21 mm of its top face. Exact: the walk through the two regions ({st['spp']} paths per pixel). "
+        "Models on the outer box: `bssrdf_jax.models.TwoLayerDiffusion` (the layer known), and pbd of one "
+        "medium alone (what ignoring the layer gives). d in mean free paths of the layer's green channel "
+        f"({st['mean_free_path_mm']:.3f} mm). Mean radiance ratio to the walk per channel R / G / B (the "
+        "environment's mirror reflection removed from both); in brackets the RMS per-pixel relative difference "
+        "(the walk's own per-pixel noise is in the last column).",
+        "",
+    ]
+    for setup, block in fast["setups"].items():
+        title = (
+            "uniform environment, eta 1.3 (measures the total diffuse reflectance)"
+            if setup == "environment"
+            else f"point light {st['light_height_mm']:g} mm above the face, index-matched (the profile's shape)"
+        )
+        lines += [
+            f"**{title}**",
+            "",
+            "| d (mfp) | d (mm) | two-layer diffusion | pbd, layer alone | pbd, base alone | walk noise per pixel | walk s |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for row in block["rows"]:
+            cells = []
+            for name in ("two_layer_diffusion", "pbd_layer_only", "pbd_base_only"):
+                m = row["models"][name]
+                cells.append(f"{_ratios(m['mean_ratio'])} ({max(m['pixel_rel_rms']):.0%})")
+            lines.append(
+                f"| {row['thickness_mfp']:g} | {row['thickness_mm']:.3f} | {' | '.join(cells)} | "
+                f"{max(row['walk_pixel_rel_std_rms']):.1%} | {row['walk_seconds']:.0f} |"
+            )
+        lines.append("")
+        inverse_rows = [row for row in block["rows"] if "inverse" in row]
+        if inverse_rows:
+            lines += [
+                "Inverse on these images: one medium's σ_a and σ_s fitted (LM, from 1.3× σ_a and σ_s / 1.3), the "
+                "other known; relative error R / G / B.",
+                "",
+                "| d (mfp) | free | model | σ_a error | σ_s error |",
+                "|---|---|---|---|---|",
+            ]
+            for row in inverse_rows:
+                for key, r in row["inverse"].items():
+                    free, model = key.split("/")
+                    if "error" in r:
+                        lines.append(
+                            f"| {row['thickness_mfp']:g} | {free.split('_')[0]} | {model} | failed: {r['error']} | |"
+                        )
+                        continue
+                    lines.append(
+                        f"| {row['thickness_mfp']:g} | {free.split('_')[0]} | {model} | "
+                        f"{' / '.join(f'{100 * v:+.0f}%' for v in r['sigma_a_rel_error'])} | "
+                        f"{' / '.join(f'{100 * v:+.0f}%' for v in r['sigma_s_rel_error'])} |"
+                    )
+            lines.append("")
+    timing = fast.get("render_timing", {})
+    if timing:
+        lines += [
+            "Render cost on the same prepared box (binned, jitted, steady state; compile apart): two-layer "
+            f"diffusion {1e3 * timing['two_layer_diffusion']['seconds']:.2f} ms, pbd "
+            f"{1e3 * timing['pbd']['seconds']:.2f} ms; with the gradient in σ_a "
+            f"{1e3 * timing['two_layer_diffusion_grad']['seconds']:.2f} ms and "
+            f"{1e3 * timing['pbd_grad']['seconds']:.2f} ms.",
+            "",
+        ]
+    return lines
 
 
 def _layered_section() -> list:

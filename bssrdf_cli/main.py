@@ -66,6 +66,32 @@ def _model(name: str, own_shape: bool = False):
         raise UsageError(f"--model must be one of {', '.join(choices)}, got {name!r}") from None
 
 
+def _layer_model(args, eta: float):
+    """The two-layer diffusion model of ``--layer MATERIAL:THICKNESS_MM`` (the layer known, at the
+    scene's eta), or None without the flag."""
+    spec = getattr(args, "layer", None)
+    if spec is None:
+        return None
+    import bssrdf_jax as bj
+
+    if args.model != "pbd":
+        raise UsageError("--layer selects the two-layer diffusion model; leave out --model")
+    if getattr(args, "layers", None) or getattr(args, "free", None):
+        raise UsageError(
+            "--layer is a planar layer over a profile model's medium; --layers/--free are exact regions"
+        )
+    name, sep, thickness = spec.rpartition(":")
+    try:
+        value = float(thickness)
+    except ValueError:
+        value = float("nan")
+    if not sep or not name or not np.isfinite(value) or value <= 0:
+        raise UsageError(f"--layer must be MATERIAL:THICKNESS_MM with a thickness > 0 mm, got {spec!r}")
+    layer = _material(name)
+    layer = bj.Material(layer.sigma_a, layer.sigma_s, layer.g, eta)
+    return bj.models.TwoLayerDiffusion(thickness=value, layer=layer)
+
+
 def _material(name: str):
     from bssrdf_jax import materials
 
@@ -182,6 +208,10 @@ def _render(args) -> int:
     _check_suffix(args.out, (".exr",), "--out")
     _check_suffix(args.png, (".png",), "--png")
     if args.layers:
+        if args.layer:
+            raise UsageError(
+                "--layer is a planar layer over a profile model's medium; --layers are exact regions"
+            )
         return _render_layers(args)
     args.mesh = args.mesh or "cube"
     args.material = args.material or "marble"
@@ -192,7 +222,7 @@ def _render(args) -> int:
     material = _material(args.material)
     if args.eta is not None:
         material = bj.Material(material.sigma_a, material.sigma_s, material.g, args.eta)
-    model = _model(args.model, own_shape=True)
+    model = _layer_model(args, float(material.eta)) or _model(args.model, own_shape=True)
     terms = None if args.terms is None else tuple(args.terms.split(","))
     lights = [bj.parse_light(s) for s in (args.light or ["dir:0,-1,0:1"])]
     mesh = load_mesh(args.mesh)
@@ -213,6 +243,8 @@ def _render(args) -> int:
         t1 = time.perf_counter()
         image = np.asarray(bj.render(prepared, material, terms=terms, mode=args.mode, model=model))
         model_settings = {"model": model.name, **prepared.settings_dict()}
+        if args.layer:
+            model_settings["layer"] = args.layer
     t2 = time.perf_counter()
     settings = {
         "material": args.material,
@@ -452,6 +484,7 @@ def _fit(args) -> int:
     import fitting
     from bssrdf_jax import io
 
+    _layer_model(args, 1.0)  # its usage errors before any loading
     if args.layers or args.free:
         _, out = _fit_layers(args)
         summary = out.summary()
@@ -474,8 +507,11 @@ def _fit(args) -> int:
         )
     else:
         target, prepared = _load_for_fit(args)
+        model = _layer_model(args, prepared.eta) or model
         result = fitting.fit(target, prepared, solver=args.solver, model=model)
         summary = result.summary()
+        if args.layer:
+            summary["layer"] = args.layer
     io.write_json(args.out, summary)
     print(json.dumps(summary["material_per_mm"]))
     print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
@@ -487,6 +523,7 @@ def _mcmc(args) -> int:
     import fitting
     from bssrdf_jax import io
 
+    _layer_model(args, 1.0)  # its usage errors before any loading
     model = _model(args.model, own_shape=True)
     if args.layers or args.free:
         args.solver = "lm"
@@ -516,6 +553,7 @@ def _mcmc(args) -> int:
         result, prepared, name = out.result, out.tables[0], OWN_SHAPE
     else:
         target, prepared = _load_for_fit(args)
+        model = _layer_model(args, prepared.eta) or model
         result = fitting.fit(target, prepared, model=model)
         name = result.model.name
     chain = fitting.mcmc(target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
@@ -593,6 +631,10 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--mode", default="binned", choices=("binned", "exact"))
     render.add_argument("--out", required=True, help="output EXR (linear radiance)")
     render.add_argument("--model", default="pbd", help=own_help)
+    render.add_argument(
+        "--layer",
+        help="a planar layer MATERIAL:THICKNESS_MM over the medium (the two-layer diffusion model, the layer known)",
+    )
     render.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
     render.add_argument(
         "--eta", type=_finite_float(1.0), help="override the preset's relative index (1: index-matched)"
@@ -648,6 +690,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=_positive_int(0), default=0)
         p.add_argument("--out", required=True)
         p.add_argument("--model", default="pbd", help=own_help)
+        p.add_argument(
+            "--layer",
+            help="a planar layer MATERIAL:THICKNESS_MM over the medium (the two-layer diffusion model, the layer known)"
+            + "; fits the medium under it",
+        )
         p.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
         p.add_argument(
             "--layers", help="a layered object's scene (default: the target's own): " + layers_help

@@ -215,3 +215,34 @@ def test_cli_layered_render_synth_fit(tmp_path, capsys):
     bad.write_text(json.dumps({"regions": [{"name": "a", "mesh": "sphere", "material": {"sigma_a": 0.1}}]}))
     assert main(["render", "--layers", str(bad), "--out", str(image)]) == 2
     assert "regions[0].material needs sigma_s" in capsys.readouterr().err
+
+
+def test_cli_planar_layer_render_and_fit(tmp_path, capsys):
+    """--layer MATERIAL:THICKNESS_MM: the two-layer diffusion model renders (darker than the base
+    alone in blue, where skin1 absorbs more) and fits the medium under the layer; bad usage in
+    one line."""
+    base, layered = tmp_path / "base.exr", tmp_path / "layered.exr"
+    common = ["render", "--material", "skin2", "--size", "12", "--samples", "4096"]
+    assert main([*common, "--model", "jensen2001", "--terms", "diffusion", "--out", str(base)]) == 0
+    assert main([*common, "--layer", "skin1:3", "--out", str(layered)]) == 0
+    plain, covered = io.read_image(base), io.read_image(layered)
+    lit = plain[..., 2] > 0
+    assert np.all(np.isfinite(covered)) and covered[..., 2][lit].mean() < plain[..., 2][lit].mean()
+    target = tmp_path / "skin"
+    assert (
+        main(["synth", "--material", "skin2", "--size", "12", "--samples", "4096", "--out", str(target)]) == 0
+    )
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(target), "--layer", "skin1:0.2", "--samples", "4096", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["layer"] == "skin1:0.2" and np.all(np.isfinite(summary["material_per_mm"]["sigma_a"]))
+    capsys.readouterr()
+    for bad, message in (
+        (["--layer", "skin1"], "--layer must be MATERIAL:THICKNESS_MM"),
+        (["--layer", "skin1:-1"], "--layer must be MATERIAL:THICKNESS_MM"),
+        (["--layer", "skin1:1", "--model", "jensen2001"], "leave out --model"),
+    ):
+        assert main([*common, *bad, "--out", str(layered)]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["fit", str(target), "--layer", "skin1:1", "--free", "core", "--out", str(out)]) == 2
+    assert "--layers/--free are exact regions" in capsys.readouterr().err
