@@ -13,7 +13,10 @@ Thickness ``d`` in mean free paths of the layer's green channel (1 / sigma_t = 0
 Each image: the exact walk through the two regions (:func:`bssrdf_jax.transport.render_direct`,
 ``spp`` paths per pixel), and the profile models on the outer box (``prepare`` once per set-up):
 :class:`bssrdf_jax.models.TwoLayerDiffusion` (the layer known, the base the material), and, for
-what ignoring the layer costs, ``pbd`` with the layer's material alone and with the base's alone.
+what ignoring the layer costs, ``pbd`` with the layer's material alone and with the base's alone;
+``tabulated`` (exact half-space transport under a normally incident beam) with the layer alone is
+what no profile model can beat where the layer is thick: its error there is the incidence angle's
+and the finite box's.
 Per model: the mean radiance ratio to the exact walk per channel (with the walk's standard error),
 and the RMS of the per-pixel relative difference (the walk's own noise included; its RMS is given).
 The environment's mirror reflection (identical in both) is removed from every image first.
@@ -156,6 +159,7 @@ def main(argv=None):
                 "two_layer_diffusion": (TwoLayerDiffusion(thickness=d, layer=layer), base),
                 "pbd_layer_only": ("pbd", layer),
                 "pbd_base_only": ("pbd", base),
+                "tabulated_layer_only": ("tabulated", layer),
             }
             entry = {
                 "thickness_mfp": t,

@@ -720,7 +720,9 @@ def _layered_fast_section() -> list:
         f"{st['box_mm'][2]:g} mm box whose shell of thickness d is the layer), {st['size']} px over the middle "
         f"21 mm of its top face. Exact: the walk through the two regions ({st['spp']} paths per pixel). "
         "Models on the outer box: `bssrdf_jax.models.TwoLayerDiffusion` (the layer known), and pbd of one "
-        "medium alone (what ignoring the layer gives). d in mean free paths of the layer's green channel "
+        "medium alone (what ignoring the layer gives); `tabulated` (exact half-space transport, normal "
+        "incidence) of the layer alone: where the layer is thick, the floor of any profile model here (the "
+        "incidence angle's and the box's error). d in mean free paths of the layer's green channel "
         f"({st['mean_free_path_mm']:.3f} mm). Mean radiance ratio to the walk per channel R / G / B (the "
         "environment's mirror reflection removed from both); in brackets the RMS per-pixel relative difference "
         "(the walk's own per-pixel noise is in the last column).",
@@ -735,13 +737,16 @@ def _layered_fast_section() -> list:
         lines += [
             f"**{title}**",
             "",
-            "| d (mfp) | d (mm) | two-layer diffusion | pbd, layer alone | pbd, base alone | walk noise per pixel | walk s |",
-            "|---|---|---|---|---|---|---|",
+            "| d (mfp) | d (mm) | two-layer diffusion | pbd, layer alone | pbd, base alone | tabulated, layer alone | walk noise per pixel | walk s |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for row in block["rows"]:
             cells = []
-            for name in ("two_layer_diffusion", "pbd_layer_only", "pbd_base_only"):
-                m = row["models"][name]
+            for name in ("two_layer_diffusion", "pbd_layer_only", "pbd_base_only", "tabulated_layer_only"):
+                m = row["models"].get(name)
+                if m is None:
+                    cells.append("–")
+                    continue
                 cells.append(f"{_ratios(m['mean_ratio'])} ({max(m['pixel_rel_rms']):.0%})")
             lines.append(
                 f"| {row['thickness_mfp']:g} | {row['thickness_mm']:.3f} | {' | '.join(cells)} | "
