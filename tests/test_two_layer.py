@@ -182,6 +182,10 @@ def test_bad_arguments_are_named():
             TwoLayerDiffusion(thickness=bad, base=skin)
     with pytest.raises(ValueError, match="TwoLayerDiffusion.base must be a bssrdf_jax.Material"):
         TwoLayerDiffusion(thickness=1.0, base="Skin2")
+    with pytest.raises(ValueError, match=r"layer.eta = 1.3 differs from the free base's eta 1.5"):
+        bj.models.profiles.radial_profile(
+            1.0, _skin("Skin2", 1.5), model=TwoLayerDiffusion(thickness=1.0, layer=skin)
+        )
 
 
 def test_renders_and_fits_the_free_layer():

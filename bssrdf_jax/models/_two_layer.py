@@ -194,6 +194,19 @@ class TwoLayerDiffusion(ProfileModel):
                     f"TwoLayerDiffusion.thickness must be one finite number > 0 mm, got {self.thickness!r}"
                 )
 
+    def for_material(self, material: Material) -> TwoLayerDiffusion:
+        """Itself, after checking that a fixed layer's index is the scene's: the renderer refracts
+        and weighs Fresnel at the free material's eta, which with the base free is the base's, so
+        the two must agree (with the layer free, an index step to the base is allowed)."""
+        if self.layer is not None and not isinstance(material.eta, jax.core.Tracer):
+            if abs(float(self.layer.eta) - float(material.eta)) > 1e-6:
+                raise ValueError(
+                    f"TwoLayerDiffusion.layer.eta = {float(self.layer.eta):.6g} differs from the free base's eta "
+                    f"{float(material.eta):.6g}: with the base free the two must be equal (the scene's eta); "
+                    "fit the layer (base=...) for an index step between them"
+                )
+        return self
+
     def pair(self, material: Material) -> tuple[Material, Material]:
         """(layer, base), with ``material`` in the free place."""
         if self.layer is None:
