@@ -1192,6 +1192,38 @@ def readme_figures() -> list:
             + " (docs/benchmarks.md).",
             "",
         ]
+    fast, _ = _load("layered_fast.json")
+    if fast:
+        parts = []
+        for setup, block in fast["setups"].items():
+            ratios = [r for row in block["rows"] for r in row["models"]["two_layer_diffusion"]["mean_ratio"]]
+            alone = [
+                r
+                for row in block["rows"]
+                for name in ("pbd_layer_only", "pbd_base_only")
+                for r in row["models"][name]["mean_ratio"]
+            ]
+            thick = [row["thickness_mfp"] for row in block["rows"]]
+            label = "environment, η 1.3" if setup == "environment" else "point light, index-matched"
+            parts.append(
+                f"{label}: mean radiance ratio {min(ratios):.3f}-{max(ratios):.3f} over {min(thick):g}-{max(thick):g} "
+                f"mean free paths (pbd of one medium alone: {min(alone):.2f}-{max(alone):.2f})"
+            )
+        timing = fast.get("render_timing", {})
+        speed = ""
+        if timing:
+            speed = (
+                f"; a render takes {1e3 * timing['two_layer_diffusion']['seconds']:.2f} ms against pbd's "
+                f"{1e3 * timing['pbd']['seconds']:.1f} ms"
+            )
+        out += [
+            f"**Fast layered model** ({_stamp(fast, 'layered_fast.json')}): `TwoLayerDiffusion` against the exact walk "
+            f"of a flat layer of {fast['settings']['layer']} over {fast['settings']['base']}: "
+            + "; ".join(parts)
+            + speed
+            + " (docs/benchmarks.md, with the fits).",
+            "",
+        ]
     tables, _ = _load("halfspace_tables.json")
     cache, _ = _load("halfspace_tables_cache.json")
     if tables:
