@@ -25,7 +25,7 @@ coefficients fitted (``fitting.fit``, LM, from 1.3 x the truth's sigma_a and sig
 exact walk's image, the base with the layer known and the layer with the base known, each with the
 two-layer model and with pbd as if the object were that medium alone; relative errors against
 that medium's truth.
-Render times: steady state of the jitted render (binned), two-layer model beside pbd, compile apart.
+Render times: best steady state of the jitted render (binned), two-layer model beside pbd, compile apart.
 Writes benchmarks/results/layered_fast.json.
 """
 
@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from benchmarks._common import machine, peak_rss_mb, write_json
+from benchmarks._common import machine, peak_rss_mb, timed, write_json
 
 WIDTH_MM, HEIGHT_MM = 50.0, 30.0
 CAMERA_HEIGHT_MM = 40.0
@@ -63,20 +63,6 @@ def _scenes(thickness, eta, setup, size):
         light = bj.PointLight((0, 0, top + LIGHT_HEIGHT_MM), LIGHT_HEIGHT_MM**2)
     regions = [bj.Region("layer", outer, layer), bj.Region("base", inner, base, inside="layer")]
     return bj.LayeredScene(regions, camera, [light]), bj.Scene(outer, camera, [light]), layer, base
-
-
-def _steady(fn, arg, repeat=5):
-    import jax
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(arg))
-    compile_seconds = time.perf_counter() - t0
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(arg))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), compile_seconds
 
 
 def _inverse(exact, prepared, layer, base, thickness):
@@ -223,7 +209,7 @@ def main(argv=None):
         ("two_layer_diffusion_grad", grad_two, base.sigma_a),
         ("pbd_grad", grad_pbd, base.sigma_a),
     ):
-        seconds, compile_seconds = _steady(fn, arg)
+        compile_seconds, seconds, _ = timed(lambda: fn(arg), repeat=5)
         timing[name] = {"seconds": seconds, "compile_seconds": compile_seconds}
         print("render", name, f"{seconds * 1e3:.2f} ms (compile {compile_seconds:.1f} s)", flush=True)
     report["render_timing"] = timing

@@ -44,6 +44,7 @@ from ..physics import optics
 from ..physics._material import Material
 from ..physics._numerics import sqrt0
 from ._base import ProfileModel
+from ._pbd import LogRadiusTable
 
 __all__ = ["TwoLayerDiffusion", "two_layer_hat"]
 
@@ -53,7 +54,7 @@ _DECADES = 8
 _N = 2 * _DECADES * _PER_DECADE
 _DLN = float(np.log(10.0) / _PER_DECADE)
 _OFFSET = float(scipy.fft.fhtoffset(_DLN, mu=0.0, initial=0.0))
-# radii below this many shortest mean free paths take the profile's value there
+# radii below this many shortest mean free paths (of any channel) take the profile's value there
 _FLOOR = 1e-4
 _LOG_NODES = (np.arange(_N) - (_N - 1) / 2) * _DLN  # ln(k mm) on input; ln(r / mm) - offset on output
 
@@ -69,22 +70,10 @@ def _fht_coefficients() -> np.ndarray:
 _U = _fht_coefficients()
 
 
-def _diffuse_fresnel(eta):
-    """F_dr for diffuse light inside a medium of relative index ``eta`` on either side of 1: Egan &
-    Hilgeman's fits as Jensen et al. 2001 quote them (the eta >= 1 one is ``optics``')."""
-    eta = jnp.asarray(eta)
-    inner = jnp.maximum(eta, 1.0)
-    outer = jnp.minimum(eta, 1.0)
-    above = optics.diffuse_fresnel_reflectance(inner)
-    below = -0.4399 + 0.7099 / outer - 0.3319 / outer**2 + 0.0636 / outer**3
-    return jnp.where(eta >= 1.0, above, below)
-
-
 def _extrapolation(material: Material, eta):
-    """z_b = 2 A D, ``A = (1 + F_dr) / (1 - F_dr)``, ``D = 1 / (3 sigma_t')`` (Jensen 2001), mm
-    (3,): the extrapolated boundary's distance for relative index ``eta`` (inside over outside)."""
-    f_dr = _diffuse_fresnel(eta)
-    return 2.0 * (1.0 + f_dr) / (1.0 - f_dr) / (3.0 * material.sigma_t_reduced)
+    """z_b = 2 A D, ``D = 1 / (3 sigma_t')`` (Jensen 2001), mm (3,): the extrapolated boundary's
+    distance for relative index ``eta`` (inside over outside)."""
+    return 2.0 * optics.boundary_factor(eta) / (3.0 * material.sigma_t_reduced)
 
 
 def _in_layer(a1, z0, thickness, z_b, beta):
@@ -130,23 +119,15 @@ def two_layer_hat(k, layer: Material, base: Material, thickness):
     return jnp.where(inside, upper, lower)
 
 
-class _LogRadiusRows(eqx.Module):
-    """R(r) per channel on uniform ln r nodes (their own per channel), linear in ln r between
-    them.  Flat below ``log_floor`` (1e-4 shortest mean free paths: the profile is flat there, and
-    the transform's division by r would amplify its rounding) and beyond the last node."""
+class _Floored(eqx.Module):
+    """A log-radius table read at ``max(r, floor)``: below 1e-4 shortest mean free paths the
+    profile is flat, and the transform's division by r would amplify its rounding there."""
 
-    log_r0: jax.Array  # (3,) ln of the first node, mm
-    log_floor: jax.Array  # (3,) ln of the radius below which R is taken flat, mm
-    values: jax.Array  # (3, N) mm^-2
+    table: LogRadiusTable
+    floor: jax.Array  # mm, scalar
 
     def __call__(self, r):
-        r = jnp.asarray(r)[..., None]  # (..., 1) against channels
-        t = (jnp.maximum(jnp.log(jnp.maximum(r, 1e-30)), self.log_floor) - self.log_r0) / _DLN
-        t = jnp.clip(t, 0.0, _N - 1.0)
-        j = jnp.clip(jnp.floor(t), 0, _N - 2).astype(jnp.int32)
-        f = t - j
-        channel = jnp.arange(3)
-        return (1.0 - f) * self.values[channel, j] + f * self.values[channel, j + 1]
+        return self.table(jnp.maximum(jnp.asarray(r), self.floor))
 
 
 class TwoLayerDiffusion(ProfileModel):
@@ -226,12 +207,12 @@ class TwoLayerDiffusion(ProfileModel):
         complex_dtype = jnp.result_type(dtype, jnp.complex64)
         spectrum = jnp.fft.rfft(k * two_layer_hat(k, layer, base, thickness), axis=-1)
         transformed = jnp.flip(jnp.fft.irfft(spectrum * jnp.asarray(_U, complex_dtype), _N, axis=-1), axis=-1)
-        log_r = jnp.broadcast_to(nodes + _OFFSET, (3, _N))  # ln r, mm
+        log_r = nodes + _OFFSET  # ln r, mm
         values = transformed / (2.0 * jnp.pi * jnp.exp(log_r))
-        # below 1e-4 shortest mean free paths R is flat (a numerical choice, not differentiated)
-        shortest = jnp.minimum(1.0 / layer.sigma_t_reduced, 1.0 / base.sigma_t_reduced)
-        floor = jax.lax.stop_gradient(jnp.log(_FLOOR * shortest))
-        return _LogRadiusRows(log_r[:, 0], floor, values.astype(dtype))
+        # the floor is a numerical choice, not differentiated
+        shortest = jnp.min(jnp.minimum(1.0 / layer.sigma_t_reduced, 1.0 / base.sigma_t_reduced))
+        floor = jax.lax.stop_gradient(_FLOOR * shortest)
+        return _Floored(LogRadiusTable(log_r, values.T.astype(dtype)), floor)
 
     def profile(self, r, material: Material):
         return self.pointwise(material)(r)
