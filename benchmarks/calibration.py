@@ -169,25 +169,24 @@ def single_nodes(material_name, size, node_counts, target_samples, fit_samples, 
     return {"material": material_name, "reference_nodes": 64, "fit_s_reference": fits[64][2], "rows": rows}
 
 
-def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes, noise, seed):
+def _targets(material_name, targets, size, target_samples, fit_samples, single_nodes, noise, seed, rng):
+    """Per SBC target k: (k, log truth (6,), target, scene, its fit preparation, g, prepare
+    seconds).  The truths are log-normal around the preset (PRIOR_LOG_STD), drawn from ``rng``
+    as each target is asked for (so a caller's own draws in between stay in order)."""
     import bssrdf_jax as bj
     import data_synth
-    import fitting
 
     preset = bj.materials.get(material_name)
     scene = data_synth.scenes.cube(size=size)
-    rng = np.random.default_rng(seed)
     log_preset = np.log(np.concatenate([np.asarray(preset.sigma_a), np.asarray(preset.sigma_s)]))
-    rows = []
-    t0 = time.perf_counter()
-    fit_seconds = 0.0
+    g = float(np.mean(np.asarray(preset.g)))
     for k in range(targets):
         log_truth = log_preset + PRIOR_LOG_STD * rng.standard_normal(6)
         truth = bj.Material(np.exp(log_truth[:3]), np.exp(log_truth[3:]), preset.g, preset.eta)
         target = data_synth.make_target(
             scene, truth, noise=noise, seed=seed * 1000 + k, n_samples=target_samples, progress=False
         )
-        t1 = time.perf_counter()
+        t0 = time.perf_counter()
         prep = bj.prepare(
             scene,
             eta=float(preset.eta),
@@ -196,11 +195,26 @@ def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes,
             seed=seed * 1000 + k,
             progress=False,
         )
+        yield k, log_truth, target, scene, prep, g, time.perf_counter() - t0
+
+
+def sbc(material_name, targets, size, target_samples, fit_samples, single_nodes, noise, seed):
+    import fitting
+
+    rows = []
+    t0 = time.perf_counter()
+    fit_seconds = 0.0
+    rng = np.random.default_rng(seed)
+    draws = _targets(
+        material_name, targets, size, target_samples, fit_samples, single_nodes, noise, seed, rng
+    )
+    for k, log_truth, target, _, prep, g, prepare_s in draws:
+        t1 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            result = fitting.fit(target, prep, g=float(np.mean(np.asarray(preset.g))))
+            result = fitting.fit(target, prep, g=g)
         if k:  # the first target's time includes compilation
-            fit_seconds += (time.perf_counter() - t1) / (targets - 1)
+            fit_seconds += (prepare_s + time.perf_counter() - t1) / (targets - 1)
         z = (np.asarray(result.params) - log_truth) / np.sqrt(np.diag(result.covariance))
         draws = rng.multivariate_normal(result.params, result.covariance, size=RANK_DRAWS)
         ranks = np.sum(draws < log_truth[None, :], axis=0)
@@ -257,37 +271,21 @@ def renderer_error_sbc(
     """Part 4: the same SBC at fewer fit samples, each target fitted twice from one preparation:
     the noise only, then with fitting.renderer_error (``preparations`` re-preparations) in the
     likelihood; paired, with the cost of each."""
-    import bssrdf_jax as bj
-    import data_synth
     import fitting
 
-    preset = bj.materials.get(material_name)
-    scene = data_synth.scenes.cube(size=size)
-    rng = np.random.default_rng(seed)
-    log_preset = np.log(np.concatenate([np.asarray(preset.sigma_a), np.asarray(preset.sigma_s)]))
-    g = float(np.mean(np.asarray(preset.g)))
     plain, widened, spreads, seconds = (
         [],
         [],
         [],
         {"prepare": 0.0, "fit": 0.0, "renderer_error": 0.0, "refit": 0.0},
     )
-    for k in range(targets):
-        log_truth = log_preset + PRIOR_LOG_STD * rng.standard_normal(6)
-        truth = bj.Material(np.exp(log_truth[:3]), np.exp(log_truth[3:]), preset.g, preset.eta)
-        target = data_synth.make_target(
-            scene, truth, noise=noise, seed=seed * 1000 + k, n_samples=target_samples, progress=False
-        )
-        t0 = time.perf_counter()
-        prep = bj.prepare(
-            scene,
-            eta=float(preset.eta),
-            n_samples=fit_samples,
-            n_single_nodes=single_nodes,
-            seed=seed * 1000 + k,
-            progress=False,
-        )
+    rng = np.random.default_rng(seed)
+    draws = _targets(
+        material_name, targets, size, target_samples, fit_samples, single_nodes, noise, seed, rng
+    )
+    for k, log_truth, target, scene, prep, g, prepare_s in draws:
         t1 = time.perf_counter()
+        t0 = t1 - prepare_s
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             result = fitting.fit(target, prep, g=g)

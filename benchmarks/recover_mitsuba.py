@@ -26,6 +26,22 @@ import numpy as np
 from benchmarks._common import machine, write_json
 
 
+def row(truth, result, chain, key):
+    """One coefficient's recovery: the least-squares value, its bias, the Laplace stderr and
+    whether the chain's 68% interval covers the truth (per channel)."""
+    true = np.asarray(getattr(truth, key), np.float64)
+    fitted = np.asarray(getattr(result.material, key), np.float64)
+    q16, q84 = chain.summary[key]["q16"], chain.summary[key]["q84"]
+    return {
+        "least_squares": fitted.tolist(),
+        "relative_bias": (fitted / true - 1).tolist(),
+        "laplace_stderr": result.stderr[key].tolist(),
+        "mcmc_q16": q16,
+        "mcmc_q84": q84,
+        "mcmc_68_covers_truth": [bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)],
+    }
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=64)
@@ -67,22 +83,10 @@ def main(argv=None):
                 warnings.simplefilter("always")
                 result = fitting.fit(target, prepared, model=model)
                 chain = fitting.mcmc(target, prepared, result, n_steps=args.steps, progress=False)
-            rows = {}
-            for key in ("sigma_a", "sigma_s"):
-                true = np.asarray(getattr(truth, key), np.float64)
-                fitted = np.asarray(getattr(result.material, key), np.float64)
-                q16, q84 = chain.summary[key]["q16"], chain.summary[key]["q84"]
-                rows[key] = {
-                    "true": true.tolist(),
-                    "least_squares": fitted.tolist(),
-                    "relative_bias": (fitted / true - 1).tolist(),
-                    "laplace_stderr": result.stderr[key].tolist(),
-                    "mcmc_q16": q16,
-                    "mcmc_q84": q84,
-                    "mcmc_68_covers_truth": [
-                        bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)
-                    ],
-                }
+            rows = {
+                key: {"true": np.asarray(getattr(truth, key)).tolist(), **row(truth, result, chain, key)}
+                for key in ("sigma_a", "sigma_s")
+            }
             chi2 = float(
                 result.residual_norm**2 / max(result.jacobian.shape[0] - result.jacobian.shape[1], 1)
             )
@@ -105,19 +109,7 @@ def main(argv=None):
                 chain_disc = fitting.mcmc(target, prepared, widened, n_steps=args.steps, progress=False)
             discrepancy_row = {"fit_s": fit_disc_s, "mcmc_s": chain_disc.seconds}
             for key in ("sigma_a", "sigma_s"):
-                true = np.asarray(getattr(truth, key), np.float64)
-                fitted = np.asarray(getattr(widened.material, key), np.float64)
-                q16, q84 = chain_disc.summary[key]["q16"], chain_disc.summary[key]["q84"]
-                discrepancy_row[key] = {
-                    "least_squares": fitted.tolist(),
-                    "relative_bias": (fitted / true - 1).tolist(),
-                    "laplace_stderr": widened.stderr[key].tolist(),
-                    "mcmc_q16": q16,
-                    "mcmc_q84": q84,
-                    "mcmc_68_covers_truth": [
-                        bool(lo <= t <= hi) for lo, t, hi in zip(q16, true, q84, strict=True)
-                    ],
-                }
+                discrepancy_row[key] = row(truth, widened, chain_disc, key)
             discrepancy_row["adequacy"] = widened.adequacy.to_dict()
             per_model[model] = {
                 **rows,

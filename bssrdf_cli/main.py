@@ -392,36 +392,43 @@ def _synth(args) -> int:
 # ---------------- fitting ----------------
 
 
-def _load_for_fit(args, prepare: bool = True):
-    """(target, prepared) from a saved target or a plain image plus --scene; with
-    ``prepare=False``, (target, scene, eta)."""
-    import bssrdf_jax as bj
+def _read_target(args):
+    """(target, its stored scene spec) from a saved target (its JSON sidecar beside it; the spec
+    {} when it has none), or (the (H, W, 3) image, None) from a plain image file."""
     import data_synth
 
     path = Path(args.target)
     sidecar = path.with_suffix(".json")
     if sidecar.exists():
         target = data_synth.load_target(path)
-        spec = target.metadata.get("scene_spec") or {}
+        return target, target.metadata.get("scene_spec") or {}
+    from bssrdf_jax import io
+
+    if not path.is_file():
+        raise UsageError(f"target: no saved target ({sidecar.name}) and no image at {path}")
+    return io.read_image(path)[..., :3], None
+
+
+def _load_for_fit(args, prepare: bool = True):
+    """(target, prepared) from a saved target or a plain image plus --scene; with
+    ``prepare=False``, (target, scene, eta)."""
+    import bssrdf_jax as bj
+
+    target, spec = _read_target(args)
+    if spec is not None:
         name = args.scene or spec.get("name")
         kwargs = dict(spec.get("kwargs", {}))
         eta = args.eta if args.eta is not None else target.metadata["material"]["eta"]
     else:
-        from bssrdf_jax import io
-
-        if not path.is_file():
-            raise UsageError(f"target: no saved target ({sidecar.name}) and no image at {path}")
-        image = io.read_image(path)[..., :3]
-        target = image
         name = args.scene
-        kwargs = {"size": image.shape[1]}
+        kwargs = {"size": target.shape[1]}
         eta = args.eta
     if not name:
         raise UsageError("the scene is unknown: pass --scene (cube, cylinder, sphere, torus, slab)")
     if eta is None:
         raise UsageError("eta is unknown: pass --eta")
     scene = _scene(name, **kwargs)
-    if sidecar.exists() and (target.metadata.get("scene_spec") or {}).get("environment"):
+    if spec is not None and spec.get("environment"):
         scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
     if not prepare:
         return target, scene, float(eta)
@@ -444,22 +451,10 @@ def _fit_own_shape(args):
 
 def _fit_layers(args):
     """(target, LayeredFit) of a layered target (--layers, or the target's own scene spec)."""
-    import data_synth
     import fitting
 
-    path = Path(args.target)
-    sidecar = path.with_suffix(".json")
-    spec, size = None, None
-    if sidecar.exists():
-        target = data_synth.load_target(path)
-        stored = target.metadata.get("scene_spec") or {}
-        spec, size = stored.get("layers"), stored.get("size")
-    else:
-        from bssrdf_jax import io
-
-        if not path.is_file():
-            raise UsageError(f"target: no saved target ({sidecar.name}) and no image at {path}")
-        target = io.read_image(path)[..., :3]
+    target, stored = _read_target(args)
+    spec, size = (stored.get("layers"), stored.get("size")) if stored is not None else (None, None)
     if args.layers:
         spec = _layers_spec(args.layers)
     if spec is None:

@@ -53,7 +53,7 @@ class CompressedChiSquare:
         self.forms = []
         self.r_factors, self.projected = [], []
         self.unreachable = 0.0
-        self.low_rank = []  # per pair: ((3, K, k) operator rows, (k,) offsets), with gamma below
+        self.low_rank = []  # per pair: the (3, K, k) operator rows; their offsets sum in self.offset
         basis, row = None, 0
         if problem.whiten is not None:
             basis = np.asarray(problem.whiten[0], np.float64)

@@ -25,8 +25,8 @@ import numpy as np
 
 import bssrdf_jax as bj
 
-from ._least_squares import FitResult
-from ._problem import as_list, build_problem
+from ._least_squares import FitResult, fitted_problem
+from ._problem import as_list
 
 __all__ = ["ModelDiscrepancy", "model_discrepancy"]
 
@@ -77,16 +77,7 @@ def model_discrepancy(
     if int(degree) != degree or not 0 <= degree <= 4:
         raise ValueError(f"degree must be an integer from 0 to 4, got {degree}")
     as_list(prepared, "prepared", bj.Prepared)
-    problem = build_problem(
-        targets,
-        prepared,
-        fit_result.free,
-        fit_result.material,
-        fit_result.mode,
-        fit_result.terms,
-        fit_result.model,
-        fit_result.single_intervals,
-    )
+    problem = fitted_problem(fit_result, targets, prepared)
     predictions = [np.asarray(p, np.float64) for p in problem.predictions(np.asarray(fit_result.params))]
     points = np.concatenate(
         [

@@ -26,23 +26,21 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 import bssrdf_jax as bj
 from bssrdf_jax.transport import JointPathTable
 
-from ._adequacy import Adequacy, adequacy
+from ._adequacy import Adequacy
 from ._least_squares import (
     TABLE_RELATIVE_STD,
     IdentifiabilityWarning,
-    InadequateModelWarning,
     OutsideTableError,
-    _identifiability,
     _solver,
-    laplace,
-    residual_images,
+    assess,
     residual_resolution,
 )
-from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, sample
+from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, check_prior_bounds, sample, start_ball
 from ._problem import CHANNELS, _as_target, floored_mask
 
 __all__ = ["LayeredFit", "fit_layers", "mcmc_layers"]
@@ -241,15 +239,7 @@ def _why_retrace(materials, tables) -> str | None:
                 f"region {name!r}: the optimum's sigma_t {np.round(sigma_t, 4).tolist()} mm^-1 lies within "
                 f"{_EDGE_STEPS} node steps of the ladder's ends [{low:.4g}, {high:.4g}]"
             )
-    try:
-        for t in tables:
-            if isinstance(t, JointPathTable):
-                t.check_materials(materials)
-            else:
-                t.check_material(materials[0])
-    except ValueError as error:
-        return str(error)
-    return None
+    return _outside(materials, tables)
 
 
 def _trace(scene, regions, around, spread, spp, seed, progress, joint_albedos, max_spp):
@@ -387,6 +377,12 @@ def fit_layers(
         theta = _theta_of(around)
         t0 = time.perf_counter()
         steps, converged = 0, False
+        bar = tqdm(
+            total=_REWEIGHTS + 1,
+            desc=f"fit_layers: solve on table {round_}",
+            unit="round",
+            disable=not progress,
+        )
         for _ in range(_REWEIGHTS + 1):  # IRLS: the tables' variance (and screen) at the current optimum
             at = [bj.Material(m.sigma_a, m.sigma_s, m.g, m.eta) for m in _materials_of(theta, base)]
             problem = _build(target_list, table_list, regions, base, at, max_table_relative_std)
@@ -396,10 +392,15 @@ def fit_layers(
             )
             theta = np.asarray(value, np.float64)
             steps += int(more)
+            change = float(np.max(np.abs(theta - previous)))
+            bar.update(1)
+            bar.set_postfix(steps=steps, change=f"{change:.1e}")
             if not np.all(np.isfinite(theta)):
+                bar.close()
                 raise FloatingPointError(f"the {solver} solver produced non-finite parameters")
-            if np.max(np.abs(theta - previous)) < 1e-3:
+            if change < 1e-3:
                 break
+        bar.close()
         seconds = time.perf_counter() - t0
         optimum = _materials_of(theta, base)
         reason = _why_retrace(optimum, table_list)
@@ -413,27 +414,10 @@ def fit_layers(
             break
         around = [bj.Material(m.sigma_a, m.sigma_s, b.g, b.eta) for m, b in zip(optimum, base, strict=True)]
         print(f"fit_layers: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
-    r, jac, cov, s, vt, scale = laplace(problem, theta)
+    r, jac, cov, s, vt, scale, notes, cond, verdict = assess(
+        problem, theta, target_list, condition_threshold, bool(converged), int(steps)
+    )
     names = problem.names
-    notes, cond = _identifiability(names, s, vt, condition_threshold)
-    data = np.concatenate(
-        [
-            np.asarray(d, np.float64).reshape(-1) * np.asarray(w).reshape(-1)
-            for d, w in zip(problem.data, problem.weight, strict=True)
-        ]
-    )
-    relative_rms = float(np.sqrt(np.mean(r**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
-    verdict = adequacy(
-        residual_images(problem, r / np.sqrt(scale)),
-        len(theta),
-        problem.noise_known,
-        relative_rms,
-        [floored_mask(t) for t in target_list],
-    )
-    if verdict.verdict != "consistent":
-        warnings.warn(verdict.message, InadequateModelWarning, stacklevel=2)
-    if not bool(converged):
-        notes.append(f"the solver did not converge in {steps} steps")
     var = np.diag(cov)
     materials, stderr = {}, {}
     for i, name in enumerate(regions):
@@ -489,9 +473,7 @@ def mcmc_layers(
     are keyed ``<region>.sigma_a`` and ``<region>.sigma_s`` ((n, 3) mm^-1)."""
     if not isinstance(layered_fit, LayeredFit):
         raise TypeError(f"layered_fit must be a fitting.LayeredFit, got {type(layered_fit).__name__}")
-    low, high = prior_bounds
-    if not (np.isfinite(low) and np.isfinite(high) and 0 < low < high):
-        raise ValueError(f"prior_bounds must satisfy 0 < low < high (mm^-1), got {prior_bounds}")
+    low, high = check_prior_bounds(prior_bounds)
     problem = layered_fit.problem
     scale = 1.0 if problem.noise_known else layered_fit.residual_scale
     batch = jax.jit(jax.vmap(lambda t: -0.5 * jnp.sum(problem.residuals(t) ** 2)))
@@ -506,9 +488,7 @@ def mcmc_layers(
 
     ndim = len(layered_fit.names)
     rng = np.random.default_rng(seed)
-    cov = np.asarray(layered_fit.covariance, np.float64)
-    std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
-    start = np.asarray(layered_fit.params) + init_scale * std * rng.standard_normal((n_walkers, ndim))
+    start = start_ball(layered_fit.params, layered_fit.covariance, n_walkers, init_scale, rng)
     result = sample(
         log_prob,
         start,

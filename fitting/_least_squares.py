@@ -133,6 +133,23 @@ class FitResult:
         }
 
 
+def fitted_problem(fit_result: FitResult, targets, prepared, **options) -> Problem:
+    """The problem ``fit_result`` solved (its free parameters, starting material, mode, terms,
+    model and single-scattering intervals), rebuilt for ``targets`` and ``prepared``;
+    ``options`` go to :func:`build_problem` (e.g. ``table_variance_at``, ``low_rank``)."""
+    return build_problem(
+        targets,
+        prepared,
+        fit_result.free,
+        fit_result.material,
+        fit_result.mode,
+        fit_result.terms,
+        fit_result.model,
+        fit_result.single_intervals,
+        **options,
+    )
+
+
 def default_tolerances():
     """(rtol, atol) of the solvers' Cauchy test on the log parameters and the loss.
 
@@ -238,6 +255,33 @@ def _identifiability(names, s, vt, threshold):
         combo = " ".join(f"{v[i]:+.2f} {names[i]}" for i in order if abs(v[i]) > 0.15)
         messages.append(f"poorly constrained combination (singular value ratio {s[k] / s[0]:.1e}): {combo}")
     return messages, cond
+
+
+def assess(problem, theta, targets, condition_threshold: float, converged: bool, steps: int):
+    """The Laplace approximation at the optimum ``theta`` with its identifiability notes and the
+    adequacy verdict (warned when not "consistent").  Returns (r, jac, cov, s, vt, scale, notes,
+    condition_number, verdict); ``notes`` gains a line when the solver did not converge."""
+    r, jac, cov, s, vt, scale = laplace(problem, theta)
+    notes, cond = _identifiability(problem.names, s, vt, condition_threshold)
+    data = np.concatenate(
+        [
+            np.asarray(d, np.float64).reshape(-1) * np.asarray(w).reshape(-1)
+            for d, w in zip(problem.data, problem.weight, strict=True)
+        ]
+    )
+    relative_rms = float(np.sqrt(np.mean(r**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
+    verdict = adequacy(
+        residual_images(problem, r / np.sqrt(scale)),
+        len(theta),
+        problem.noise_known,
+        relative_rms,
+        [floored_mask(t) for t in targets],
+    )
+    if verdict.verdict != "consistent":
+        warnings.warn(verdict.message, InadequateModelWarning, stacklevel=3)
+    if not converged:
+        notes.append(f"the solver did not converge in {steps} steps")
+    return r, jac, cov, s, vt, scale, notes, cond, verdict
 
 
 def fit(
@@ -396,26 +440,9 @@ def fit(
             table.check_material(optimum)
         except ValueError as error:
             raise OutsideTableError(str(error), optimum) from None
-    r, jac, cov, s, vt, scale = laplace(problem, theta)
-    notes, cond = _identifiability(problem.names, s, vt, condition_threshold)
-    data = np.concatenate(
-        [
-            np.asarray(d, np.float64).reshape(-1) * np.asarray(w).reshape(-1)
-            for d, w in zip(problem.data, problem.weight, strict=True)
-        ]
+    r, jac, cov, s, vt, scale, notes, cond, verdict = assess(
+        problem, theta, target_list, condition_threshold, bool(converged), int(steps)
     )
-    relative_rms = float(np.sqrt(np.mean(r**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
-    verdict = adequacy(
-        residual_images(problem, r / np.sqrt(scale)),
-        len(theta),
-        problem.noise_known,
-        relative_rms,
-        [floored_mask(t) for t in target_list],
-    )
-    if verdict.verdict != "consistent":
-        warnings.warn(verdict.message, InadequateModelWarning, stacklevel=2)
-    if not bool(converged):
-        notes.append(f"the solver did not converge in {int(steps)} steps")
     if screen:
         fitted = sum(int(sel.shape[0]) for sel in problem.select)
         offered = sum(int(p.n_pixels) for p in problem.prepared)

@@ -23,8 +23,8 @@ import numpy as np
 from bssrdf_jax.io import atomic_path
 
 from ._compressed import CompressedChiSquare, compressible
-from ._least_squares import FitResult
-from ._problem import Problem, build_problem
+from ._least_squares import FitResult, fitted_problem
+from ._problem import Problem
 
 __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
@@ -235,18 +235,11 @@ def log_posterior(
     """
     if not isinstance(fit_result, FitResult):
         raise TypeError(f"fit_result must be a fitting.FitResult, got {type(fit_result).__name__}")
-    low, high = prior_bounds
-    if not (np.isfinite(low) and np.isfinite(high) and 0 < low < high):
-        raise ValueError(f"prior_bounds must satisfy 0 < low < high (mm^-1), got {prior_bounds}")
-    problem = build_problem(
+    check_prior_bounds(prior_bounds)
+    problem = fitted_problem(
+        fit_result,
         targets,
         prepared,
-        fit_result.free,
-        fit_result.material,
-        fit_result.mode,
-        fit_result.terms,
-        fit_result.model,
-        fit_result.single_intervals,
         table_variance_at=fit_result.material,
         max_table_relative_std=fit_result.max_table_relative_std,
         low_rank=(fit_result.renderer_error, fit_result.discrepancy),
@@ -344,6 +337,25 @@ def sample(
     )
 
 
+def start_ball(center, covariance, n_walkers: int, init_scale: float, rng) -> np.ndarray:
+    """(n_walkers, n_params) walker starts: a Gaussian ball of ``init_scale`` times the Laplace
+    standard deviation (its variance clipped to [1e-12, 1]; 1e-2 where the covariance is not
+    finite) around ``center``."""
+    center = np.asarray(center, np.float64)
+    cov = np.asarray(covariance, np.float64)
+    ndim = center.shape[0]
+    std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
+    return center + init_scale * std * rng.standard_normal((n_walkers, ndim))
+
+
+def check_prior_bounds(prior_bounds) -> tuple[float, float]:
+    """(low, high) of a log-uniform prior in mm^-1; a clear error unless 0 < low < high."""
+    low, high = prior_bounds
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low < high):
+        raise ValueError(f"prior_bounds must satisfy 0 < low < high (mm^-1), got {prior_bounds}")
+    return low, high
+
+
 def mcmc(
     targets,
     prepared,
@@ -365,12 +377,8 @@ def mcmc(
     ``prior_bounds``, ``compress``: as for :func:`log_posterior`.
     """
     posterior = log_posterior(targets, prepared, fit_result, prior, prior_bounds, compress)
-    ndim = len(posterior.names)
     rng = np.random.default_rng(seed)
-    center = np.asarray(fit_result.params, np.float64)
-    cov = np.asarray(fit_result.covariance, np.float64)
-    std = np.sqrt(np.clip(np.diag(cov), 1e-12, 1.0)) if np.all(np.isfinite(cov)) else np.full(ndim, 1e-2)
-    start = center + init_scale * std * rng.standard_normal((n_walkers, ndim))
+    start = start_ball(fit_result.params, fit_result.covariance, n_walkers, init_scale, rng)
     result = sample(
         posterior,
         start,

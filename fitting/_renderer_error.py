@@ -26,8 +26,8 @@ import numpy as np
 
 import bssrdf_jax as bj
 
-from ._least_squares import FitResult, laplace
-from ._problem import as_list, build_problem
+from ._least_squares import FitResult, fitted_problem, laplace
+from ._problem import as_list
 
 __all__ = ["RendererError", "renderer_error"]
 
@@ -88,16 +88,7 @@ def renderer_error(
         scene_list = scene_list * len(prepared_list)
     if len(scene_list) != len(prepared_list):
         raise ValueError(f"got {len(scene_list)} scenes for {len(prepared_list)} prepared scenes")
-    problem = build_problem(
-        targets,
-        prepared,
-        fit_result.free,
-        fit_result.material,
-        fit_result.mode,
-        fit_result.terms,
-        fit_result.model,
-        fit_result.single_intervals,
-    )
+    problem = fitted_problem(fit_result, targets, prepared)
     if len(prepared_list) == 1 and len(problem.prepared) > 1:
         scene_list = scene_list * len(problem.prepared)
     if len(fit_result.params) != len(problem.names):

@@ -33,6 +33,14 @@ from ._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
 __all__ = ["Prepared", "prepare"]
 
 
+def pixel_mask(pixel_index, height: int, width: int) -> np.ndarray:
+    """(height, width) bool: the pixels listed in ``pixel_index`` (rows of the flattened image;
+    the padding row height * width is ignored)."""
+    mask = np.zeros(height * width + 1, bool)
+    mask[np.asarray(pixel_index)] = True
+    return mask[:-1].reshape(height, width)
+
+
 class Prepared(eqx.Module):
     """Fixed arrays of a prepared scene (a pytree; P = padded count of covered pixels).
 
@@ -91,9 +99,7 @@ class Prepared(eqx.Module):
     @property
     def mask(self) -> np.ndarray:
         """(H, W) bool: pixels that see the object."""
-        mask = np.zeros(self.height * self.width + 1, bool)
-        mask[np.asarray(self.pixel_index)] = True
-        return mask[:-1].reshape(self.height, self.width)
+        return pixel_mask(self.pixel_index, self.height, self.width)
 
     def settings_dict(self) -> dict:
         return {**dict(self.settings), "seed": int(self.seed)}

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..physics._material import Material, _is_traced
 from ..scene._layered import LayeredScene
+from ..scene._prepare import pixel_mask
 from ._path_table import DEFAULT_SIGMA_T_RATIO, _check_material, _LayeredWalker, ladder_nodes
 
 __all__ = ["JointPathTable", "trace_joint_paths"]
@@ -69,9 +70,8 @@ class JointPathTable(eqx.Module):
 
     @property
     def mask(self) -> np.ndarray:
-        mask = np.zeros(self.height * self.width, bool)
-        mask[np.asarray(self.pixel_index)] = True
-        return mask.reshape(self.height, self.width)
+        """(H, W) bool: the pixels the table holds."""
+        return pixel_mask(self.pixel_index, self.height, self.width)
 
     def stats_dict(self) -> dict:
         return dict(self.stats)

@@ -25,7 +25,7 @@ import numba
 import numpy as np
 
 from ._bvh import closest_hit
-from ._walk import _GOLDEN, _M1, _fresnel, _hg, _mix, _sample_hg, _uniform
+from ._walk import _GOLDEN, _M1, _hg, _interface, _mix, _sample_hg, _uniform
 
 __all__ = ["walk_layered_pixels"]
 
@@ -40,33 +40,6 @@ def _other_side(region, face, face_inner, face_outer):
     if region == face_outer[face]:
         return face_inner[face]
     return -1
-
-
-@numba.njit(cache=True, inline="always")
-def _interface(x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2):
-    """The path at the interface hit ``t_hit``; ``ratio`` = eta_from / eta_to.  Returns the point
-    just past the surface on the new side, the new direction and whether the path crossed."""
-    if ratio == 1.0:
-        step = t_hit + eps
-        return x + step * dx, y + step * dy, z + step * dz, dx, dy, dz, True
-    hx, hy, hz = x + t_hit * dx, y + t_hit * dy, z + t_hit * dz
-    nx = e1[face, 1] * e2[face, 2] - e1[face, 2] * e2[face, 1]
-    ny = e1[face, 2] * e2[face, 0] - e1[face, 0] * e2[face, 2]
-    nz = e1[face, 0] * e2[face, 1] - e1[face, 1] * e2[face, 0]
-    norm = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
-    nx, ny, nz = nx * norm, ny * norm, nz * norm
-    cos_i = -(nx * dx + ny * dy + nz * dz)
-    if cos_i < 0.0:
-        nx, ny, nz, cos_i = -nx, -ny, -nz, -cos_i
-    reflectance, cos_t = _fresnel(cos_i, ratio)
-    if u < reflectance:
-        rx, ry, rz = dx + 2.0 * cos_i * nx, dy + 2.0 * cos_i * ny, dz + 2.0 * cos_i * nz
-        return hx + eps * rx, hy + eps * ry, hz + eps * rz, rx, ry, rz, False
-    c = ratio * cos_i - cos_t
-    tx, ty, tz = ratio * dx + c * nx, ratio * dy + c * ny, ratio * dz + c * nz
-    norm = 1.0 / np.sqrt(tx * tx + ty * ty + tz * tz)
-    tx, ty, tz = tx * norm, ty * norm, tz * norm
-    return hx + eps * tx, hy + eps * ty, hz + eps * tz, tx, ty, tz, True
 
 
 @numba.njit(cache=True)

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..physics._material import Material, _is_traced
 from ..scene._layered import LayeredScene
+from ..scene._prepare import pixel_mask
 from ..scene._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
 from ._bvh import build_bvh
 from ._layered_walk import walk_layered_pixels
@@ -85,9 +86,8 @@ class PathTable(eqx.Module):
 
     @property
     def mask(self) -> np.ndarray:
-        mask = np.zeros(self.height * self.width, bool)
-        mask[np.asarray(self.pixel_index)] = True
-        return mask.reshape(self.height, self.width)
+        """(H, W) bool: the pixels the table holds."""
+        return pixel_mask(self.pixel_index, self.height, self.width)
 
     def stats_dict(self) -> dict:
         return dict(self.stats)

@@ -97,11 +97,12 @@ def _fresnel(cos_i, ratio):
 
 
 @numba.njit(cache=True, inline="always")
-def _boundary(x, y, z, dx, dy, dz, t_hit, face, entering, eta, u, eps, e1, e2):
-    """The path at the boundary hit ``t_hit`` along (dx, dy, dz) on ``face``: reflected (with the
-    Fresnel probability, ``u`` uniform) or refracted.  Returns the point just past the surface on
-    the new side, the new direction and whether the path crossed."""
-    if eta == 1.0:
+def _interface(x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2):
+    """The path at the interface hit ``t_hit`` along (dx, dy, dz) on ``face``, ``ratio`` =
+    eta_from / eta_to: reflected (with the Fresnel probability, ``u`` uniform) or refracted.
+    Returns the point just past the surface on the new side, the new direction and whether the
+    path crossed."""
+    if ratio == 1.0:
         step = t_hit + eps
         return x + step * dx, y + step * dy, z + step * dz, dx, dy, dz, True
     hx, hy, hz = x + t_hit * dx, y + t_hit * dy, z + t_hit * dz
@@ -113,7 +114,6 @@ def _boundary(x, y, z, dx, dy, dz, t_hit, face, entering, eta, u, eps, e1, e2):
     cos_i = -(nx * dx + ny * dy + nz * dz)
     if cos_i < 0.0:  # the normal on the side the path comes from
         nx, ny, nz, cos_i = -nx, -ny, -nz, -cos_i
-    ratio = 1.0 / eta if entering else eta
     reflectance, cos_t = _fresnel(cos_i, ratio)
     if u < reflectance:
         rx, ry, rz = dx + 2.0 * cos_i * nx, dy + 2.0 * cos_i * ny, dz + 2.0 * cos_i * nz
@@ -123,6 +123,14 @@ def _boundary(x, y, z, dx, dy, dz, t_hit, face, entering, eta, u, eps, e1, e2):
     norm = 1.0 / np.sqrt(tx * tx + ty * ty + tz * tz)
     tx, ty, tz = tx * norm, ty * norm, tz * norm
     return hx + eps * tx, hy + eps * ty, hz + eps * tz, tx, ty, tz, True
+
+
+@numba.njit(cache=True, inline="always")
+def _boundary(x, y, z, dx, dy, dz, t_hit, face, entering, eta, u, eps, e1, e2):
+    """The path at the mesh boundary hit ``t_hit`` along (dx, dy, dz) on ``face``, entering or
+    leaving a medium of relative index ``eta``: :func:`_interface` with ratio 1/eta or eta."""
+    ratio = 1.0 / eta if entering else eta
+    return _interface(x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2)
 
 
 @numba.njit(cache=True)
