@@ -1,6 +1,6 @@
 """Layered objects (nested media) against Mitsuba 3, forward and inverse.
 
-    python -m benchmarks.layered [--size 32] [--spp 1024] [--mitsuba-spp 128] [--passes 16]
+    python -m benchmarks.layered [--size 32] [--spp 1024] [--mitsuba-spp 32] [--passes 64]
                                  [--fit-spp 256,1024] [--joint-spp 192] [--calibration 4]
                                  [--mcmc-steps 3000]
 
@@ -151,8 +151,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=32)
     parser.add_argument("--spp", type=int, default=1024, help="forward: paths per pixel of the exact walk")
-    parser.add_argument("--mitsuba-spp", type=int, default=128)
-    parser.add_argument("--passes", type=int, default=16)
+    # many short passes: with 16 of 128 spp the pass-spread std of skin's heavy-tailed blue pixels
+    # was itself noisy enough to shift the per-pixel z mean by +0.2 (64 of 32 spp: within 0.1)
+    parser.add_argument("--mitsuba-spp", type=int, default=32)
+    parser.add_argument("--passes", type=int, default=64)
     parser.add_argument(
         "--fit-spp", default="256,1024", help="single-region fits: table paths per pixel and node"
     )

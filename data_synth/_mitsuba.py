@@ -220,8 +220,8 @@ def render_mitsuba(
     Args:
         spp: samples per pixel of each pass.
         max_depth: volpath depth (-1: unbounded; 2: single scattering only with a null boundary).
-        passes: independent passes (seeds ``seed .. seed + passes - 1``); their spread gives the
-            Monte Carlo error.
+        passes: independent passes (their seeds hashed from ``seed``, so that different seeds
+            share no pass); their spread gives the Monte Carlo error.
     """
     if isinstance(scene, bj.LayeredScene):
         if material is not None:
@@ -274,9 +274,13 @@ def render_mitsuba(
             path = os.path.join(tmp, "mesh.ply")
             scene.mesh.export(path)
         images = []
+        # per-pass seeds hashed from ``seed``: seed + k made the passes of seeds s and s + 1
+        # share all but one pass (two "independent" targets nearly the same image)
+        pass_seeds = np.random.SeedSequence(int(seed)).generate_state(passes, np.uint32)
         for k in tqdm(range(passes), desc="mitsuba passes", disable=not progress, leave=False):
-            loaded = mi.load_dict(scene_dict(scene, material, path, max_depth, spp, seed + k))
-            images.append(np.array(mi.render(loaded, seed=seed + k), dtype=np.float64)[..., :3])
+            pass_seed = int(pass_seeds[k])
+            loaded = mi.load_dict(scene_dict(scene, material, path, max_depth, spp, pass_seed))
+            images.append(np.array(mi.render(loaded, seed=pass_seed), dtype=np.float64)[..., :3])
     stack = np.stack(images)
     mean = stack.mean(axis=0)
     stderr = stack.std(axis=0, ddof=1) / np.sqrt(passes) if passes > 1 else None

@@ -105,3 +105,19 @@ def test_layered_objects_match_mitsuba(name):
         z.mean(0),
         z.std(0),
     )
+
+
+def test_neighbouring_seeds_give_independent_renders():
+    # the passes of seeds 0 and 1 must share nothing: the difference of their means is then
+    # spread as their combined pass-spread error says (std ~1; sharing 7 of 8 passes gave ~0.35)
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=5.0)
+    cam = bj.Camera(origin=(0, 0, 25), target=(0, 0, 0), up=(0, 1, 0), fov_deg=30, width=16, height=16)
+    scene = bj.Scene(mesh, cam, [bj.DirectionalLight((0.5, -1, -0.3), (1, 1, 1))])
+    m = bj.Material(sigma_a=0.2, sigma_s=0.8, g=0.0, eta=1.0)
+    a, sa = render_mitsuba(scene, m, spp=16, passes=8, seed=0, variant=VARIANT)
+    b, sb = render_mitsuba(scene, m, spp=16, passes=8, seed=1, variant=VARIANT)
+    combined = np.sqrt(sa.astype(np.float64) ** 2 + sb.astype(np.float64) ** 2)[..., 0]
+    keep = combined > 1e-6
+    assert keep.sum() > 100
+    z = (a - b)[..., 0][keep] / combined[keep]
+    assert 0.75 < np.std(z) < 1.4
