@@ -2,7 +2,7 @@
 
     python -m benchmarks.layered [--size 32] [--spp 1024] [--mitsuba-spp 32] [--passes 64]
                                  [--fit-spp 256,1024] [--joint-spp 192] [--calibration 4]
-                                 [--mcmc-steps 3000]
+                                 [--mcmc-steps 3000] [--table-error 4]
 
 Forward: the exact walk through the regions (:func:`bssrdf_jax.transport.walk_direct`, ``spp``
 paths per pixel) against Mitsuba volpath with nested media (a dielectric per interface, interior
@@ -24,6 +24,9 @@ identifiability report, tables traced, seconds; emcee on each (``mcmc-steps``, 3
 whether its 68% interval covers the truth.  Calibration: ``calibration`` more targets (other
 Mitsuba seeds), each with its own table (other seeds), per single-region case at the first
 ``fit-spp``: the Laplace z-scores and the fraction of 68% intervals covering the truth.
+The fits at the first ``fit-spp``, the joint fit and the calibration carry the tables' correlated
+error (``fit_layers(..., table_error=...)``, ``--table-error`` tables; 0: none); their z-scores
+without it are reported beside.
 Writes benchmarks/results/layered.json.
 """
 
@@ -99,14 +102,16 @@ def _start(material, factor=1.3):
     )
 
 
-def _fit_case(target, scene, free, spp, seed, mcmc_steps):
+def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
     import fitting
 
     init = {name: _start(scene.region(name).medium) for name in free}
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        out = fitting.fit_layers(target, scene, free, init=init, spp=spp, seed=seed, progress=False)
+        out = fitting.fit_layers(
+            target, scene, free, init=init, spp=spp, seed=seed, progress=False, table_error=table_error
+        )
     seconds = time.perf_counter() - t0
     entry = {
         "free": list(free),
@@ -124,7 +129,19 @@ def _fit_case(target, scene, free, spp, seed, mcmc_steps):
             name: _coefficients(out.materials[name], scene.region(name).medium, out.stderr[name])
             for name in free
         },
+        "table_error_tables": table_error,
     }
+    if out.table_error is not None:  # z with the noise and per-pixel table variance only
+        plain_var = np.diag(out.covariance) - np.diag(out.table_error)
+        for i, name in enumerate(free):
+            truth = scene.region(name).medium
+            for j, key in enumerate(("sigma_a", "sigma_s")):
+                fitted = np.asarray(getattr(out.materials[name], key), np.float64)
+                t = np.asarray(getattr(truth, key), np.float64)
+                var = plain_var[6 * i + 3 * j : 6 * i + 3 * j + 3]
+                entry["regions"][name][key]["z_without_table_error"] = (
+                    (fitted - t) / (fitted * np.sqrt(var))
+                ).tolist()
     if mcmc_steps:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
@@ -163,6 +180,9 @@ def main(argv=None):
     )
     parser.add_argument("--calibration", type=int, default=4, help="more targets per single-region case")
     parser.add_argument("--mcmc-steps", type=int, default=3000)
+    parser.add_argument(
+        "--table-error", type=int, default=4, help="tables for the tables' own error; 0: none"
+    )
     args = parser.parse_args(argv)
 
     import bssrdf_jax as bj
@@ -212,7 +232,15 @@ def main(argv=None):
     spps = [int(v) for v in args.fit_spp.split(",") if v]
     for free in (("core",), ("outer",)):
         for spp in spps:
-            entry = _fit_case(target, matched, free, spp, 0, args.mcmc_steps if spp == spps[-1] else 0)
+            entry = _fit_case(
+                target,
+                matched,
+                free,
+                spp,
+                0,
+                args.mcmc_steps if spp == spps[-1] else 0,
+                args.table_error if spp == spps[0] else 0,
+            )
             report["inverse"].append(entry)
             print(
                 free,
@@ -225,7 +253,9 @@ def main(argv=None):
                 flush=True,
             )
     if args.joint_spp:
-        entry = _fit_case(target, matched, ("outer", "core"), args.joint_spp, 0, args.mcmc_steps)
+        entry = _fit_case(
+            target, matched, ("outer", "core"), args.joint_spp, 0, args.mcmc_steps, args.table_error
+        )
         report["inverse"].append(entry)
         print(
             "joint",
@@ -238,16 +268,21 @@ def main(argv=None):
         )
         print("  notes", entry["notes"], flush=True)
     for free in (("core",), ("outer",)):
-        zs, seconds = [], []
+        zs, plain, seconds = [], [], []
         for k in range(args.calibration):
-            entry = _fit_case(target_of(2000 + k), matched, free, spps[0], 1 + k, 0)
+            entry = _fit_case(target_of(2000 + k), matched, free, spps[0], 1 + k, 0, args.table_error)
             region = entry["regions"][free[0]]
             zs.append(region["sigma_a"]["z"] + region["sigma_s"]["z"])
+            if args.table_error:
+                plain.append(
+                    region["sigma_a"]["z_without_table_error"] + region["sigma_s"]["z_without_table_error"]
+                )
             seconds.append(entry["seconds"])
         z = np.asarray(zs)
         report["calibration"][free[0]] = {
             "spp": spps[0],
             "targets": args.calibration,
+            "table_error_tables": args.table_error,
             "z": z.tolist(),
             "z_mean": float(z.mean()) if z.size else None,
             "z_std": float(z.std()) if z.size else None,
@@ -255,6 +290,13 @@ def main(argv=None):
             "covered_95": float(np.mean(np.abs(z) <= 1.96)) if z.size else None,
             "seconds_per_fit": float(np.mean(seconds)) if seconds else None,
         }
+        if plain:
+            p = np.asarray(plain)
+            report["calibration"][free[0]]["without_table_error"] = {
+                "z_std": float(p.std()),
+                "covered_68": float(np.mean(np.abs(p) <= 1)),
+                "covered_95": float(np.mean(np.abs(p) <= 1.96)),
+            }
         print("calibration", free, report["calibration"][free[0]]["covered_68"], flush=True)
     report["peak_rss_mb"] = peak_rss_mb()
     print(f"wrote {write_json('layered.json', report)}")

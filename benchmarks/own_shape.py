@@ -2,7 +2,7 @@
 
     python -m benchmarks.own_shape [--size 64] [--spp 256] [--mitsuba-spp 256] [--passes 16]
                                    [--dielectric marble] [--dielectric-mitsuba-spp 64]
-                                   [--materials marble,skin1]
+                                   [--materials marble,skin1] [--table-error 6]
 
 The data_synth cube (20 mm) under its directional light, index-matched; and (``--dielectric``)
 behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a dielectric BSDF,
@@ -15,8 +15,10 @@ behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a diele
   keeps (table relative std <= fitting.TABLE_RELATIVE_STD);
 - interpolation: the table at the truth against a direct walk at the truth's exact extinction
   and albedo with the same random numbers (mean and RMS error over the table's own noise);
-- inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included): bias of
-  every coefficient, Laplace z-score, reduced chi^2, rounds, seconds; the fast models' error on
+- inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included), with the
+  tables' correlated error estimated from ``--table-error`` tables (0: none): bias of
+  every coefficient, Laplace z-score with and without the table error, reduced chi^2, rounds,
+  seconds; the fast models' error on
   this scene at the fitted material; ``fitting.mcmc`` on the last table (``--mcmc-steps``, 32
   walkers): whether each 68% interval covers the truth; Mitsuba prbvolpath + Adam (lr 0.02, 8 spp
   per step, benchmarks/versus_mitsuba.py) on the same target from the same start for the same
@@ -52,6 +54,9 @@ def main(argv=None):
     )
     parser.add_argument("--dielectric-mitsuba-spp", type=int, default=64)
     parser.add_argument("--mcmc-steps", type=int, default=5000, help="emcee steps (32 walkers); 0: none")
+    parser.add_argument(
+        "--table-error", type=int, default=6, help="tables the tables' own error is estimated from; 0: none"
+    )
     parser.add_argument(
         "--adam", action=argparse.BooleanOptionalAction, default=True,
         help="Mitsuba prbvolpath + Adam from the same start for the same wall time",
@@ -135,12 +140,28 @@ def main(argv=None):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             out = fitting.fit_own_shape(
-                target, scene, g=float(np.asarray(truth.g)[0]), eta=eta, spp=args.spp, progress=False
+                target,
+                scene,
+                g=float(np.asarray(truth.g)[0]),
+                eta=eta,
+                spp=args.spp,
+                progress=False,
+                table_error=args.table_error,
             )
         fit_s = time.perf_counter() - t0
         result = out.result
         inverse = {"seconds_with_tracing": fit_s, "rounds": out.rounds, "iterations": result.iterations}
-        for key in ("sigma_a", "sigma_s"):
+        # the noise's (and per-pixel table variance's) covariance alone: the fit's minus the
+        # table error's C (Woodbury: the fit's covariance is exactly their sum)
+        plain_var = np.diag(result.covariance)
+        if out.table_error is not None:
+            plain_var = plain_var - np.diag(out.table_error.parameter_covariance)
+            inverse["table_error"] = {
+                "tables": out.table_error.n_preparations,
+                "seconds": out.table_error.seconds,
+                "spread_over_noise_sigma": out.table_error.spread_sigma.tolist(),
+            }
+        for i, key in enumerate(("sigma_a", "sigma_s")):
             true = np.asarray(getattr(truth, key), np.float64)
             fitted = np.asarray(getattr(result.material, key), np.float64)
             guess = np.asarray(getattr(out.guess.material, key), np.float64)
@@ -152,6 +173,9 @@ def main(argv=None):
                 "guess_relative_bias": (guess / true - 1).tolist(),
                 "start_relative_bias": (start / true - 1).tolist(),
                 "z": ((fitted - true) / result.stderr[key]).tolist(),
+                "z_without_table_error": (
+                    (fitted - true) / (fitted * np.sqrt(plain_var[3 * i : 3 * i + 3]))
+                ).tolist(),
             }
         if args.mcmc_steps:
             t0 = time.perf_counter()
@@ -174,11 +198,13 @@ def main(argv=None):
         if args.adam:  # the brute-force alternative, given the same wall time and start
             from benchmarks.versus_mitsuba import mitsuba_inverse
 
-            settings = argparse.Namespace(opt_spp=8, lr=0.02, budget=fit_s)
+            # the same wall time as the recovery itself (the table error's extra tables excluded)
+            budget = fit_s - (out.table_error.seconds if out.table_error is not None else 0.0)
+            settings = argparse.Namespace(opt_spp=8, lr=0.02, budget=budget)
             brute = mitsuba_inverse(scene, truth, out.start, noisy, mask, settings, label)
             ours = max(abs(b) for key in ("sigma_a", "sigma_s") for b in inverse[key]["relative_bias"])
             inverse["adam"] = {
-                "budget_s": fit_s,
+                "budget_s": budget,
                 "iterations": brute["iterations"],
                 "final_max_error": brute["final_error"],
                 "best_max_error": brute["best_error"],

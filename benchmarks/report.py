@@ -522,7 +522,14 @@ def write_report(quick: bool = False) -> Path:
             "fit keeps: table relative std ≤ `fitting.TABLE_RELATIVE_STD` = 10%; elsewhere, on faces far from "
             "the light, the table's estimate is heavy-tailed). Interpolation: the table against a direct walk at "
             "the truth's exact coefficients (same random numbers). Inverse: `fitting.fit_own_shape` (a pbd fit as "
-            "the start, or the brightness guess when that fit runs off), tracing included. "
+            "the start, or the brightness guess when that fit runs off), tracing included"
+            + (
+                f", with the tables' correlated error estimated from {own['settings']['table_error']} tables "
+                "(`table_error=`; max |z| without it in brackets)"
+                if own["settings"].get("table_error")
+                else ""
+            )
+            + ". "
             "Goals (issue 14): mean within 1%, z mean within ±0.1, z std 0.8–1.25; σ_s within 5%, σ_a within 10%.",
             "",
             "| case | mean ratio (R/G/B) | z mean (all / kept) | z std (all / kept) | kept pixels "
@@ -550,7 +557,7 @@ def write_report(quick: bool = False) -> Path:
                 f"{' / '.join(f'{100 * e:+.2f}%' for e in d['interpolation']['mean_relative_error'])} | "
                 f"{' / '.join(_spct(b) for b in inv['sigma_a']['relative_bias'])} | "
                 f"{' / '.join(_spct(b) for b in inv['sigma_s']['relative_bias'])} | "
-                f"{max(abs(z) for z in inv['sigma_a']['z']):.1f}, {max(abs(z) for z in inv['sigma_s']['z']):.1f} | "
+                f"{_max_z(inv, 'sigma_a')}, {_max_z(inv, 'sigma_s')} | "
                 f"{marks} | "
                 f"{inv['reduced_chi2']:.2f} | {inv['seconds_with_tracing']:.0f} | {d['trace']['seconds']:.1f} | "
                 f"{d['evaluation_ms']:.2f} |"
@@ -689,15 +696,25 @@ def write_report(quick: bool = False) -> Path:
     return path
 
 
+def _max_z(inverse, key):
+    """Largest |z| of a coefficient, with the one without the table error in brackets."""
+    text = f"{max(abs(z) for z in inverse[key]['z']):.1f}"
+    plain = inverse[key].get("z_without_table_error")
+    return text + (f" ({max(abs(z) for z in plain):.1f})" if plain else "")
+
+
 def _fits_line(entry):
     """Per region of a layered fit: signed biases and Laplace z (R / G / B) per coefficient."""
     parts = []
     for name, region in entry["regions"].items():
         for key in ("sigma_a", "sigma_s"):
             c = region[key]
+            plain = c.get("z_without_table_error")
             parts.append(
                 f"{name} {'σ_a' if key == 'sigma_a' else 'σ_s'} {' / '.join(_spct(b) for b in c['bias'])} "
-                f"(z {' / '.join(f'{z:+.1f}' for z in c['z'])})"
+                f"(z {' / '.join(f'{z:+.1f}' for z in c['z'])}"
+                + (f"; without the table error {' / '.join(f'{z:+.1f}' for z in plain)}" if plain else "")
+                + ")"
             )
     return "; ".join(parts)
 
@@ -848,11 +865,24 @@ def _layered_section() -> list:
         lines += [
             "",
             "Calibration of the one-region fits: more Mitsuba targets (other seeds), each fitted with its own "
-            "table (other seeds), Laplace z over every coefficient: "
+            "table (other seeds), Laplace z over every coefficient"
+            + (
+                f", the tables' own error in the likelihood (`fit_layers(..., table_error={st['table_error']})`)"
+                if st.get("table_error")
+                else ""
+            )
+            + ": "
             + "; ".join(
                 f"{name} ({c['targets']} targets, {c['spp']} spp): z mean {c['z_mean']:+.2f}, std {c['z_std']:.2f}, "
-                f"68% intervals cover {100 * c['covered_68']:.0f}%, 95% cover {100 * c['covered_95']:.0f}%, "
-                f"{c['seconds_per_fit']:.0f} s per fit"
+                f"68% intervals cover {100 * c['covered_68']:.0f}%, 95% cover {100 * c['covered_95']:.0f}%"
+                + (
+                    f" (without the table error: z std {c['without_table_error']['z_std']:.2f}, 68% cover "
+                    f"{100 * c['without_table_error']['covered_68']:.0f}%, 95% cover "
+                    f"{100 * c['without_table_error']['covered_95']:.0f}%)"
+                    if c.get("without_table_error")
+                    else ""
+                )
+                + f", {c['seconds_per_fit']:.0f} s per fit"
                 for name, c in cal.items()
                 if c.get("z_mean") is not None
             )

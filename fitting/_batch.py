@@ -12,7 +12,7 @@ import optimistix as optx
 
 import bssrdf_jax as bj
 
-from ._least_squares import _solver, residual_resolution
+from ._least_squares import RESIDUAL_SCALE_ATOL, _solver, residual_resolution
 from ._problem import (
     DEFAULT_SINGLE_INTERVALS,
     build_problem,
@@ -41,7 +41,7 @@ class BatchFitResult:
 def _solve_batch(theta0, data, weight, problem, solver, max_steps):
     def one(theta0, data, weight):
         p = eqx.tree_at(lambda q: (q.data, q.weight), problem, ((data,), (weight,)))
-        scale = solver.atol / residual_resolution(p.data, p.weight, p.noise_known)
+        scale = RESIDUAL_SCALE_ATOL / residual_resolution(p.data, p.weight, p.noise_known)
         sol = optx.least_squares(
             lambda t, args: p.residuals(t) * scale, solver, theta0, max_steps=max_steps, throw=False
         )

@@ -33,6 +33,7 @@ from bssrdf_jax.transport import JointPathTable
 
 from ._adequacy import Adequacy
 from ._least_squares import (
+    RESIDUAL_SCALE_ATOL,
     TABLE_RELATIVE_STD,
     IdentifiabilityWarning,
     OutsideTableError,
@@ -41,7 +42,8 @@ from ._least_squares import (
     residual_resolution,
 )
 from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, check_prior_bounds, sample, start_ball
-from ._problem import CHANNELS, _as_target, floored_mask
+from ._problem import CHANNELS, _as_target, floored_mask, whitening_of
+from ._renderer_error import shift_covariance
 
 __all__ = ["LayeredFit", "fit_layers", "mcmc_layers"]
 
@@ -59,6 +61,8 @@ class _LayeredProblem(eqx.Module):
     base: tuple  # per free region: a Material with its fixed g and eta
     regions: tuple = eqx.field(static=True)
     noise_known: bool = eqx.field(static=True)
+    # the tables' correlated error (fit_layers' table_error): (basis, shrink) as Problem.whiten
+    whiten: tuple | None = None
 
     @property
     def names(self) -> list[str]:
@@ -80,7 +84,11 @@ class _LayeredProblem(eqx.Module):
             ((p - d) * w).reshape(-1)
             for p, d, w in zip(self.predictions(theta), self.data, self.weight, strict=True)
         ]
-        return jnp.concatenate(parts)
+        r = jnp.concatenate(parts)
+        if self.whiten is not None:
+            basis, shrink = self.whiten
+            r = r + basis @ (shrink * (basis.T @ r))
+        return r
 
 
 def _render(table, materials, check=False):
@@ -155,7 +163,7 @@ def _build(targets, tables, regions, base, at, screen) -> _LayeredProblem:
 def _solve(theta0, problem: _LayeredProblem, solver, max_steps: int):
     import optimistix as optx
 
-    scale = solver.atol / residual_resolution(problem.data, problem.weight, problem.noise_known)
+    scale = RESIDUAL_SCALE_ATOL / residual_resolution(problem.data, problem.weight, problem.noise_known)
     sol = optx.least_squares(
         lambda theta, args: problem.residuals(theta) * scale, solver, theta0, max_steps=max_steps, throw=False
     )
@@ -178,6 +186,9 @@ class LayeredFit:
         residual_norm, iterations, converged, seconds (least squares, tracing excluded),
         trace_seconds, rounds (tables traced per scene), tables, noise_known, residual_scale.
         problem: the fitted likelihood (what :func:`mcmc_layers` samples).
+        table_error: with ``table_error`` tables, the (p, p) covariance C their correlated
+            Monte Carlo error adds to the estimate (already in ``covariance`` and ``problem``);
+            None without.
     """
 
     materials: dict
@@ -200,6 +211,7 @@ class LayeredFit:
     noise_known: bool
     residual_scale: float
     problem: object
+    table_error: np.ndarray | None = None
 
     def summary(self) -> dict:
         return {
@@ -285,6 +297,7 @@ def fit_layers(
     joint_albedos: int = 12,
     seed: int = 0,
     progress: bool = True,
+    table_error: int = 0,
 ) -> LayeredFit:
     """Fit the sigma_a, sigma_s (mm^-1) of one or two regions of a layered object, the others known.
 
@@ -307,6 +320,11 @@ def fit_layers(
         joint_albedos: albedo nodes per region of a two-region table.
         max_table_relative_std: pixels whose table estimate has a larger relative Monte Carlo
             std at the current coefficients are left out (None: keep all).
+        table_error: 0, or the number of tables (the fitted one included, the others traced
+            around the same guess with other seeds) from which the tables' correlated Monte
+            Carlo error is estimated and added to the likelihood as a low-rank covariance
+            (:func:`fitting.renderer_error`'s method; the optimum stays, the covariance grows by
+            the spread of the estimate over tables).  >= 3; each more costs one trace.
     Raises:
         ValueError: naming the argument, before any tracing.
     """
@@ -360,6 +378,12 @@ def fit_layers(
         raise ValueError(f"spread must be > 1, got {spread}")
     if max_table_relative_std is not None and not max_table_relative_std > 0:
         raise ValueError(f"max_table_relative_std must be > 0 or None, got {max_table_relative_std}")
+    if int(table_error) != table_error or table_error < 0 or table_error in (1, 2):
+        raise ValueError(f"table_error must be 0 or an integer >= 3, got {table_error}")
+    if table_error and not all(
+        (std := _as_target(t)[2]) is not None and np.any(std > 0) for t in target_list
+    ):
+        raise ValueError("table_error needs targets with a noise model (noise_std > 0)")
     solve_with = _solver(solver, None, None)
 
     unique = {id(s): s for s in scene_list}
@@ -374,33 +398,17 @@ def fit_layers(
         }
         trace_seconds += time.perf_counter() - t0
         table_list = [tables[id(s)] for s in scene_list]
-        theta = _theta_of(around)
         t0 = time.perf_counter()
-        steps, converged = 0, False
-        bar = tqdm(
+        with tqdm(
             total=_REWEIGHTS + 1,
             desc=f"fit_layers: solve on table {round_}",
             unit="round",
             disable=not progress,
-        )
-        for _ in range(_REWEIGHTS + 1):  # IRLS: the tables' variance (and screen) at the current optimum
-            at = [bj.Material(m.sigma_a, m.sigma_s, m.g, m.eta) for m in _materials_of(theta, base)]
-            problem = _build(target_list, table_list, regions, base, at, max_table_relative_std)
-            previous = theta
-            value, converged, more = _solve(
-                jnp.asarray(theta, jnp.result_type(float)), problem, solve_with, max_steps
-            )
-            theta = np.asarray(value, np.float64)
-            steps += int(more)
-            change = float(np.max(np.abs(theta - previous)))
-            bar.update(1)
-            bar.set_postfix(steps=steps, change=f"{change:.1e}")
-            if not np.all(np.isfinite(theta)):
-                bar.close()
-                raise FloatingPointError(f"the {solver} solver produced non-finite parameters")
-            if change < 1e-3:
-                break
-        bar.close()
+        ) as bar:
+            theta, converged, steps, problem, at = _irls(
+                target_list, table_list, regions, base, _theta_of(around), max_table_relative_std, solve_with,
+                max_steps, bar,
+            )  # fmt: skip
         seconds = time.perf_counter() - t0
         optimum = _materials_of(theta, base)
         reason = _why_retrace(optimum, table_list)
@@ -414,6 +422,15 @@ def fit_layers(
             break
         around = [bj.Material(m.sigma_a, m.sigma_s, b.g, b.eta) for m, b in zip(optimum, base, strict=True)]
         print(f"fit_layers: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
+    extra = None
+    if table_error:
+        t0 = time.perf_counter()
+        extra, whiten = _table_error(
+            problem, theta, at, target_list, scene_list, regions, around, spread, spp, seed, progress,
+            joint_albedos, max_spp, int(table_error), max_table_relative_std, solve_with, max_steps,
+        )  # fmt: skip
+        trace_seconds += time.perf_counter() - t0
+        problem = eqx.tree_at(lambda p: p.whiten, problem, whiten, is_leaf=lambda x: x is None)
     r, jac, cov, s, vt, scale, notes, cond, verdict = assess(
         problem, theta, target_list, condition_threshold, bool(converged), int(steps)
     )
@@ -435,7 +452,62 @@ def fit_layers(
     return LayeredFit(
         materials, fitted_scene, theta, names, cov, stderr, s, cond, notes, verdict, float(np.linalg.norm(r)),
         steps, bool(converged), seconds, trace_seconds, round_, table_list, problem.noise_known, scale, problem,
+        extra,
     )  # fmt: skip
+
+
+def _irls(target_list, table_list, regions, base, theta, screen, solve_with, max_steps, bar=None):
+    """Least squares on fixed tables, reweighted by the tables' variance (and screen) at the
+    current optimum until it settles: (theta, converged, steps, problem, materials weighed at)."""
+    steps, converged = 0, False
+    for _ in range(_REWEIGHTS + 1):
+        at = [bj.Material(m.sigma_a, m.sigma_s, m.g, m.eta) for m in _materials_of(theta, base)]
+        problem = _build(target_list, table_list, regions, base, at, screen)
+        previous = theta
+        value, converged, more = _solve(
+            jnp.asarray(theta, jnp.result_type(float)), problem, solve_with, max_steps
+        )
+        theta = np.asarray(value, np.float64)
+        steps += int(more)
+        change = float(np.max(np.abs(theta - previous)))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(steps=steps, change=f"{change:.1e}")
+        if not np.all(np.isfinite(theta)):
+            raise FloatingPointError(f"the {type(solve_with).__name__} solver produced non-finite parameters")
+        if change < 1e-3:
+            break
+    return theta, converged, steps, problem, at
+
+
+def _table_error(problem, theta, at, target_list, scene_list, regions, around, spread, spp, seed, progress,
+                 joint_albedos, max_spp, n_tables, screen, solve_with, max_steps):  # fmt: skip
+    """(C, whiten) of the tables' correlated error: the estimate refitted from the optimum on
+    ``n_tables - 1`` more tables around ``around`` (other seeds), the fitted one the first draw
+    (fitting._renderer_error's method for path tables)."""
+    jac = np.asarray(jax.jacfwd(problem.residuals)(jnp.asarray(theta, jnp.result_type(float))), np.float64)
+    estimates = [np.asarray(theta, np.float64)]
+    unique = {id(s): s for s in scene_list}
+    for j in tqdm(range(1, n_tables), desc="fit_layers: tables for the table error", disable=not progress):
+        again = {
+            k: _trace(s, regions, around, spread, spp, seed + 1_000_003 + j, False, joint_albedos, max_spp)
+            for k, s in unique.items()
+        }
+        tables = [again[id(s)] for s in scene_list]
+        estimates.append(
+            _irls(target_list, tables, regions, problem.base, theta, screen, solve_with, max_steps)[0]
+        )
+    diagonal = np.concatenate(
+        [
+            (
+                np.asarray(_variance(t, at), np.float64)[np.asarray(sel)] * np.asarray(w, np.float64) ** 2
+            ).reshape(-1)
+            for t, sel, w in zip(problem.prepared, problem.select, problem.weight, strict=True)
+        ]
+    )
+    covariance, v = shift_covariance(jac, np.array(estimates), diagonal)
+    basis, shrink = whitening_of(v)
+    return covariance, (basis, shrink)
 
 
 def _materials_of(theta, base):

@@ -164,9 +164,14 @@ def default_tolerances():
 # The solvers' Cauchy test compares each residual's change with atol + rtol |residual|, element
 # by element, so a residual near zero would demand a change below atol: float32 cannot give that
 # (a fit then alternates between two iterates one ulp apart until max_steps). The solvers therefore
-# see residuals scaled by atol / resolution, so that atol means a resolution below which no change
-# matters: 1e-3 noise std when the noise is known, else 1e-5 of the brightest weighted pixel.
+# see residuals scaled by RESIDUAL_SCALE_ATOL / resolution (float32's default atol), so that this
+# atol means a resolution below which no change matters: 1e-3 noise std when the noise is known,
+# else 1e-5 of the brightest weighted pixel.  The scale does not follow a tighter atol (float64's
+# 1e-10): Levenberg-Marquardt's damping is absolute, and residuals scaled 1e4 times smaller made its
+# first steps so short that the Cauchy test stopped it where it started (measured: float64 fits on
+# path tables returned their init unchanged).
 NOISE_RESOLUTION, RELATIVE_RESOLUTION = 1e-3, 1e-5
+RESIDUAL_SCALE_ATOL = 1e-6
 
 
 def residual_resolution(data, weight, noise_known: bool):
@@ -192,7 +197,7 @@ def _solver(name: str, rtol: float | None, atol: float | None):
 
 @eqx.filter_jit
 def _solve(theta0, problem: Problem, solver, max_steps: int):
-    scale = solver.atol / residual_resolution(problem.data, problem.weight, problem.noise_known)
+    scale = RESIDUAL_SCALE_ATOL / residual_resolution(problem.data, problem.weight, problem.noise_known)
     sol = optx.least_squares(
         lambda theta, args: problem.residuals(theta) * scale,
         solver,

@@ -12,7 +12,8 @@ import numpy as np
 import bssrdf_jax as bj
 
 from ._least_squares import FitResult, IdentifiabilityWarning, InadequateModelWarning, OutsideTableError, fit
-from ._problem import as_list, default_initial_material
+from ._problem import _as_target, as_list, default_initial_material
+from ._renderer_error import RendererError, renderer_error
 
 # a fast fit further than this factor from the brightness guess in any coefficient is not used
 _GUESS_RANGE = 30.0
@@ -36,6 +37,8 @@ class OwnShapeFit:
             relative error of its mean radiance per channel (``mean``) and the RMS over pixels of
             its error relative to the mean radiance (``rms``), against the path table: what the
             cheap model would cost on this scene.
+        table_error: the tables' correlated Monte Carlo error (a :class:`RendererError` from
+            ``table_error`` tables), already in ``result``'s likelihood; None without it.
     """
 
     result: FitResult
@@ -44,6 +47,7 @@ class OwnShapeFit:
     start: bj.Material
     rounds: int
     fast_model_error: dict
+    table_error: RendererError | None = None
 
 
 def _ladder_around(material: bj.Material, spread: float):
@@ -83,6 +87,7 @@ def fit_own_shape(
     n_samples: int = 65536,
     seed: int = 0,
     progress: bool = True,
+    table_error: int = 0,
     **fit_options,
 ) -> OwnShapeFit:
     """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene.
@@ -95,12 +100,22 @@ def fit_own_shape(
        If it converges outside a table, or within two node steps of its sigma_t ladder's ends, a
        new one is traced around that point (a message says so), up to ``max_rounds`` tables
        (then: an :class:`OutsideTableError`, or a warning for an optimum near the edge).
+    4. With ``table_error``: the last table is traced again with ``table_error - 1`` other seeds
+       and the fits' spread over the tables joins the likelihood (:func:`fitting.renderer_error`),
+       and the fit is repeated with it.  The per-pixel table variance of step 3 cannot describe
+       an error that the same paths share across pixels, nodes and channels: on the 64 px marble
+       cube behind eta = 1.5 the spread of refits over 8 tables was up to 10x the noise's sigma
+       (sigma_s[R]); on a 16 px skin1 cube the variance of fits over independent tables was 1.8x
+       the per-pixel likelihood's, 0.8x the likelihood's with the table error (tests/test_transport.py).
 
     Args:
         targets: one target (image or ``data_synth`` target) or a list.
         scenes: the matching :class:`bssrdf_jax.Scene` (one, or one per target).
         g, eta: the fixed HG g and relative index (``init``'s when given; eta != 1 needs an
             environment light, see :func:`bssrdf_jax.trace_paths`).
+        table_error: 0 (the per-pixel table variance only) or the number of tables, the fitted
+            one included, that the tables' error is estimated from (>= 3; each more costs one
+            trace, ``OwnShapeFit.tables[0].stats_dict()["trace_seconds"]``).
         fit_options: passed to :func:`fitting.fit` (``solver``, ``max_steps``, ``free``...).
     Raises:
         ValueError: naming the argument, before any tracing.
@@ -115,6 +130,16 @@ def fit_own_shape(
         raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds}")
     if not spread > 1:
         raise ValueError(f"spread must be > 1, got {spread}")
+    if int(table_error) != table_error or table_error < 0 or table_error in (1, 2):
+        raise ValueError(f"table_error must be 0 or an integer >= 3, got {table_error}")
+    if table_error and not all(
+        (std := _as_target(t)[2]) is not None and np.any(std > 0) for t in target_list
+    ):
+        raise ValueError("table_error needs targets with a noise model (noise_std > 0)")
+    if "renderer_error" in fit_options:
+        raise ValueError(
+            "fit_own_shape estimates the tables' error itself: pass table_error=, not renderer_error="
+        )
     if "g" in fit_options.get("free", ()):
         raise ValueError(
             "fit_own_shape fits sigma_a and sigma_s with g fixed (the table is traced for one g)"
@@ -187,6 +212,18 @@ def fit_own_shape(
             break
         around = bj.Material(optimum.sigma_a, optimum.sigma_s, around.g, eta)
         print(f"fit_own_shape: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
+    error = None
+    if table_error:
+        if progress:
+            print(
+                f"fit_own_shape: tracing {int(table_error) - 1} more tables for the tables' own error",
+                file=sys.stderr,
+            )
+        error = renderer_error(
+            target_list, scene_list, table_list, result, n_preparations=int(table_error),
+            seed=seed + 1_000_003, progress=progress,
+        )  # fmt: skip
+        result = fit(target_list, table_list, init=result.material, renderer_error=error, **fit_options)
     fast_error = {}
     first = scene_list[0]
     if prepared is None:
@@ -203,4 +240,4 @@ def fit_own_shape(
             "mean": (image[mask].mean(0) / mean_exact - 1).tolist(),
             "rms": (np.sqrt(np.mean((image[mask] - exact[mask]) ** 2, axis=0)) / mean_exact).tolist(),
         }
-    return OwnShapeFit(result, table_list, guess, start, round_, fast_error)
+    return OwnShapeFit(result, table_list, guess, start, round_, fast_error, error)

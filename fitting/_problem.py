@@ -320,10 +320,16 @@ def _whitening(terms, prepared, selects, weights, noise_known):
             )
     if not noise_known:
         raise ValueError("renderer_error and discrepancy need targets with a noise model (noise_std > 0)")
-    if any(isinstance(p, PathTable) for p in prepared):
-        raise ValueError(
-            "renderer_error and discrepancy are for binned renders (a path table's own variance is already in the likelihood)"
-        )
+    tables = any(isinstance(p, PathTable) for p in prepared)
+    for term in terms:
+        kind = getattr(term, "kind", None)  # a RendererError: "preparations" or "tables"
+        if tables and kind != "tables":
+            raise ValueError(
+                "with path tables, the only low-rank term is a fitting.renderer_error estimated from "
+                "re-traced tables (a path table is exact transport: no model discrepancy, no binning)"
+            )
+        if not tables and kind == "tables":
+            raise ValueError("this renderer_error was estimated from path tables: fit it with those tables")
     columns = []
     for term in terms:
         factors = list(term.factors)
@@ -348,6 +354,12 @@ def _whitening(terms, prepared, selects, weights, noise_known):
     v = np.concatenate(columns, axis=1)
     if not np.all(np.isfinite(v)):
         raise ValueError("the low-rank covariance factors must be finite inside the fitted pixels")
+    return whitening_of(v)
+
+
+def whitening_of(v: np.ndarray):
+    """(basis P, shrink c) that whiten residuals of covariance I + V V^T (V: (n, k), weighted
+    residual units): r -> r + P (c * P^T r), Woodbury on V's orthonormal basis."""
     basis, singular, _ = np.linalg.svd(v, full_matrices=False)
     keep = singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)
     dtype = jnp.result_type(float)

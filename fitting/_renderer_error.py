@@ -15,21 +15,32 @@ it, so only its projection on J (what moves the estimate) is estimated.  With V 
 the least-squares optimum is unchanged and the Laplace covariance becomes exactly
 (J^T J)^-1 + C (Woodbury).  What this does not remove is the renderer's bias (the error the
 preparations share), measured in benchmarks/calibration.py; more surface samples reduce both.
+
+Path tables (:class:`bssrdf_jax.PathTable`) get the same treatment from tables re-traced with other
+seeds (:func:`bssrdf_jax.transport.retrace_paths`; the fitted table is one more draw), each refitted
+from the optimum: C is the covariance of those estimates.  Their per-pixel variance is already in
+the likelihood, but their error is correlated across pixels, extinction nodes and channels (the
+same paths serve every node and channel), and it is an error in the image's slopes as well as its
+values; the per-pixel variance says neither.  What it already puts in the Laplace covariance,
+A diag(table variance) A^T with A = (J^T J)^-1 J^T, is subtracted from C (negative eigenvalues
+dropped), so it is not counted twice.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 
 import numpy as np
 
 import bssrdf_jax as bj
+from bssrdf_jax.transport import PathTable, retrace_paths
 
-from ._least_squares import FitResult, fitted_problem, laplace
+from ._least_squares import FitResult, OutsideTableError, fit, fitted_problem, laplace
 from ._problem import as_list
 
-__all__ = ["RendererError", "renderer_error"]
+__all__ = ["RendererError", "renderer_error", "shift_covariance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,8 +54,9 @@ class RendererError:
         parameter_covariance: (p, p) C, the covariance of the estimate caused by the error, in
             the fit's parameters (``names``).
         spread_sigma: (p,) sqrt(diag C) over the noise's posterior standard deviation.
-        names: parameter names; n_preparations: the preparations C was estimated from;
-        seconds: the time the preparations and renders took.
+        names: parameter names; n_preparations: the preparations (or path tables, the fitted
+            one included) C was estimated from; seconds: the time the preparations and renders took.
+        kind: ``"preparations"`` (binned renders) or ``"tables"`` (path tables).
     """
 
     factors: tuple
@@ -53,6 +65,7 @@ class RendererError:
     names: list
     n_preparations: int
     seconds: float
+    kind: str = "preparations"
 
 
 def renderer_error(
@@ -67,12 +80,14 @@ def renderer_error(
     """Estimate the renderer's own error for the problem ``fit_result`` solved.
 
     Args:
-        targets, prepared: as passed to :func:`fitting.fit` (targets with a noise model).
-        scenes: the :class:`bssrdf_jax.Scene` each prepared scene was made from (one, or one
-            per prepared scene).
+        targets, prepared: as passed to :func:`fitting.fit` (targets with a noise model);
+            ``prepared``: :func:`bssrdf_jax.prepare` results or :class:`bssrdf_jax.PathTable` s.
+        scenes: the :class:`bssrdf_jax.Scene` each prepared scene (or table) was made from
+            (one, or one per prepared scene).
         fit_result: the fit whose material and Jacobian the error is evaluated at.
         n_preparations: independent re-preparations (same settings as each prepared scene,
-            seeds ``seed``, ``seed + 1``, ...); >= 3.  Each costs one :func:`bssrdf_jax.prepare`.
+            seeds ``seed``, ``seed + 1``, ...); >= 3.  Each costs one :func:`bssrdf_jax.prepare`,
+            or for path tables one :func:`bssrdf_jax.transport.retrace_paths` (a trace).
     Returns:
         a :class:`RendererError`.
     """
@@ -82,51 +97,41 @@ def renderer_error(
         raise ValueError(f"n_preparations must be an integer >= 3, got {n_preparations}")
     if not fit_result.noise_known:
         raise ValueError("renderer_error needs targets with a noise model (noise_std > 0)")
-    prepared_list = as_list(prepared, "prepared", bj.Prepared)
-    scene_list = as_list(scenes, "scenes", bj.Scene)
+    prepared_list = as_list(prepared, "prepared", (bj.Prepared, PathTable))
+    tables = isinstance(prepared_list[0], PathTable)
+    if any(isinstance(p, PathTable) != tables for p in prepared_list):
+        raise ValueError("prepared must be all bssrdf_jax.Prepared or all PathTable, not a mix")
+    scene_list = as_list(scenes, "scenes", (bj.Scene, bj.LayeredScene) if tables else bj.Scene)
     if len(scene_list) == 1 and len(prepared_list) > 1:
         scene_list = scene_list * len(prepared_list)
     if len(scene_list) != len(prepared_list):
         raise ValueError(f"got {len(scene_list)} scenes for {len(prepared_list)} prepared scenes")
-    problem = fitted_problem(fit_result, targets, prepared)
+    if tables:  # the fit's weights: the targets' noise and each table's variance at the optimum
+        problem = fitted_problem(
+            fit_result,
+            targets,
+            prepared,
+            table_variance_at=fit_result.material,
+            max_table_relative_std=fit_result.max_table_relative_std,
+        )
+    else:
+        problem = fitted_problem(fit_result, targets, prepared)
     if len(prepared_list) == 1 and len(problem.prepared) > 1:
         scene_list = scene_list * len(problem.prepared)
     if len(fit_result.params) != len(problem.names):
         raise ValueError("fit_result was not fitted to these targets and prepared scenes")
     _, jac, *_ = laplace(problem, fit_result.params)  # without any earlier renderer error
     start = time.perf_counter()
-    cache = {}  # one re-preparation per distinct prepared scene and seed
-    deviations = []
-    for j in range(int(n_preparations)):
-        parts = []
-        for prep, scene, select, weight in zip(
-            problem.prepared, scene_list, problem.select, problem.weight, strict=True
-        ):
-            key = (id(prep), j)
-            if key not in cache:
-                settings = prep.settings_dict()
-                settings.pop("seed")
-                again = bj.prepare(scene, **settings, seed=int(seed) + j, progress=progress)
-                cache[key] = np.asarray(
-                    bj.render_pixels(
-                        again,
-                        fit_result.material,
-                        terms=fit_result.terms,
-                        mode=fit_result.mode,
-                        model=fit_result.model,
-                    ),
-                    np.float64,
-                )
-            parts.append((cache[key][np.asarray(select)] * np.asarray(weight, np.float64)).reshape(-1))
-        deviations.append(np.concatenate(parts))
-    deviations = np.array(deviations)
-    deviations -= deviations.mean(axis=0)
+    if tables:
+        shifts, diagonal = _table_shifts(
+            targets, scene_list, problem, fit_result, int(n_preparations), seed, progress
+        )
+    else:
+        shifts, diagonal = _preparation_shifts(
+            scene_list, problem, fit_result, jac, int(n_preparations), seed, progress
+        )
+    covariance, v = shift_covariance(jac, shifts, diagonal)
     normal = jac.T @ jac
-    shifts = np.linalg.solve(normal, jac.T @ deviations.T).T  # (n_preparations, p)
-    covariance = shifts.T @ shifts / (len(shifts) - 1)
-    values, vectors = np.linalg.eigh(covariance)
-    root = vectors * np.sqrt(np.clip(values, 0.0, None))  # L, L L^T = C
-    v = jac @ root  # weighted residual units
     factors, row = [], 0
     for prep, select, weight in zip(problem.prepared, problem.select, problem.weight, strict=True):
         n = int(select.shape[0])
@@ -143,4 +148,95 @@ def renderer_error(
         names=list(fit_result.names),
         n_preparations=int(n_preparations),
         seconds=time.perf_counter() - start,
+        kind="tables" if tables else "preparations",
     )
+
+
+def _preparation_shifts(scene_list, problem, fit_result, jac, n, seed, progress):
+    """(n, p) linearised shifts of the estimate over re-preparations: (J^T J)^-1 J^T eps_j."""
+    cache = {}  # one re-preparation per distinct prepared scene and seed
+    draws = []
+    for j in range(n):
+        parts = []
+        for prep, scene, select, weight in zip(
+            problem.prepared, scene_list, problem.select, problem.weight, strict=True
+        ):
+            key = (id(prep), j)
+            if key not in cache:
+                settings = prep.settings_dict()
+                settings.pop("seed")
+                again = bj.prepare(scene, **settings, seed=int(seed) + j, progress=progress)
+                image = bj.render_pixels(
+                    again,
+                    fit_result.material,
+                    terms=fit_result.terms,
+                    mode=fit_result.mode,
+                    model=fit_result.model,
+                )
+                cache[key] = np.asarray(image, np.float64)
+            parts.append((cache[key][np.asarray(select)] * np.asarray(weight, np.float64)).reshape(-1))
+        draws.append(np.concatenate(parts))
+    deviations = np.array(draws)
+    deviations -= deviations.mean(axis=0)
+    return np.linalg.solve(jac.T @ jac, jac.T @ deviations.T).T, None
+
+
+def _table_shifts(targets, scene_list, problem, fit_result, n, seed, progress):
+    """(n, p) estimates on n tables (the fitted one and n - 1 re-traced ones), each refitted
+    from the optimum, and the per-residual table variance the weights already hold.
+
+    Refits, not the linearised shift of the binned case: a table's error is also an error in
+    its slopes (the same paths serve every extinction node), and a slope error times the fit's
+    residuals moves the estimate.  Measured on the 64 px marble cube behind eta = 1.5 (8 tables):
+    the linearised shifts' spread was 0.2-0.7 of the noise's sigma per coefficient, the refits'
+    0.8-10 (sigma_s[R] 10).
+    """
+    unique = {id(p): (p, s) for p, s in zip(problem.prepared, scene_list, strict=True)}
+    estimates = [np.asarray(fit_result.params, np.float64)]
+    for j in range(1, n):
+        again = {k: retrace_paths(p, s, int(seed) + j, progress=progress) for k, (p, s) in unique.items()}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a refit's identifiability notes repeat the fit's
+            try:
+                refit = fit(
+                    targets,
+                    [again[id(p)] for p in problem.prepared],
+                    init=fit_result.material,
+                    free=fit_result.free,
+                    max_table_relative_std=fit_result.max_table_relative_std,
+                )
+                material = refit.material
+            except OutsideTableError as error:  # its optimum lies past the ladder: still a draw
+                material = error.material
+        estimates.append(problem.theta_of(material))
+    diagonal = np.concatenate(
+        [
+            (
+                np.asarray(prep.pixel_variance(fit_result.material), np.float64)[np.asarray(select)]
+                * np.asarray(weight, np.float64) ** 2
+            ).reshape(-1)
+            for prep, select, weight in zip(problem.prepared, problem.select, problem.weight, strict=True)
+        ]
+    )
+    return np.array(estimates), diagonal
+
+
+def shift_covariance(jac: np.ndarray, shifts: np.ndarray, diagonal: np.ndarray | None = None):
+    """(C, V): the covariance C (p, p) of the estimate over the renderer's error draws and
+    V = J L (n, p), L L^T = C.
+
+    Args:
+        jac: (n, p) the weighted Jacobian at the optimum.
+        shifts: (m, p) the estimate under m independent renderers (or tables), m >= 3.
+        diagonal: (n,) the per-residual variance (weighted units) of the renderer's error that the
+            weights already include: its contribution A diag A^T, A = (J^T J)^-1 J^T, is subtracted.
+    Negative eigenvalues (from the subtraction or the estimate's own noise) are dropped.
+    """
+    deviations = shifts - shifts.mean(axis=0)
+    covariance = deviations.T @ deviations / (len(deviations) - 1)
+    if diagonal is not None:
+        projector = np.linalg.solve(jac.T @ jac, jac.T)  # A, (p, n)
+        covariance = covariance - (projector * diagonal) @ projector.T
+    values, vectors = np.linalg.eigh(covariance)
+    root = vectors * np.sqrt(np.clip(values, 0.0, None))  # L, L L^T = C
+    return root @ root.T, jac @ root

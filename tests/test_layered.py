@@ -229,6 +229,10 @@ def test_fit_layers_refuses_bad_arguments_before_tracing(sphere_pair):
         fitting.fit_layers(np.zeros((8, 8, 3)), scene, "core")
     with pytest.raises(TypeError, match="LayeredScene"):
         fitting.fit_layers(image, bj.Scene(_sphere(6.0), _camera(10), [bj.EnvironmentLight(1.0)]), "core")
+    with pytest.raises(ValueError, match="table_error"):
+        fitting.fit_layers(image, scene, "core", table_error=2)
+    with pytest.raises(ValueError, match="noise model"):
+        fitting.fit_layers(image, scene, "core", table_error=4)
 
 
 @pytest.mark.slow
@@ -252,8 +256,18 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         out = fitting.fit_layers(
-            target, scene, "core", init={"core": start}, spp=512, max_spp=None, progress=False
+            target, scene, "core", init={"core": start}, spp=512, max_spp=None, progress=False, table_error=3
         )
+    # the tables' error joins as I + V V^T with V in the span of J: the covariance is exactly the
+    # noise's (J^T J)^-1 plus the estimate's spread over tables (Woodbury)
+    import equinox as eqx
+    import jax
+
+    plain = eqx.tree_at(lambda p: p.whiten, out.problem, None)
+    jac = np.asarray(jax.jacfwd(plain.residuals)(jax.numpy.asarray(out.params, jax.numpy.result_type(float))))
+    np.testing.assert_allclose(
+        out.covariance, np.linalg.inv(jac.T @ jac) + out.table_error, rtol=0.05, atol=1e-7
+    )
     fitted = out.materials["core"]
     for key in ("sigma_a", "sigma_s"):
         value, truth, error = (

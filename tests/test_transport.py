@@ -297,3 +297,77 @@ def test_white_furnace_behind_a_dielectric():
     assert table.eta == 1.5
     with pytest.raises(ValueError, match="eta"):
         bj.render(table, bj.Material(1e-3, 0.5, 0.3, 1.0))
+
+
+def test_retrace_paths_repeats_the_settings_with_new_random_numbers():
+    """The same seed walks the same table; another seed an independent one on the same grid, whose
+    difference from the first is as large as the two tables' stated variances say."""
+    scene = data_synth.scenes.cube(size=12)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    table = bj.trace_paths(scene, truth, spp=64, seed=3, progress=False)
+    same = bj.transport.retrace_paths(table, scene, seed=3, progress=False)
+    np.testing.assert_array_equal(
+        np.asarray(same.render_pixels(truth)), np.asarray(table.render_pixels(truth))
+    )
+    other = bj.transport.retrace_paths(table, scene, seed=4, progress=False)
+    assert other.log_sigma_t == table.log_sigma_t and other.s_nodes == table.s_nodes
+    assert other.alpha0 == table.alpha0 and other.stats_dict()["seed"] == 4
+    a, b = (np.asarray(t.render_pixels(truth), np.float64) for t in (table, other))
+    var = sum(np.asarray(t.pixel_variance(truth), np.float64) for t in (table, other))
+    z = (a - b)[var.min(1) > 0] / np.sqrt(var[var.min(1) > 0])
+    assert 0.7 < z.std() < 1.4, z.std()
+    with pytest.raises(ValueError, match="renders"):
+        bj.transport.retrace_paths(table, data_synth.scenes.cube(size=8), seed=5, progress=False)
+
+
+def test_float64_fit_on_a_path_table_leaves_its_start(x64):
+    """The table is its own target, so the fit must land on the truth; in float64 the solver once
+    stopped where it started (its residuals were scaled with float64's atol, 1e4 times smaller)."""
+    scene = data_synth.scenes.cube(size=16)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    table = bj.trace_paths(scene, truth, spp=64, seed=3, progress=False)
+    clean = np.asarray(table.render(truth), np.float64)
+    target = data_synth.Target(clean, table.mask, np.full_like(clean, 1e-3), {})
+    start = bj.Material([0.035, 0.15, 0.5], [0.7, 0.9, 1.05], 0.0, 1.0)
+    result = fitting.fit(target, table, init=start)
+    for key in ("sigma_a", "sigma_s"):
+        np.testing.assert_allclose(getattr(result.material, key), getattr(truth, key), rtol=1e-4)
+
+
+@pytest.mark.slow
+def test_table_error_matches_the_spread_of_fits_over_independent_tables():
+    """fitting.renderer_error from re-traced tables: the optimum stays, the covariance grows by
+    exactly C (Woodbury), and the widened errors describe the spread of fits of one target on
+    independent tables (other seeds than the estimate's), which the per-pixel table variance
+    alone understates."""
+    import warnings
+
+    scene = data_synth.scenes.cube(size=16)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    reference = bj.trace_paths(scene, truth, spp=1024, seed=99, progress=False)
+    clean = np.asarray(reference.render(truth), np.float64)
+    std = np.sqrt(np.maximum(clean, 0) / 1e6 + 1e-14)
+    target = data_synth.Target(clean.astype(np.float32), reference.mask, std.astype(np.float32), {})
+    warnings.simplefilter("ignore", fitting.IdentifiabilityWarning)
+    table = bj.trace_paths(scene, truth, spp=64, seed=0, progress=False)
+    plain = fitting.fit(target, table, init=truth)
+    error = fitting.renderer_error(target, scene, table, plain, n_preparations=6, progress=False)
+    assert error.kind == "tables" and error.n_preparations == 6
+    widened = fitting.fit(target, table, init=plain.material, renderer_error=error)
+    np.testing.assert_allclose(widened.params, plain.params, atol=2e-3)
+    np.testing.assert_allclose(
+        widened.covariance, plain.covariance + error.parameter_covariance, rtol=0.05, atol=1e-6
+    )
+    fitted = []
+    for seed in range(100, 106):
+        other = bj.trace_paths(scene, truth, spp=64, seed=seed, progress=False)
+        fitted.append(fitting.fit(target, other, init=truth).params)
+    spread = np.array(fitted).var(axis=0, ddof=1)
+    plain_ratio = np.mean(spread / np.diag(plain.covariance))
+    widened_ratio = np.mean(spread / np.diag(widened.covariance))
+    # measured: plain 1.84, widened 0.78 (6 tables each side; an F(5, 5)-like ratio per coefficient)
+    assert plain_ratio > 1.3, plain_ratio  # the per-pixel variance alone is too small
+    assert 0.3 < widened_ratio < 3.0, widened_ratio
+    assert abs(np.log(widened_ratio)) < abs(np.log(plain_ratio)), (plain_ratio, widened_ratio)
+    with pytest.raises(ValueError, match="path tables"):
+        fitting.fit(target, bj.prepare(scene, eta=1.0, n_samples=1024, progress=False), renderer_error=error)

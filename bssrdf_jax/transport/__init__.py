@@ -12,6 +12,7 @@ from ._path_table import (
     PathTable,
     ladder_nodes,
     render_direct,
+    retrace_paths,
     trace_paths,
     walk_direct,
 )
@@ -22,6 +23,7 @@ __all__ = [
     "PathTable",
     "ladder_nodes",
     "render_direct",
+    "retrace_paths",
     "trace_joint_paths",
     "trace_paths",
     "walk_direct",

@@ -632,6 +632,13 @@ def trace_paths(
         ("cut_paths", truncated),
         ("leaked_paths", leaks),
         ("trace_seconds", seconds),
+        # what retrace_paths needs to walk the same table with other random numbers
+        (
+            "around",
+            (tuple(map(float, np.asarray(around.sigma_a))), tuple(map(float, np.asarray(around.sigma_s)))),
+        ),
+        ("sigma_t_ratio", float(sigma_t_ratio)),
+        ("max_scatter", int(max_scatter)),
     )
     return PathTable(
         interpax.Interpolator2D(x, y, jnp.asarray(flat, dtype), method="cubic2", extrap=True),
@@ -650,4 +657,46 @@ def trace_paths(
         stats,
         n_channels,
         region,
+    )
+
+
+def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True) -> PathTable:
+    """The path table ``table`` traced again with other random numbers: the same scene, guess,
+    extinction ladder, albedo grid, paths per pixel and refinement, walked from ``seed``.
+
+    Tables of different seeds are independent draws of the table's Monte Carlo error, which is
+    correlated across pixels and extinction nodes (the same paths serve every node), so its
+    effect on a fit is measured from such draws (:func:`fitting.renderer_error`).
+
+    Args:
+        table: a :class:`PathTable` from :func:`trace_paths`.
+        scene: the :class:`Scene` or :class:`bssrdf_jax.LayeredScene` it was traced from.
+        seed: the new seed (another than the table's own gives an independent table).
+    """
+    if not isinstance(table, PathTable):
+        raise TypeError(f"table must be a bssrdf_jax.PathTable, got {type(table).__name__}")
+    stats = table.stats_dict()
+    if "around" not in stats:
+        raise ValueError("this path table does not record its trace settings (traced by an older version)")
+    sigma_a, sigma_s = stats["around"]
+    around = Material(np.asarray(sigma_a), np.asarray(sigma_s), table.g, table.eta)
+    if isinstance(scene, LayeredScene) != (table.region is not None):
+        raise ValueError("scene must be the Scene or LayeredScene the table was traced from")
+    shape = (int(scene.camera.height), int(scene.camera.width))
+    if shape != (table.height, table.width):
+        raise ValueError(f"scene renders {shape} pixels but the table holds {(table.height, table.width)}")
+    return trace_paths(
+        scene,
+        around,
+        sigma_t_range=table.sigma_t_range,
+        sigma_t_ratio=stats["sigma_t_ratio"],
+        alpha0=table.alpha0,
+        n_albedos=len(table.s_nodes),
+        spp=stats["spp"],
+        seed=int(seed),
+        max_scatter=stats["max_scatter"],
+        progress=progress,
+        max_spp=stats["max_spp"],
+        relative_std=stats["relative_std"],
+        region=table.region,
     )
