@@ -14,12 +14,14 @@ behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a diele
   Monte Carlo std) over the pixels where the reference is positive, and over those of them a fit
   keeps (table relative std <= fitting.TABLE_RELATIVE_STD);
 - interpolation: the table at the truth against a direct walk at the truth's exact extinction
-  and albedo with the same random numbers (mean and RMS error over the table's own noise);
+  and albedo with the same random numbers (mean and RMS error over the table's own noise; the
+  table is smoothed in sigma_t, so this includes the noise the smoothing removed);
 - inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included), with the
-  tables' correlated error estimated from ``--table-error`` tables (0: none): bias of
-  every coefficient, Laplace z-score with and without the table error, reduced chi^2, rounds,
-  seconds; the fast models' error on
-  this scene at the fitted material; ``fitting.mcmc`` on the last table (``--mcmc-steps``, 32
+  tables' correlated error estimated from ``--table-error`` tables (0: none) and the fit
+  repeated on those tables pooled (fitting.pool_table_error): bias of every coefficient (and of
+  the first single-table fit, and with the estimated bias removed), Laplace z-score with and
+  without the table error, reduced chi^2, rounds, seconds; the fast models' error on
+  this scene at the fitted material; ``fitting.mcmc`` on the (pooled) table (``--mcmc-steps``, 32
   walkers): whether each 68% interval covers the truth; Mitsuba prbvolpath + Adam (lr 0.02, 8 spp
   per step, benchmarks/versus_mitsuba.py) on the same target from the same start for the same
   wall time (``--no-adam`` skips it): its largest coefficient error, final and best;
@@ -160,7 +162,26 @@ def main(argv=None):
                 "tables": out.table_error.n_preparations,
                 "seconds": out.table_error.seconds,
                 "spread_over_noise_sigma": out.table_error.spread_sigma.tolist(),
+                "pooled": out.table_error.bias is not None,
             }
+            if out.table_error.bias is not None:
+                theta_true = np.log(np.concatenate([np.asarray(truth.sigma_a), np.asarray(truth.sigma_s)]))
+                bias = out.table_error.bias
+                inverse["table_error"].update(
+                    {
+                        # the first single-table fit (what the fit was before pooling)
+                        "single_table_relative_bias": np.expm1(
+                            out.table_error.estimates[0] - theta_true
+                        ).tolist(),
+                        "mean_single_table_relative_bias": np.expm1(
+                            out.table_error.estimates.mean(axis=0) - theta_true
+                        ).tolist(),
+                        "estimated_bias": np.expm1(bias).tolist(),
+                        "estimated_bias_over_sigma": (bias / np.sqrt(np.diag(result.covariance))).tolist(),
+                        # the estimate with the estimated bias removed (not what the product reports)
+                        "bias_removed_relative_bias": np.expm1(result.params - bias - theta_true).tolist(),
+                    }
+                )
         for i, key in enumerate(("sigma_a", "sigma_s")):
             true = np.asarray(getattr(truth, key), np.float64)
             fitted = np.asarray(getattr(result.material, key), np.float64)

@@ -574,6 +574,7 @@ def write_report(quick: bool = False) -> Path:
                 for material, d in own["materials"].items()
             )
             + f". Peak memory {own['peak_rss_mb']:.0f} MiB."
+            + _pooling_sentence(own)
             + (f" MCMC 68% intervals cover the truth for {covered} of {total} coefficients." if total else "")
             + (
                 " Mitsuba prbvolpath + Adam (lr 0.02, 8 spp per step) on the same target from the same start "
@@ -694,6 +695,31 @@ def write_report(quick: bool = False) -> Path:
     path.write_text("\n".join(lines) + "\n")
     write_readme_figures()
     return path
+
+
+def _pooling_sentence(own) -> str:
+    """The single-table fit against the pooled one (fitting.pool_table_error), per case."""
+    parts = []
+    for material, d in own["materials"].items():
+        te = d["inverse"].get("table_error", {})
+        if not te.get("pooled"):
+            continue
+        single = te["single_table_relative_bias"]
+        over = te["estimated_bias_over_sigma"]
+        removed = te["bias_removed_relative_bias"]
+        parts.append(
+            f"{material}: σ_a {' / '.join(_spct(b) for b in single[:3])}, σ_s "
+            f"{' / '.join(_spct(b) for b in single[3:])} on one table → the table above; estimated bias "
+            f"left up to {max(abs(v) for v in over):.1f}σ (in the covariance), with it removed σ_a "
+            f"{' / '.join(_spct(b) for b in removed[:3])}, σ_s {' / '.join(_spct(b) for b in removed[3:])}"
+        )
+    if not parts:
+        return ""
+    return (
+        " The inverse fits above are on the table-error tables pooled (`fitting.pool_table_error`: "
+        "a table's noise biases a weakly constrained fit by ~1 / paths). Bias of the first "
+        "single-table fit, R/G/B: " + "; ".join(parts) + "."
+    )
 
 
 def _max_z(inverse, key):

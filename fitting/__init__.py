@@ -39,7 +39,7 @@ from ._mcmc import (
 )
 from ._own_shape import OwnShapeFit, fit_own_shape
 from ._problem import default_initial_material
-from ._renderer_error import RendererError, renderer_error
+from ._renderer_error import RendererError, pool_table_error, renderer_error
 
 __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
@@ -66,6 +66,7 @@ __all__ = [
     "mcmc",
     "mcmc_layers",
     "model_discrepancy",
+    "pool_table_error",
     "renderer_error",
     "sample",
 ]

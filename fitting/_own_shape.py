@@ -13,7 +13,7 @@ import bssrdf_jax as bj
 
 from ._least_squares import FitResult, IdentifiabilityWarning, InadequateModelWarning, OutsideTableError, fit
 from ._problem import _as_target, as_list, default_initial_material
-from ._renderer_error import RendererError, renderer_error
+from ._renderer_error import RendererError, pool_table_error, renderer_error
 
 # a fast fit further than this factor from the brightness guess in any coefficient is not used
 _GUESS_RANGE = 30.0
@@ -38,7 +38,10 @@ class OwnShapeFit:
             its error relative to the mean radiance (``rms``), against the path table: what the
             cheap model would cost on this scene.
         table_error: the tables' correlated Monte Carlo error (a :class:`RendererError` from
-            ``table_error`` tables), already in ``result``'s likelihood; None without it.
+            ``table_error`` tables), already in ``result``'s likelihood; None without it.  With
+            ``pool``, the pooled tables' error: its ``bias`` is the estimated bias the tables'
+            noise leaves in ``result`` (in its parameters, logs of mm^-1), ``estimates`` the
+            single tables' fits.
     """
 
     result: FitResult
@@ -88,6 +91,7 @@ def fit_own_shape(
     seed: int = 0,
     progress: bool = True,
     table_error: int = 0,
+    pool: bool = True,
     **fit_options,
 ) -> OwnShapeFit:
     """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene.
@@ -107,6 +111,11 @@ def fit_own_shape(
        cube behind eta = 1.5 the spread of refits over 8 tables was up to 10x the noise's sigma
        (sigma_s[R]); on a 16 px skin1 cube the variance of fits over independent tables was 1.8x
        the per-pixel likelihood's, 0.8x the likelihood's with the table error (tests/test_transport.py).
+    5. With ``table_error`` and ``pool``: the fit is repeated on the tables pooled (N times the
+       paths), whose error is the single tables' over N plus the bias that the pooled tables'
+       noise leaves, estimated from the single-table fits (:func:`fitting.pool_table_error`):
+       a table's noise biases a weakly constrained fit consistently (sigma_s -20% from 256-path
+       tables on the marble cube behind eta = 1.5), and pooling divides that bias by N.
 
     Args:
         targets: one target (image or ``data_synth`` target) or a list.
@@ -116,6 +125,8 @@ def fit_own_shape(
         table_error: 0 (the per-pixel table variance only) or the number of tables, the fitted
             one included, that the tables' error is estimated from (>= 3; each more costs one
             trace, ``OwnShapeFit.tables[0].stats_dict()["trace_seconds"]``).
+        pool: with ``table_error``, fit on the pooled tables (step 5; ``OwnShapeFit.tables`` are
+            then the pooled ones); False: on the last single table, with its error.
         fit_options: passed to :func:`fitting.fit` (``solver``, ``max_steps``, ``free``...).
     Raises:
         ValueError: naming the argument, before any tracing.
@@ -223,7 +234,12 @@ def fit_own_shape(
             target_list, scene_list, table_list, result, n_preparations=int(table_error),
             seed=seed + 1_000_003, progress=progress,
         )  # fmt: skip
-        result = fit(target_list, table_list, init=result.material, renderer_error=error, **fit_options)
+        if pool:
+            result, table_list, error = pool_table_error(
+                target_list, table_list, result, error, **fit_options
+            )
+        else:
+            result = fit(target_list, table_list, init=result.material, renderer_error=error, **fit_options)
     fast_error = {}
     first = scene_list[0]
     if prepared is None:

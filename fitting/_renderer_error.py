@@ -40,7 +40,7 @@ from bssrdf_jax.transport import PathTable, retrace_paths
 from ._least_squares import FitResult, OutsideTableError, fit, fitted_problem, laplace
 from ._problem import as_list
 
-__all__ = ["RendererError", "renderer_error", "shift_covariance"]
+__all__ = ["RendererError", "pool_table_error", "renderer_error", "shift_covariance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +57,13 @@ class RendererError:
         names: parameter names; n_preparations: the preparations (or path tables, the fitted
             one included) C was estimated from; seconds: the time the preparations and renders took.
         kind: ``"preparations"`` (binned renders) or ``"tables"`` (path tables).
+        tables: for ``"tables"``, per fitted table (in the fit's order), the re-traced tables
+            (what :func:`pool_table_error` pools); () otherwise.
+        estimates: for ``"tables"``, (n_preparations, p) the estimate on each table (the fitted
+            one first); None otherwise.
+        bias: for a pooled table's error (:func:`pool_table_error`), (p,) the estimated bias
+            that the tables' noise leaves in the pooled fit, in the fit's parameters (its outer
+            product is part of ``parameter_covariance``); None otherwise.
     """
 
     factors: tuple
@@ -66,6 +73,9 @@ class RendererError:
     n_preparations: int
     seconds: float
     kind: str = "preparations"
+    tables: tuple = ()
+    estimates: np.ndarray | None = None
+    bias: np.ndarray | None = None
 
 
 def renderer_error(
@@ -106,31 +116,48 @@ def renderer_error(
         scene_list = scene_list * len(prepared_list)
     if len(scene_list) != len(prepared_list):
         raise ValueError(f"got {len(scene_list)} scenes for {len(prepared_list)} prepared scenes")
-    if tables:  # the fit's weights: the targets' noise and each table's variance at the optimum
-        problem = fitted_problem(
-            fit_result,
-            targets,
-            prepared,
-            table_variance_at=fit_result.material,
-            max_table_relative_std=fit_result.max_table_relative_std,
-        )
-    else:
-        problem = fitted_problem(fit_result, targets, prepared)
+    # the fit's weights: the targets' noise and (path tables) each table's variance at the optimum
+    problem = fitted_problem(
+        fit_result,
+        targets,
+        prepared,
+        table_variance_at=fit_result.material,
+        max_table_relative_std=fit_result.max_table_relative_std,
+    )
     if len(prepared_list) == 1 and len(problem.prepared) > 1:
         scene_list = scene_list * len(problem.prepared)
     if len(fit_result.params) != len(problem.names):
         raise ValueError("fit_result was not fitted to these targets and prepared scenes")
     _, jac, *_ = laplace(problem, fit_result.params)  # without any earlier renderer error
     start = time.perf_counter()
+    retraced = ()
     if tables:
-        shifts, diagonal = _table_shifts(
+        shifts, diagonal, retraced = _table_shifts(
             targets, scene_list, problem, fit_result, int(n_preparations), seed, progress
         )
     else:
         shifts, diagonal = _preparation_shifts(
             scene_list, problem, fit_result, jac, int(n_preparations), seed, progress
         )
-    covariance, v = shift_covariance(jac, shifts, diagonal)
+    covariance, _ = shift_covariance(jac, shifts, diagonal)
+    return _as_error(
+        problem,
+        jac,
+        covariance,
+        fit_result.names,
+        int(n_preparations),
+        time.perf_counter() - start,
+        "tables" if tables else "preparations",
+        tables=retraced,
+        estimates=shifts if tables else None,
+    )
+
+
+def _as_error(problem, jac, covariance, names, n_tables, seconds, kind, **extra) -> RendererError:
+    """The :class:`RendererError` of parameter covariance C for ``problem`` (weighted Jacobian
+    ``jac``): the factors U of its residual covariance, V = J L with L L^T = C."""
+    values, vectors = np.linalg.eigh(covariance)
+    v = jac @ (vectors * np.sqrt(np.clip(values, 0.0, None)))
     normal = jac.T @ jac
     factors, row = [], 0
     for prep, select, weight in zip(problem.prepared, problem.select, problem.weight, strict=True):
@@ -145,10 +172,11 @@ def renderer_error(
         factors=tuple(factors),
         parameter_covariance=covariance,
         spread_sigma=np.sqrt(np.diag(covariance)) / noise_sigma,
-        names=list(fit_result.names),
-        n_preparations=int(n_preparations),
-        seconds=time.perf_counter() - start,
-        kind="tables" if tables else "preparations",
+        names=list(names),
+        n_preparations=n_tables,
+        seconds=seconds,
+        kind=kind,
+        **extra,
     )
 
 
@@ -193,8 +221,11 @@ def _table_shifts(targets, scene_list, problem, fit_result, n, seed, progress):
     """
     unique = {id(p): (p, s) for p, s in zip(problem.prepared, scene_list, strict=True)}
     estimates = [np.asarray(fit_result.params, np.float64)]
+    retraced = {k: [] for k in unique}
     for j in range(1, n):
         again = {k: retrace_paths(p, s, int(seed) + j, progress=progress) for k, (p, s) in unique.items()}
+        for k, table in again.items():
+            retraced[k].append(table)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a refit's identifiability notes repeat the fit's
             try:
@@ -218,7 +249,80 @@ def _table_shifts(targets, scene_list, problem, fit_result, n, seed, progress):
             for prep, select, weight in zip(problem.prepared, problem.select, problem.weight, strict=True)
         ]
     )
-    return np.array(estimates), diagonal
+    return np.array(estimates), diagonal, tuple(tuple(retraced[id(p)]) for p in problem.prepared)
+
+
+def pool_table_error(targets, tables, fit_result: FitResult, error: RendererError, **fit_options):
+    """Refit on the fitted path tables pooled with their re-traces, with the pooled tables' error.
+
+    A table's noise does not only scatter a fit, it biases it: the fit sees the table's values
+    and slopes with errors, and where the image constrains a combination of coefficients weakly
+    (sigma_s under an environment light: the mean path length inside a scattering object does
+    not depend on sigma_s, Blanco & Fournier 2003), the optimum moves consistently in one
+    direction, by an amount that falls as 1 / paths.  Measured on the 64 px marble cube behind
+    eta = 1.5, fitted to a 512-path table's own image: sigma_s -19/-23/-26% from 256-path
+    tables, -5/-9/-9% from a 1,024-path one.  The refits of :func:`renderer_error` cannot see
+    it (every table shares it), so this pools the N tables (N times the paths:
+    :func:`bssrdf_jax.transport.pool_tables`), refits, and estimates the bias left, b =
+    (mean single-table estimate - pooled estimate) / (N - 1) (bias ~ 1 / paths).
+
+    The pooled fit's covariance is (J^T J)^-1 + C / N + b b^T: C / N, the single tables' spread
+    scaled to N times the paths, and b b^T, the bias, which is not removed from the estimate.
+
+    Args:
+        targets, tables: as fitted (:class:`bssrdf_jax.PathTable` s).
+        fit_result: the fit on ``tables`` (``error`` was estimated for it).
+        error: :func:`renderer_error` of ``fit_result`` on path tables (``kind == "tables"``).
+        fit_options: passed to :func:`fitting.fit` (not ``init``, ``renderer_error``).
+    Returns:
+        (pooled fit with the pooled error in its likelihood, the pooled tables (in the fit's
+        order), the pooled :class:`RendererError`).
+    """
+    from bssrdf_jax.transport import pool_tables
+
+    if not isinstance(error, RendererError) or error.kind != "tables" or error.estimates is None:
+        raise ValueError("pool_table_error needs a renderer_error of path tables (kind 'tables')")
+    start = time.perf_counter()
+    problem = fitted_problem(
+        fit_result,
+        targets,
+        tables,
+        table_variance_at=fit_result.material,
+        max_table_relative_std=fit_result.max_table_relative_std,
+    )
+    cache = {}
+    pooled = []
+    for table, again in zip(problem.prepared, error.tables, strict=True):
+        if id(table) not in cache:
+            cache[id(table)] = pool_tables([table, *again])
+        pooled.append(cache[id(table)])
+    options = dict(free=fit_result.free, max_table_relative_std=fit_result.max_table_relative_std)
+    options.update(fit_options)
+    first = fit(targets, pooled, init=fit_result.material, **options)
+    n = error.n_preparations
+    bias = (error.estimates.mean(axis=0) - first.params) / (n - 1)
+    covariance = error.parameter_covariance / n + np.outer(bias, bias)
+    pooled_problem = fitted_problem(
+        first,
+        targets,
+        pooled,
+        table_variance_at=first.material,
+        max_table_relative_std=first.max_table_relative_std,
+    )
+    _, jac, *_ = laplace(pooled_problem, first.params)
+    pooled_error = _as_error(
+        pooled_problem,
+        jac,
+        covariance,
+        first.names,
+        n,
+        error.seconds + time.perf_counter() - start,
+        "tables",
+        estimates=error.estimates,
+        bias=bias,
+    )
+    result = fit(targets, pooled, init=first.material, renderer_error=pooled_error, **options)
+    return result, pooled, pooled_error
 
 
 def shift_covariance(jac: np.ndarray, shifts: np.ndarray, diagonal: np.ndarray | None = None):

@@ -320,6 +320,48 @@ def test_retrace_paths_repeats_the_settings_with_new_random_numbers():
         bj.transport.retrace_paths(table, data_synth.scenes.cube(size=8), seed=5, progress=False)
 
 
+def test_sigma_t_smoothing_is_a_least_squares_cubic_spline():
+    """The smoothing along the ladder reproduces cubics in ln sigma_t exactly, is a symmetric
+    projection (least squares), leaves a quartic's residual orthogonal to the cubics, splits a
+    ladder wider than a factor 6 into pieces, and leaves a 4-node ladder alone."""
+    x = np.log(np.geomspace(1.0, 5.5, 9))
+    h = bj.transport.sigma_t_smoothing(x)
+    for power in range(4):
+        np.testing.assert_allclose(h @ x**power, x**power, atol=1e-9)
+    np.testing.assert_allclose(h @ h, h, atol=1e-10)
+    np.testing.assert_allclose(h, h.T, atol=1e-10)
+    residual = x**4 - h @ x**4
+    assert np.abs(residual).max() > 1e-3
+    np.testing.assert_allclose(np.vander(x, 4).T @ residual, 0.0, atol=1e-9)
+    wide = np.log(np.geomspace(0.4, 3.0, 11))  # a factor 7.5: two cubic pieces, 5 coefficients
+    assert np.linalg.matrix_rank(bj.transport.sigma_t_smoothing(wide)) == 5
+    np.testing.assert_allclose(bj.transport.sigma_t_smoothing(np.log([1.0, 1.5, 2.2, 3.3])), np.eye(4))
+
+
+def test_pool_tables_averages_draws_and_refuses_other_tables():
+    """Two tables of one ladder pooled: the image is their mean (the spline is linear in its
+    values); at a node of the (sigma_t, albedo) grid the variance is exactly the sum of theirs
+    over 4; a table of another ladder is refused."""
+    scene = data_synth.scenes.cube(size=8)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    a = bj.trace_paths(scene, truth, spp=16, seed=1, progress=False)
+    b = bj.transport.retrace_paths(a, scene, seed=2, progress=False)
+    pooled = bj.transport.pool_tables([a, b])
+    assert pooled.stats_dict()["spp"] == 32 and pooled.stats_dict()["pooled_seeds"] == (1, 2)
+    mean = 0.5 * (
+        np.asarray(a.render_pixels(truth), np.float64) + np.asarray(b.render_pixels(truth), np.float64)
+    )
+    np.testing.assert_allclose(np.asarray(pooled.render_pixels(truth)), mean, rtol=1e-5, atol=1e-7)
+    sigma_t = np.exp(a.log_sigma_t[3])
+    albedo = -np.expm1(-a.s_nodes[20])
+    at_node = bj.Material(np.full(3, sigma_t * (1 - albedo)), np.full(3, sigma_t * albedo), 0.0, 1.0)
+    var = sum(np.asarray(t.pixel_variance(at_node), np.float64) for t in (a, b)) / 4
+    np.testing.assert_allclose(np.asarray(pooled.pixel_variance(at_node)), var, rtol=1e-4, atol=1e-12)
+    other = bj.trace_paths(scene, truth, sigma_t_range=(0.5, 2.5), spp=16, seed=3, progress=False)
+    with pytest.raises(ValueError, match="differs from table 0"):
+        bj.transport.pool_tables([a, other])
+
+
 def test_float64_fit_on_a_path_table_leaves_its_start(x64):
     """The table is its own target, so the fit must land on the truth; in float64 the solver once
     stopped where it started (its residuals were scaled with float64's atol, 1e4 times smaller)."""
@@ -365,9 +407,30 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     spread = np.array(fitted).var(axis=0, ddof=1)
     plain_ratio = np.mean(spread / np.diag(plain.covariance))
     widened_ratio = np.mean(spread / np.diag(widened.covariance))
-    # measured: plain 1.84, widened 0.78 (6 tables each side; an F(5, 5)-like ratio per coefficient)
+    # measured: plain 2.02, widened 1.00 (6 tables each side; an F(5, 5)-like ratio per coefficient)
     assert plain_ratio > 1.3, plain_ratio  # the per-pixel variance alone is too small
     assert 0.3 < widened_ratio < 3.0, widened_ratio
     assert abs(np.log(widened_ratio)) < abs(np.log(plain_ratio)), (plain_ratio, widened_ratio)
+    # pooled: 6 x the paths, covariance (J^T J)^-1 + C / 6 + b b^T, and closer to the truth than
+    # the single tables' fits (their error here is the tables' noise alone; measured: squared
+    # error in theta 0.0007 pooled, 0.67 on average over the independent single tables)
+    pooled_fit, pooled, pooled_error = fitting.pool_table_error(target, table, plain, error)
+    assert pooled[0].stats_dict()["spp"] == 6 * 64
+    bias = pooled_error.bias
+    np.testing.assert_allclose(
+        pooled_error.parameter_covariance,
+        error.parameter_covariance / 6 + np.outer(bias, bias),
+        rtol=1e-6,
+        atol=1e-12,
+    )
+    bare = fitting.fit(target, pooled[0], init=pooled_fit.material)
+    np.testing.assert_allclose(pooled_fit.params, bare.params, atol=2e-3)
+    np.testing.assert_allclose(
+        pooled_fit.covariance, bare.covariance + pooled_error.parameter_covariance, rtol=0.05, atol=1e-6
+    )
+    theta_true = np.log(np.concatenate([np.asarray(truth.sigma_a), np.asarray(truth.sigma_s)]))
+    single = np.mean(np.sum((np.array(fitted) - theta_true) ** 2, axis=1))
+    assert np.sum((pooled_fit.params - theta_true) ** 2) < single
+    assert np.all(np.abs(pooled_fit.params - theta_true) < 4 * np.sqrt(np.diag(pooled_fit.covariance)))
     with pytest.raises(ValueError, match="path tables"):
         fitting.fit(target, bj.prepare(scene, eta=1.0, n_samples=1024, progress=False), renderer_error=error)

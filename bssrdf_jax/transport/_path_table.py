@@ -8,8 +8,12 @@ node sigma_t^(j) of a log-spaced ladder, and tallies each pixel on a grid of alb
 by (albedo / alpha0)^n: exact at every grid point.  :class:`PathTable` is that (sigma_t, s) grid
 of images, with the Monte Carlo variance of every entry, evaluated between nodes by C^2 bicubic
 splines (interpax ``cubic2``) in (ln sigma_t, s): pure JAX, differentiable in sigma_a and
-sigma_s, deterministic (the ladder's nodes share their random numbers, so the noise is smooth in
-sigma_t).  The three channels read the same table (the lights' colours multiply).
+sigma_s, deterministic.  The ladder's nodes share their random numbers, so most of the noise is
+smooth in sigma_t; the rest (a flight that leaves the object at one extinction scatters at the
+next) would put wiggles in the spline with local minima in a fit's likelihood, so by default each
+entry's node values are first replaced by their least-squares cubic spline in ln sigma_t with few
+pieces (:func:`sigma_t_smoothing`).  The three channels read the same table (the lights' colours
+multiply).
 
 Supported: any closed mesh; eta = 1 (index-matched) with directional, point and environment
 lights; eta != 1 (a smooth dielectric boundary: Fresnel reflection and refraction, total internal
@@ -18,6 +22,7 @@ reflection) with an environment light.  Units: mm, mm^-1.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import equinox as eqx
@@ -34,12 +39,24 @@ from ._bvh import build_bvh
 from ._layered_walk import walk_layered_pixels
 from ._walk import walk_pixels
 
-__all__ = ["PathTable", "ladder_nodes", "render_direct", "trace_paths", "walk_direct"]
+__all__ = [
+    "PathTable",
+    "ladder_nodes",
+    "pool_tables",
+    "render_direct",
+    "retrace_paths",
+    "sigma_t_smoothing",
+    "trace_paths",
+    "walk_direct",
+]
 
 DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (benchmarks/own_shape.py measures it)
 DEFAULT_ALBEDO_NODES = 48
 DEFAULT_SPP = 256
 DEFAULT_RELATIVE_STD = 0.05  # what max_spp refines a pixel's estimate towards
+# the longest piece of the smoothing spline in sigma_t: a single cubic over a factor 5.5 left a
+# bias below 0.13 of a 1,024-path node's std (64 px marble cube, eta 1.5; benchmarks/own_shape.py)
+SMOOTHING_PIECE_RATIO = 6.0
 
 
 class PathTable(eqx.Module):
@@ -164,11 +181,13 @@ class PathTable(eqx.Module):
     def pixel_variance(self, material: Material):
         """Monte Carlo variance of :meth:`render_pixels` (P, 3).
 
-        The spline in ln sigma_t is a linear combination sum_j c_j f_j of the nodes' values,
-        whose paths differ from node to node (a flight that left the object at one extinction
-        scatters at the next), so its variance is sum_j c_j^2 var_j, with var_j linear in s (the
-        albedo nodes reweight the same paths).  The channels' errors are correlated (they share
-        paths) and so are the light slots'; both are treated as independent here.
+        The entries' errors are taken as fully correlated along the ladder (neighbouring nodes
+        reweight mostly the same paths: measured correlation 0.8-0.9 on the 64 px marble cube,
+        and the smoothing in sigma_t keeps only the smooth part), so the spline's std is the
+        spline of the nodes' stds; along s (the albedo nodes reweight the same paths) the std
+        is interpolated linearly.  Independent nodes would halve the variance halfway
+        between two nodes, a dip that is not there.  The channels' errors are correlated (they
+        share paths) and so are the light slots'; both are treated as independent here.
         """
         log_sigma_t, s = self._coordinates(material)
         x = jnp.asarray(self.log_sigma_t, log_sigma_t.dtype)
@@ -177,11 +196,11 @@ class PathTable(eqx.Module):
         channels = []
         for c in range(3):
             weights = interpax.interp1d(log_sigma_t[c], x, identity, method="cubic2", extrap=True)  # (J,)
-            per_node = interpax.interp1d(
-                s[c], y, jnp.moveaxis(self.variance, 1, 0), method="linear", extrap=True
+            per_node = interpax.interp1d(  # (J, C * P * S) stds at s
+                s[c], y, jnp.moveaxis(jnp.sqrt(self.variance), 1, 0), method="linear", extrap=True
             )
-            var = self._channel(jnp.maximum(jnp.tensordot(weights**2, per_node, axes=1), 0.0), c)
-            channels.append(var @ (self.light_color[:, c] ** 2))
+            std = jnp.tensordot(weights, per_node, axes=1)
+            channels.append(self._channel(std**2, c) @ (self.light_color[:, c] ** 2))
         return jnp.stack(channels, axis=-1)
 
     def render(self, material: Material, check: bool = True):
@@ -199,6 +218,74 @@ def ladder_nodes(low: float, high: float, ratio: float) -> np.ndarray:
         raise ValueError(f"a sigma_t ladder needs 0 < low < high and ratio > 1, got {low}, {high}, {ratio}")
     count = max(4, int(np.ceil(np.log(high / low) / np.log(ratio) - 1e-9)) + 1)
     return np.geomspace(low, high, count)
+
+
+def sigma_t_smoothing(log_sigma_t) -> np.ndarray:
+    """(J, J) H: a ladder's node values f (along its first axis) smoothed to H f, their
+    least-squares cubic spline in ln sigma_t with pieces at most ``SMOOTHING_PIECE_RATIO`` long in
+    sigma_t (one cubic for the default ladder of a factor 4-6); the identity when the spline would
+    have as many coefficients as there are nodes.
+
+    Why: the nodes' noise is mostly shared (the same random numbers), and the part that is not
+    puts wiggles into an interpolating spline, which a weakly constrained fit falls into: on the
+    64 px marble cube behind eta = 1.5, Levenberg-Marquardt from the truth and from a biased
+    start ended 13-33% apart in sigma_s on the raw table and at the same optimum on the smoothed
+    one.  The smoothing's own bias there was below 0.13 of a 1,024-path node's std.
+    """
+    from scipy.interpolate import BSpline
+
+    x = np.asarray(log_sigma_t, np.float64)
+    pieces = max(1, int(np.ceil((x[-1] - x[0]) / np.log(SMOOTHING_PIECE_RATIO) - 1e-9)))
+    if pieces + 3 >= len(x):
+        return np.eye(len(x))
+    knots = np.concatenate([[x[0]] * 4, np.linspace(x[0], x[-1], pieces + 1)[1:-1], [x[-1]] * 4])
+    basis = BSpline.design_matrix(np.clip(x, x[0], x[-1]), knots, 3).toarray()  # (J, pieces + 3)
+    return basis @ np.linalg.pinv(basis)
+
+
+def pool_tables(tables) -> PathTable:
+    """Independent path tables of one scene and ladder (e.g. :func:`retrace_paths` draws) pooled
+    into one: the mean of their entries, whose variance is the mean variance over N.
+
+    N tables pooled hold N times the paths: besides the noise (1 / sqrt(N)), this divides by N the
+    bias that a table's noise puts into a fit (see :func:`fitting.fit_own_shape`).
+    Raises ``ValueError`` unless every table has the same pixels, ladder, albedo grid, top albedo,
+    g, eta, lights and region.
+    """
+    tables = list(tables)
+    if not tables or not all(isinstance(t, PathTable) for t in tables):
+        raise TypeError("pool_tables needs a non-empty list of bssrdf_jax.PathTable")
+    first = tables[0]
+    for k, t in enumerate(tables[1:], start=1):
+        same = (
+            t.log_sigma_t == first.log_sigma_t
+            and t.s_nodes == first.s_nodes
+            and (t.height, t.width, t.n_pixels, t.n_channels)
+            == (first.height, first.width, first.n_pixels, first.n_channels)
+            and (t.alpha0, t.g, t.eta, t.region) == (first.alpha0, first.g, first.eta, first.region)
+            and np.array_equal(np.asarray(t.pixel_index), np.asarray(first.pixel_index))
+            and np.array_equal(np.asarray(t.light_color), np.asarray(first.light_color))
+        )
+        if not same:
+            raise ValueError(
+                f"pool_tables: table {k} differs from table 0 in its pixels, ladder, albedo grid, "
+                "alpha0, g, eta, lights or region (pool only re-traces of one table)"
+            )
+    n = len(tables)
+    mean = sum(t.image.f for t in tables) / n
+    variance = sum(t.variance for t in tables) / n**2
+    stats = first.stats_dict()
+    everyone = [t.stats_dict() for t in tables]
+    stats.update(
+        spp=sum(int(d["spp"]) for d in everyone),
+        paths=sum(int(d["paths"]) for d in everyone),
+        trace_seconds=sum(float(d["trace_seconds"]) for d in everyone),
+        pooled_seeds=tuple(int(d["seed"]) for d in everyone),
+    )
+    if stats.get("max_spp") is not None:
+        stats["max_spp"] = sum(int(d["max_spp"]) for d in everyone)
+    image = interpax.Interpolator2D(first.image.x, first.image.y, mean, method="cubic2", extrap=True)
+    return dataclasses.replace(first, image=image, variance=variance, stats=tuple(stats.items()))
 
 
 def _pixels_of_object(mesh, camera) -> np.ndarray:
@@ -493,6 +580,7 @@ def trace_paths(
     max_spp: int | None = None,
     relative_std: float = DEFAULT_RELATIVE_STD,
     region: str | None = None,
+    smooth_sigma_t: bool = True,
 ) -> PathTable:
     """Trace the path table of ``scene`` for materials near ``around``.
 
@@ -521,6 +609,10 @@ def trace_paths(
         region: with a :class:`LayeredScene`, the name of the region whose material varies.
             When the other regions' coefficients differ between channels, each channel is
             walked (and tabulated) separately: three times the cost.
+        smooth_sigma_t: replace each entry's node values by their least-squares cubic spline in
+            ln sigma_t (:func:`sigma_t_smoothing`); False: the spline interpolates the nodes'
+            Monte Carlo estimates exactly.  A smoothed entry's variance is the larger of its
+            node's own and the independent-node propagation (sum_l H_jl^2 var_l).
     Raises:
         ValueError: naming the argument, for delta lights with eta != 1, a non-uniform g, or
             values out of range.
@@ -618,6 +710,14 @@ def trace_paths(
     x = jnp.asarray(np.log(nodes), dtype)
     y = jnp.asarray(s_nodes, dtype)
     flat = mean.reshape(len(nodes), len(s_nodes), -1)
+    flat_var = var.reshape(flat.shape)
+    if smooth_sigma_t:
+        smoothing = sigma_t_smoothing(np.log(nodes))
+        flat = np.tensordot(smoothing, flat, axes=1)
+        # a smoothed entry's variance: at least its node's own (the nodes' errors are mostly
+        # shared), and at least what independent nodes would give (an outlier path at one node
+        # spreads to its neighbours)
+        flat_var = np.maximum(flat_var, np.tensordot(smoothing**2, flat_var, axes=1))
     stats = (
         ("spp", int(spp)),
         ("seed", int(seed)),
@@ -639,10 +739,11 @@ def trace_paths(
         ),
         ("sigma_t_ratio", float(sigma_t_ratio)),
         ("max_scatter", int(max_scatter)),
+        ("smooth_sigma_t", bool(smooth_sigma_t)),
     )
     return PathTable(
         interpax.Interpolator2D(x, y, jnp.asarray(flat, dtype), method="cubic2", extrap=True),
-        jnp.asarray(var.reshape(flat.shape), dtype),
+        jnp.asarray(flat_var, dtype),
         jnp.asarray(colors, dtype),
         jnp.asarray(rows, jnp.int32),
         jnp.asarray(colors[-1] if walker.has_env else np.zeros(3), dtype),
@@ -699,4 +800,5 @@ def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True) -> 
         max_spp=stats["max_spp"],
         relative_std=stats["relative_std"],
         region=table.region,
+        smooth_sigma_t=stats.get("smooth_sigma_t", False),
     )
