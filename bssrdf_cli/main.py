@@ -438,15 +438,44 @@ def _load_for_fit(args, prepare: bool = True):
     return target, prepared
 
 
+def _table_error_count(text: str) -> int:
+    value = _positive_int(0)(text)
+    if value in (1, 2):
+        raise argparse.ArgumentTypeError(f"must be 0 (off) or an integer >= 3, got {value}")
+    return value
+
+
 def _fit_own_shape(args):
     """(the fit, the path table) of --model own-shape."""
     import fitting
 
     target, scene, eta = _load_for_fit(args, prepare=False)
     out = fitting.fit_own_shape(
-        target, scene, eta=eta, spp=args.paths, n_samples=args.samples, seed=args.seed, solver=args.solver
+        target,
+        scene,
+        eta=eta,
+        spp=args.paths,
+        n_samples=args.samples,
+        seed=args.seed,
+        solver=args.solver,
+        table_error=args.table_error,
     )
     return target, out
+
+
+def _table_error_summary(error) -> dict | None:
+    """What the fit's tables' own error was (None without --table-error)."""
+    if error is None:
+        return None
+    summary = {
+        "tables": int(error.n_preparations),
+        "seconds": float(error.seconds),
+        "spread_over_noise_sigma": np.asarray(error.spread_sigma).tolist(),
+    }
+    if error.bias is not None:
+        summary["pooled"] = True
+        summary["estimated_bias_log"] = np.asarray(error.bias).tolist()
+    return summary
 
 
 def _fit_layers(args):
@@ -470,9 +499,20 @@ def _fit_layers(args):
         if name not in scene.names:
             raise UsageError(f"--free: no region {name!r}; the scene has {scene.names}")
     out = fitting.fit_layers(
-        target, scene, free, spp=args.paths, seed=args.seed, solver=getattr(args, "solver", "lm")
+        target,
+        scene,
+        free,
+        spp=args.paths,
+        seed=args.seed,
+        solver=getattr(args, "solver", "lm"),
+        table_error=args.table_error,
     )
     return target, out
+
+
+def _refuse_table_error(args) -> None:
+    if args.table_error:
+        raise UsageError("--table-error applies to --model own-shape and --layers (path tables)")
 
 
 def _fit(args) -> int:
@@ -499,8 +539,10 @@ def _fit(args) -> int:
             model=OWN_SHAPE,
             fast_model_error=out.fast_model_error,
             tables=[t.stats_dict() for t in out.tables],
+            table_error=_table_error_summary(out.table_error),
         )
     else:
+        _refuse_table_error(args)
         target, prepared = _load_for_fit(args)
         model = _layer_model(args, prepared.eta) or model
         result = fitting.fit(target, prepared, solver=args.solver, model=model)
@@ -547,6 +589,7 @@ def _mcmc(args) -> int:
         target, out = _fit_own_shape(args)
         result, prepared, name = out.result, out.tables[0], OWN_SHAPE
     else:
+        _refuse_table_error(args)
         target, prepared = _load_for_fit(args)
         model = _layer_model(args, prepared.eta) or model
         result = fitting.fit(target, prepared, model=model)
@@ -691,6 +734,14 @@ def build_parser() -> argparse.ArgumentParser:
             + "; fits the medium under it",
         )
         p.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
+        p.add_argument(
+            "--table-error",
+            type=_table_error_count,
+            default=0,
+            metavar="N",
+            help="--model own-shape or --layers: trace N - 1 more path tables (N >= 3; 0: off, the "
+            "default) for the tables' own error in the likelihood; own-shape then fits on the N pooled",
+        )
         p.add_argument(
             "--layers", help="a layered object's scene (default: the target's own): " + layers_help
         )

@@ -165,6 +165,18 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
         )
         assert np.all(np.abs(fitted - truth) < 3 * stderr), (key, fitted, stderr)
         np.testing.assert_allclose(fitted, truth, rtol=0.3)
+    # --table-error: 2 is refused by the parser, a profile model refuses it in one line, and 3
+    # fits on 3 pooled tables (3 x 64 paths) whose error is in the summary
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", str(target), "--model", "own-shape", "--table-error", "2", "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert main(["fit", str(target), "--table-error", "3", "--out", str(out)]) == 2
+    assert "applies to --model own-shape" in capsys.readouterr().err
+    args = ["fit", str(target), "--model", "own-shape", "--paths", "64", "--table-error", "3"]
+    assert main([*args, "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["table_error"]["tables"] == 3 and summary["table_error"]["pooled"]
+    assert summary["tables"][0]["spp"] == 3 * 64
 
 
 def test_cli_layered_render_synth_fit(tmp_path, capsys):
