@@ -2,7 +2,7 @@
 
     python -m benchmarks.own_shape [--size 64] [--spp 256] [--mitsuba-spp 256] [--passes 16]
                                    [--dielectric marble] [--dielectric-mitsuba-spp 64]
-                                   [--materials marble,skin1] [--table-error 6]
+                                   [--materials marble,skin1] [--table-error 5]
 
 The data_synth cube (20 mm) under its directional light, index-matched; and (``--dielectric``)
 behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a dielectric BSDF,
@@ -18,8 +18,9 @@ behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a diele
   table is smoothed in sigma_t, so this includes the noise the smoothing removed);
 - inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included), with the
   tables' correlated error estimated from ``--table-error`` tables (0: none) and the fit
-  repeated on those tables pooled (fitting.pool_table_error): bias of every coefficient (and of
-  the first single-table fit, and with the estimated bias removed), Laplace z-score with and
+  repeated on those tables pooled with the noise-corrected objective (fitting.pool_table_error):
+  bias of every coefficient (and of the first single-table fit, and of the pooled least squares
+  without the correction), Laplace z-score with and
   without the table error, reduced chi^2, rounds, seconds; the fast models' error on
   this scene at the fitted material; ``fitting.mcmc`` on the (pooled) table (``--mcmc-steps``, 32
   walkers): whether each 68% interval covers the truth; Mitsuba prbvolpath + Adam (lr 0.02, 8 spp
@@ -57,7 +58,7 @@ def main(argv=None):
     parser.add_argument("--dielectric-mitsuba-spp", type=int, default=64)
     parser.add_argument("--mcmc-steps", type=int, default=5000, help="emcee steps (32 walkers); 0: none")
     parser.add_argument(
-        "--table-error", type=int, default=6, help="tables the tables' own error is estimated from; 0: none"
+        "--table-error", type=int, default=5, help="tables the tables' own error is estimated from; 0: none"
     )
     parser.add_argument(
         "--adam", action=argparse.BooleanOptionalAction, default=True,
@@ -176,10 +177,17 @@ def main(argv=None):
                         "mean_single_table_relative_bias": np.expm1(
                             out.table_error.estimates.mean(axis=0) - theta_true
                         ).tolist(),
-                        "estimated_bias": np.expm1(bias).tolist(),
-                        "estimated_bias_over_sigma": (bias / np.sqrt(np.diag(result.covariance))).tolist(),
-                        # the estimate with the estimated bias removed (not what the product reports)
-                        "bias_removed_relative_bias": np.expm1(result.params - bias - theta_true).tolist(),
+                        # the pooled least squares without the noise correction (from the bias
+                        # estimate's definition, b = (mean single - pooled) / (N - 1))
+                        "pooled_uncorrected_relative_bias": np.expm1(
+                            out.table_error.estimates.mean(axis=0)
+                            - (out.table_error.n_preparations - 1) * bias
+                            - theta_true
+                        ).tolist(),
+                        "estimated_uncorrected_bias": np.expm1(bias).tolist(),
+                        "estimated_uncorrected_bias_over_sigma": (
+                            bias / np.sqrt(np.diag(result.covariance))
+                        ).tolist(),
                     }
                 )
         for i, key in enumerate(("sigma_a", "sigma_s")):

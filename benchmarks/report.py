@@ -698,27 +698,32 @@ def write_report(quick: bool = False) -> Path:
 
 
 def _pooling_sentence(own) -> str:
-    """The single-table fit against the pooled one (fitting.pool_table_error), per case."""
+    """The single-table fit and the pooled least squares against the noise-corrected pooled fit
+    (fitting.pool_table_error), per case."""
     parts = []
     for material, d in own["materials"].items():
         te = d["inverse"].get("table_error", {})
         if not te.get("pooled"):
             continue
         single = te["single_table_relative_bias"]
-        over = te["estimated_bias_over_sigma"]
-        removed = te["bias_removed_relative_bias"]
+        if "pooled_uncorrected_relative_bias" in te:
+            pooled = te["pooled_uncorrected_relative_bias"]
+            tail = (
+                f"; pooled least squares without the noise correction σ_a {' / '.join(_spct(b) for b in pooled[:3])}, "
+                f"σ_s {' / '.join(_spct(b) for b in pooled[3:])}"
+            )
+        else:  # results from before the noise correction
+            tail = ""
         parts.append(
             f"{material}: σ_a {' / '.join(_spct(b) for b in single[:3])}, σ_s "
-            f"{' / '.join(_spct(b) for b in single[3:])} on one table → the table above; estimated bias "
-            f"left up to {max(abs(v) for v in over):.1f}σ (in the covariance), with it removed σ_a "
-            f"{' / '.join(_spct(b) for b in removed[:3])}, σ_s {' / '.join(_spct(b) for b in removed[3:])}"
+            f"{' / '.join(_spct(b) for b in single[3:])} on one table{tail}"
         )
     if not parts:
         return ""
     return (
-        " The inverse fits above are on the table-error tables pooled (`fitting.pool_table_error`: "
-        "a table's noise biases a weakly constrained fit by ~1 / paths). Bias of the first "
-        "single-table fit, R/G/B: " + "; ".join(parts) + "."
+        " The inverse fits above are on the table-error tables pooled, minimising χ² less the "
+        "variance the tables' spread estimates (`fitting.pool_table_error`: a table's noise biases "
+        "a weakly constrained fit by ~1 / paths). Bias before, R/G/B: " + "; ".join(parts) + "."
     )
 
 

@@ -474,7 +474,9 @@ def _table_error_summary(error) -> dict | None:
     }
     if error.bias is not None:
         summary["pooled"] = True
-        summary["estimated_bias_log"] = np.asarray(error.bias).tolist()
+        summary["noise_corrected"] = bool(error.draws)
+        # what the noise correction removed: the uncorrected pooled fit's estimated bias
+        summary["uncorrected_estimated_bias_log"] = np.asarray(error.bias).tolist()
     return summary
 
 

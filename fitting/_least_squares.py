@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+import scipy.optimize
 
 import bssrdf_jax as bj
 from bssrdf_jax.transport import PathTable
@@ -84,6 +85,8 @@ class FitResult:
             message); an inadequate fit also warns, and its error bars are not calibrated.
         model, free, mode, terms, single_intervals, max_table_relative_std, renderer_error,
         discrepancy: the problem that was fitted (:func:`fitting.mcmc` samples that same problem).
+        table_variance_at: with path tables, the material at which their Monte Carlo variance
+            weighed the fit and chose its pixels (the last reweighting's); None otherwise.
     """
 
     material: bj.Material
@@ -110,6 +113,7 @@ class FitResult:
     max_table_relative_std: float | None = None
     renderer_error: object = None
     discrepancy: object = None
+    table_variance_at: bj.Material | None = None
 
     def summary(self) -> dict:
         values = {
@@ -146,6 +150,21 @@ def fitted_problem(fit_result: FitResult, targets, prepared, **options) -> Probl
         fit_result.terms,
         fit_result.model,
         fit_result.single_intervals,
+        **options,
+    )
+
+
+def problem_at_optimum(fit_result: FitResult, targets, prepared, **options) -> Problem:
+    """:func:`fitted_problem` weighted as the fit ended: each path table's variance joins the
+    noise, taken where the fit took it (``fit_result.table_variance_at``, else its optimum), with
+    the pixels the fit's table screen kept there (``options``: e.g. ``low_rank``)."""
+    at = fit_result.material if fit_result.table_variance_at is None else fit_result.table_variance_at
+    return fitted_problem(
+        fit_result,
+        targets,
+        prepared,
+        table_variance_at=at,
+        max_table_relative_std=fit_result.max_table_relative_std,
         **options,
     )
 
@@ -206,6 +225,46 @@ def _solve(theta0, problem: Problem, solver, max_steps: int):
         throw=False,
     )
     return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+
+
+@eqx.filter_jit
+def _corrected_value_and_grad(theta, problem: Problem):
+    def objective(theta):
+        r = problem.residuals(theta)
+        return jnp.sum(r * r) - problem.noise_correction(theta)
+
+    return jax.value_and_grad(objective)(theta)
+
+
+# the corrected objective's gradient tolerance (chi^2 units per unit of a log parameter): a
+# quadratic's gradient is 2 offset / sigma^2, so the optimum is found within 0.005 sigma for any
+# coefficient whose sigma is below 1 in its log
+CORRECTED_GRADIENT_TOLERANCE = 1e-2
+
+
+def _solve_corrected(theta0, problem: Problem, max_steps: int):
+    """Minimise |residuals|^2 - Problem.noise_correction from ``theta0`` (not a sum of squares,
+    so not Levenberg-Marquardt) with scipy's L-BFGS-B, which stops on the gradient.  optimistix's
+    BFGS stops on small changes of the parameters and the objective, and in float32 did so
+    early in this flat valley (measured: 1.5 sigma short of the optimum on the 16 px cube of
+    tests/test_transport.py, the objective 1.5 chi^2 units above it)."""
+    dtype = jnp.result_type(float)
+
+    def value_and_grad(theta):
+        value, grad = _corrected_value_and_grad(jnp.asarray(theta, dtype), problem)
+        return float(value), np.asarray(grad, np.float64)
+
+    result = scipy.optimize.minimize(
+        value_and_grad,
+        np.asarray(theta0, np.float64),
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": int(max_steps), "gtol": CORRECTED_GRADIENT_TOLERANCE},
+    )
+    # a line search that cannot improve in the working precision ends at its best point: that is
+    # converged when the gradient is small there
+    converged = bool(result.success) or bool(np.max(np.abs(result.jac)) < 10 * CORRECTED_GRADIENT_TOLERANCE)
+    return result.x, converged, int(result.nit)
 
 
 @eqx.filter_jit
@@ -340,7 +399,10 @@ def fit(
             reweighting; see :data:`fitting.TABLE_RELATIVE_STD`); None keeps every pixel.
         renderer_error: a :class:`fitting.RendererError` (:func:`fitting.renderer_error`): the
             binned renderer's own sampling error joins the likelihood as a low-rank covariance,
-            so the intervals include it; None: the targets' noise only.
+            so the intervals include it; None: the targets' noise only.  One that
+            :func:`fitting.pool_table_error` returned (with ``draws``) also makes the fit minimise
+            chi^2 less the pooled tables' noise (``Problem.noise_correction``; L-BFGS-B after
+            the first least squares).
         discrepancy: a :class:`fitting.ModelDiscrepancy` (:func:`fitting.model_discrepancy`): a
             smooth multiplicative model error, marginalised (another low-rank covariance).
     Returns:
@@ -398,6 +460,7 @@ def fit(
         screen,
         (renderer_error, discrepancy),
     )
+    weights_at = init if screen else None  # the material the table variance is taken at
     theta0 = jnp.asarray(problem.theta_of(init), jnp.result_type(float))
     if not np.all(np.isfinite(np.asarray(theta0))):
         raise ValueError(
@@ -434,8 +497,15 @@ def fit(
         )
         theta = np.asarray(theta, np.float64)
         steps = int(steps) + int(more)
+        weights_at = at
         if np.max(np.abs(theta - previous)) < 1e-3:
             break
+    if problem.draws is not None and np.all(np.isfinite(theta)):
+        # pooled tables: from the least-squares optimum, the noise-corrected objective's, with
+        # the weights and pixels held: chosen again at its optimum, one pixel crossing the
+        # screen moved it by 1.5 sigma and back (16 px cube, 68-69 pixels), without end
+        theta, converged, more = _solve_corrected(theta, problem, max_steps)
+        steps = int(steps) + int(more)
     seconds = time.perf_counter() - start
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError(f"the {solver} solver produced non-finite parameters; try solver='lm'")
@@ -489,6 +559,7 @@ def fit(
         terms=problem.terms,
         single_intervals=single_intervals,
         max_table_relative_std=screen,
+        table_variance_at=weights_at,
         renderer_error=renderer_error,
         discrepancy=discrepancy,
     )

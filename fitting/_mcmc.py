@@ -23,7 +23,7 @@ import numpy as np
 from bssrdf_jax.io import atomic_path
 
 from ._compressed import CompressedChiSquare, compressible
-from ._least_squares import FitResult, fitted_problem
+from ._least_squares import FitResult, problem_at_optimum
 from ._problem import Problem
 
 __all__ = [
@@ -162,6 +162,32 @@ def _log_likelihood_batch(thetas, problem: Problem, scale):
     return jax.vmap(one)(thetas)
 
 
+def _quadratic_correction(problem: Problem, centre):
+    """(centre, value, slope, Hessian) of the second-order expansion of Problem.noise_correction
+    about the fit's estimate (the exact one costs N more table evaluations per walker).
+
+    The slope is the one that makes the estimate the likelihood's mode: the gradient there of
+    the (whitened) chi^2.  The estimate minimises the corrected objective without the low-rank
+    term, which only widens the covariance; with it, the correction's own slope would move the
+    mode (measured: 1.5 sigma on the 16 px cube of tests/test_transport.py, where the tables'
+    error is 6-40x the noise's variance).  The curvature is the correction's: measured on the
+    64 px marble cube behind eta = 1.5 (6 pooled 256-path tables), at steps of twice the
+    Laplace sigma, the expansion's error was 0.005-0.6 chi^2 units (of 1300)."""
+    value, slope, hessian = _correction_terms(jnp.asarray(centre, jnp.result_type(float)), problem)
+    as64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    return as64(centre), float(value), as64(slope), as64(hessian)
+
+
+@eqx.filter_jit
+def _correction_terms(theta, problem: Problem):
+    def chi2(t):
+        r = problem.residuals(t)
+        return jnp.sum(r * r)
+
+    value = problem.noise_correction(theta)
+    return value, jax.grad(chi2)(theta), jax.hessian(problem.noise_correction)(theta)
+
+
 def _log_uniform_prior(names, bounds):
     low, high = np.log(bounds[0]), np.log(bounds[1])
     is_log = np.array([n.startswith("log_") for n in names])
@@ -177,7 +203,9 @@ class LogPosterior:
     """``log p(theta | images)`` up to a constant: (n, p) parameters -> (n,) float64.
 
     The likelihood is the targets' Gaussian noise model (``-chi^2 / 2`` of the weighted
-    residuals, divided by the fit's residual variance when the targets carry no noise model);
+    residuals, divided by the fit's residual variance when the targets carry no noise model;
+    on pooled path tables chi^2 less ``Problem.noise_correction``, expanded to second order
+    about ``centre``, the fit's estimate, which is the mode: see ``_quadratic_correction``);
     the prior is a callable of the same signature.  Made by :func:`log_posterior`.
 
     Attributes:
@@ -185,7 +213,7 @@ class LogPosterior:
         ``"direct"``.
     """
 
-    def __init__(self, problem: Problem, scale: float, prior, compress: bool | None):
+    def __init__(self, problem: Problem, scale: float, prior, compress: bool | None, centre=None):
         if compress and not compressible(problem):
             raise ValueError(
                 "compress=True needs mode='binned', g fixed (not in free) and single_intervals set"
@@ -196,13 +224,24 @@ class LogPosterior:
         self._scale = float(scale)
         self._chi2 = CompressedChiSquare(problem) if compress is not False and compressible(problem) else None
         self.likelihood = "direct" if self._chi2 is None else "compressed"
+        self._correction = None
+        if problem.draws is not None:
+            if centre is None:
+                raise ValueError("a problem with pooled tables' draws needs the fit's optimum as centre")
+            self._correction = _quadratic_correction(problem, centre)
 
     def log_likelihood(self, thetas) -> np.ndarray:
         thetas = np.asarray(thetas, jnp.result_type(float))  # numpy in: no extra dispatch
         if self._chi2 is not None:
             return -0.5 * self._chi2(thetas) / self._scale
         scale = jnp.asarray(self._scale, thetas.dtype)
-        return np.asarray(_log_likelihood_batch(thetas, self.problem, scale), np.float64)
+        out = np.asarray(_log_likelihood_batch(thetas, self.problem, scale), np.float64)
+        if self._correction is not None:
+            centre, value, slope, hessian = self._correction
+            step = np.asarray(thetas, np.float64) - centre
+            quadratic = value + step @ slope + 0.5 * np.einsum("ni,ij,nj->n", step, hessian, step)
+            out = out + 0.5 * quadratic / self._scale
+        return out
 
     def __call__(self, thetas) -> np.ndarray:
         thetas = np.atleast_2d(thetas)
@@ -236,16 +275,20 @@ def log_posterior(
     if not isinstance(fit_result, FitResult):
         raise TypeError(f"fit_result must be a fitting.FitResult, got {type(fit_result).__name__}")
     check_prior_bounds(prior_bounds)
-    problem = fitted_problem(
+    problem = problem_at_optimum(
         fit_result,
         targets,
         prepared,
-        table_variance_at=fit_result.material,
-        max_table_relative_std=fit_result.max_table_relative_std,
         low_rank=(fit_result.renderer_error, fit_result.discrepancy),
     )
     scale = 1.0 if problem.noise_known else fit_result.residual_scale
-    return LogPosterior(problem, scale, prior or _log_uniform_prior(problem.names, prior_bounds), compress)
+    return LogPosterior(
+        problem,
+        scale,
+        prior or _log_uniform_prior(problem.names, prior_bounds),
+        compress,
+        centre=fit_result.params,
+    )
 
 
 def _to_sigma_units(names, flat):

@@ -112,10 +112,11 @@ def fit_own_shape(
        (sigma_s[R]); on a 16 px skin1 cube the variance of fits over independent tables was 1.8x
        the per-pixel likelihood's, 0.8x the likelihood's with the table error (tests/test_transport.py).
     5. With ``table_error`` and ``pool``: the fit is repeated on the tables pooled (N times the
-       paths), whose error is the single tables' over N plus the bias that the pooled tables'
-       noise leaves, estimated from the single-table fits (:func:`fitting.pool_table_error`):
-       a table's noise biases a weakly constrained fit consistently (sigma_s -20% from 256-path
-       tables on the marble cube behind eta = 1.5), and pooling divides that bias by N.
+       paths), minimising chi^2 less the variance that the N tables' spread estimates (an
+       unbiased estimate of the exact table's chi^2), with the single tables' error over N in
+       the likelihood (:func:`fitting.pool_table_error`): a table's noise biases a weakly
+       constrained fit consistently (sigma_s -12...-26% from single 256-path tables on the
+       marble cube behind eta = 1.5, -5% from 6 of them pooled, -1...+2% pooled and corrected).
 
     Args:
         targets: one target (image or ``data_synth`` target) or a list.

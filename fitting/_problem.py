@@ -71,6 +71,9 @@ class Problem(eqx.Module):
     free: tuple = eqx.field(static=True)
     mode: str = eqx.field(static=True)
     terms: tuple | None = eqx.field(static=True)
+    # per pair, the N >= 2 independent path tables whose mean is that pair's (pooled) table
+    # (fitting.pool_table_error), for the noise correction of the objective; None: no correction
+    draws: tuple | None = None
 
     @property
     def names(self) -> list[str]:
@@ -135,6 +138,33 @@ class Problem(eqx.Module):
             basis, shrink = self.whiten
             r = r + basis @ (shrink * (basis.T @ r))
         return r
+
+    def noise_correction(self, theta):
+        """What the pooled tables' own noise adds to |residuals|^2 in expectation, estimated
+        without bias from their N draws: sum_i |r_i - r_mean|^2 / (N (N - 1)), r_i the residuals
+        with draw i in place of the pooled table (Problem.draws; 0.0 without draws).
+
+        The residuals' squared norm on a noisy table T is, in expectation over the table's noise,
+        the one on the exact table plus that noise's variance, which depends on the material: its
+        minimum is biased toward where the table is less noisy, and where the image constrains
+        a combination weakly that bias is large (sigma_s -5% on the 64 px marble cube behind
+        eta = 1.5 from 6 pooled 256-path tables).  |r|^2 - noise_correction is an unbiased
+        estimate of the exact table's |r|^2 (a corrected score, Nakamura 1990), and its minimum
+        lost that bias (within 1.6% there; the measurement is in fitting.pool_table_error).
+        """
+        if self.draws is None:
+            return jnp.zeros((), jnp.result_type(float))
+        material = self.material(theta)
+        parts = []
+        for draws, select, weight in zip(self.draws, self.select, self.weight, strict=True):
+            values = jnp.stack([table.render_pixels(material, check=False)[select] for table in draws])
+            parts.append(((values - values.mean(axis=0)) * weight).reshape(len(draws), -1))
+        deviations = jnp.concatenate(parts, axis=1)  # (N, n_residuals), weighted
+        if self.whiten is not None:
+            basis, shrink = self.whiten
+            deviations = deviations + ((deviations @ basis) * shrink) @ basis.T
+        n = deviations.shape[0]
+        return jnp.sum(deviations**2) / (n * (n - 1))
 
     def sigma_units(self, theta: np.ndarray, cov: np.ndarray | None):
         """(values, standard errors) of sigma_a, sigma_s (mm^-1) and g from theta and its covariance."""
@@ -295,6 +325,9 @@ def build_problem(
     low_rank = tuple(term for term in low_rank if term is not None)
     if low_rank:
         whiten = _whitening(low_rank, prepared, selects, weights, all(known))
+        if whiten[0].shape[1] == 0:  # zero covariance (e.g. a term that only carries draws)
+            whiten = None
+    draws = _draws_of(low_rank, prepared)
     return Problem(
         tuple(prepared),
         tuple(selects),
@@ -308,7 +341,40 @@ def build_problem(
         free,
         mode,
         terms,
+        draws,
     )
+
+
+def _draws_of(low_rank, prepared):
+    """Problem.draws from a low-rank term that carries the draws of pooled tables
+    (:func:`fitting.pool_table_error`'s RendererError), checked against ``prepared``; else None."""
+    carrying = [term for term in low_rank if getattr(term, "draws", ())]
+    if not carrying:
+        return None
+    if len(carrying) > 1:
+        raise ValueError("only one low-rank term may carry the draws of pooled path tables")
+    draws = tuple(tuple(d) for d in carrying[0].draws)
+    if len(draws) == 1 and len(prepared) > 1:
+        draws = draws * len(prepared)
+    if len(draws) != len(prepared):
+        raise ValueError(
+            f"the renderer_error holds draws for {len(draws)} tables, the fit has {len(prepared)}"
+        )
+    if len({len(d) for d in draws}) != 1 or len(draws[0]) < 2:
+        raise ValueError("every pooled table needs the same number (>= 2) of draws")
+    for k, (table, d) in enumerate(zip(prepared, draws, strict=True)):
+        if not isinstance(table, PathTable) or not all(
+            isinstance(t, PathTable)
+            and t.n_pixels == table.n_pixels
+            and t.log_sigma_t == table.log_sigma_t
+            and np.array_equal(np.asarray(t.pixel_index), np.asarray(table.pixel_index))
+            for t in d
+        ):
+            raise ValueError(
+                f"renderer_error draws for table {k} are not re-traces of the fitted table "
+                "(pooled tables are fitted with the error fitting.pool_table_error returned for them)"
+            )
+    return draws
 
 
 def _whitening(terms, prepared, selects, weights, noise_known):

@@ -32,12 +32,24 @@ import dataclasses
 import time
 import warnings
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import bssrdf_jax as bj
 from bssrdf_jax.transport import PathTable, retrace_paths
 
-from ._least_squares import FitResult, OutsideTableError, fit, fitted_problem, laplace
+from ._least_squares import (
+    FitResult,
+    IdentifiabilityWarning,
+    OutsideTableError,
+    _solve_corrected,
+    assess,
+    fit,
+    laplace,
+    problem_at_optimum,
+)
 from ._problem import as_list
 
 __all__ = ["RendererError", "pool_table_error", "renderer_error", "shift_covariance"]
@@ -61,9 +73,15 @@ class RendererError:
             (what :func:`pool_table_error` pools); () otherwise.
         estimates: for ``"tables"``, (n_preparations, p) the estimate on each table (the fitted
             one first); None otherwise.
-        bias: for a pooled table's error (:func:`pool_table_error`), (p,) the estimated bias
-            that the tables' noise leaves in the pooled fit, in the fit's parameters (its outer
-            product is part of ``parameter_covariance``); None otherwise.
+        bias: for a pooled table's error (:func:`pool_table_error`), (p,) the bias estimated
+            for the pooled least squares without the noise correction, in the fit's parameters
+            (what the correction removes; not part of ``parameter_covariance``); None otherwise.
+        draws: for a pooled table's error, per fitted (pooled) table, the N tables it pools:
+            a fit with this error minimises the noise-corrected objective
+            (``Problem.noise_correction``); () otherwise.
+        jackknife_covariance: for a pooled table's error, (p, p) the leave-one-draw-out
+            jackknife covariance of the corrected estimate; ``parameter_covariance`` is C / N
+            plus what of it C / N does not hold.  None otherwise.
     """
 
     factors: tuple
@@ -76,6 +94,8 @@ class RendererError:
     tables: tuple = ()
     estimates: np.ndarray | None = None
     bias: np.ndarray | None = None
+    draws: tuple = ()
+    jackknife_covariance: np.ndarray | None = None
 
 
 def renderer_error(
@@ -117,12 +137,10 @@ def renderer_error(
     if len(scene_list) != len(prepared_list):
         raise ValueError(f"got {len(scene_list)} scenes for {len(prepared_list)} prepared scenes")
     # the fit's weights: the targets' noise and (path tables) each table's variance at the optimum
-    problem = fitted_problem(
+    problem = problem_at_optimum(
         fit_result,
         targets,
         prepared,
-        table_variance_at=fit_result.material,
-        max_table_relative_std=fit_result.max_table_relative_std,
     )
     if len(prepared_list) == 1 and len(problem.prepared) > 1:
         scene_list = scene_list * len(problem.prepared)
@@ -253,21 +271,29 @@ def _table_shifts(targets, scene_list, problem, fit_result, n, seed, progress):
 
 
 def pool_table_error(targets, tables, fit_result: FitResult, error: RendererError, **fit_options):
-    """Refit on the fitted path tables pooled with their re-traces, with the pooled tables' error.
+    """Refit on the fitted path tables pooled with their re-traces, correcting the objective for
+    the tables' own noise, with the pooled tables' error in the likelihood.
 
-    A table's noise does not only scatter a fit, it biases it: the fit sees the table's values
-    and slopes with errors, and where the image constrains a combination of coefficients weakly
-    (sigma_s under an environment light: the mean path length inside a scattering object does
-    not depend on sigma_s, Blanco & Fournier 2003), the optimum moves consistently in one
-    direction, by an amount that falls as 1 / paths.  Measured on the 64 px marble cube behind
-    eta = 1.5, fitted to a 512-path table's own image: sigma_s -19/-23/-26% from 256-path
-    tables, -5/-9/-9% from a 1,024-path one.  The refits of :func:`renderer_error` cannot see
-    it (every table shares it), so this pools the N tables (N times the paths:
-    :func:`bssrdf_jax.transport.pool_tables`), refits, and estimates the bias left, b =
-    (mean single-table estimate - pooled estimate) / (N - 1) (bias ~ 1 / paths).
+    A table's noise does not only scatter a fit, it biases it: |residuals|^2 on a noisy table is,
+    in expectation, the exact table's plus the noise's variance, which depends on the material,
+    and where the image constrains a combination of coefficients weakly (sigma_s under an
+    environment light: the mean path length inside a scattering object does not depend on
+    sigma_s, Blanco & Fournier 2003) its minimum moves consistently in one direction, by an
+    amount that falls as 1 / paths.  The refits of :func:`renderer_error` cannot see it (every
+    table shares it).  So the N tables are pooled (N times the paths:
+    :func:`bssrdf_jax.transport.pool_tables`) and the fit minimises |r|^2 minus the variance
+    their spread estimates (``Problem.noise_correction``), an unbiased estimate of the exact
+    table's |r|^2.
 
-    The pooled fit's covariance is (J^T J)^-1 + C / N + b b^T: C / N, the single tables' spread
-    scaled to N times the paths, and b b^T, the bias, which is not removed from the estimate.
+    Measured on the 64 px marble cube behind eta = 1.5 (Mitsuba target; 256-path tables traced
+    around the truth, fits from it): single tables sigma_s -12...-26%; N = 6 pooled, least squares
+    -5/-5/-5%; pooled and corrected -1/+1/+2% (N = 5: +0/+1/+1%, N = 3: -2/+0/-4%).  A jackknife
+    of the corrected estimate over the 6 tables put its remaining bias within 0.63 of the
+    noise's sigma, and the jackknifed estimate was no closer to the truth: none is subtracted.
+
+    The fit's covariance is (J^T J)^-1 + C / N: C / N, the single tables' spread scaled to N
+    times the paths.  (Subtracting the noise's curvature from J^T J, J^T J - H_correction / 2,
+    would widen sigma_s's by 7% there; it is not done.)
 
     Args:
         targets, tables: as fitted (:class:`bssrdf_jax.PathTable` s).
@@ -275,54 +301,120 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
         error: :func:`renderer_error` of ``fit_result`` on path tables (``kind == "tables"``).
         fit_options: passed to :func:`fitting.fit` (not ``init``, ``renderer_error``).
     Returns:
-        (pooled fit with the pooled error in its likelihood, the pooled tables (in the fit's
-        order), the pooled :class:`RendererError`).
+        (the corrected fit on the pooled tables, with the pooled error in its likelihood; the
+        pooled tables (in the fit's order); the pooled :class:`RendererError`, whose ``draws``
+        are the tables pooled and whose ``bias`` is the bias estimated for the uncorrected
+        pooled least squares, b = (mean single-table estimate - its estimate) / (N - 1)).
     """
     from bssrdf_jax.transport import pool_tables
 
     if not isinstance(error, RendererError) or error.kind != "tables" or error.estimates is None:
         raise ValueError("pool_table_error needs a renderer_error of path tables (kind 'tables')")
     start = time.perf_counter()
-    problem = fitted_problem(
-        fit_result,
-        targets,
-        tables,
-        table_variance_at=fit_result.material,
-        max_table_relative_std=fit_result.max_table_relative_std,
-    )
+    problem = problem_at_optimum(fit_result, targets, tables)
     cache = {}
-    pooled = []
+    pooled, draws = [], []
     for table, again in zip(problem.prepared, error.tables, strict=True):
         if id(table) not in cache:
             cache[id(table)] = pool_tables([table, *again])
         pooled.append(cache[id(table)])
+        draws.append((table, *again))
+    draws = tuple(draws)
     options = dict(free=fit_result.free, max_table_relative_std=fit_result.max_table_relative_std)
     options.update(fit_options)
     first = fit(targets, pooled, init=fit_result.material, **options)
     n = error.n_preparations
     bias = (error.estimates.mean(axis=0) - first.params) / (n - 1)
-    covariance = error.parameter_covariance / n + np.outer(bias, bias)
-    pooled_problem = fitted_problem(
-        first,
-        targets,
-        pooled,
-        table_variance_at=first.material,
-        max_table_relative_std=first.max_table_relative_std,
+
+    def error_at(at: FitResult, covariance) -> RendererError:
+        # V = J L at the estimate itself: there the covariance is exactly (J^T J)^-1 + C
+        at_problem = problem_at_optimum(at, targets, pooled)
+        _, jac, *_ = laplace(at_problem, at.params)
+        return _as_error(
+            at_problem,
+            jac,
+            covariance,
+            at.names,
+            n,
+            error.seconds + time.perf_counter() - start,
+            "tables",
+            estimates=error.estimates,
+            bias=bias,
+            draws=draws,
+        )
+
+    # the estimate: the noise-corrected objective's optimum (weights and pixels as the pooled
+    # least squares chose them), without the low-rank term, which only widens the covariance
+    carrier = error_at(first, np.zeros_like(error.parameter_covariance))
+    corrected = fit(targets, pooled, init=first.material, renderer_error=carrier, **options)
+    bare = problem_at_optimum(corrected, targets, pooled, low_rank=(carrier,))
+    covariance = error.parameter_covariance / n
+    jackknife = _jackknife_covariance(bare, corrected.params, fit_options.get("max_steps", 200))
+    values, vectors = np.linalg.eigh(jackknife - covariance)  # what C / N does not already hold
+    covariance = covariance + (vectors * np.clip(values, 0.0, None)) @ vectors.T
+    pooled_error = dataclasses.replace(error_at(corrected, covariance), jackknife_covariance=jackknife)
+    final = problem_at_optimum(corrected, targets, pooled, low_rank=(pooled_error,))
+    r, jac, cov, sv, _, scale, notes, cond, verdict = assess(
+        final, corrected.params, list(targets) if isinstance(targets, list | tuple) else [targets],
+        fit_options.get("condition_threshold", 50.0), corrected.converged, corrected.iterations,
+    )  # fmt: skip
+    # the correction's own curvature, as MCMC's likelihood has it (fitting._mcmc): it lowers the
+    # information (measured: up to 0.36 of the whitened J^T J on the 16 px cube of the tests)
+    curvature = np.asarray(
+        _correction_hessian(jnp.asarray(corrected.params, jnp.result_type(float)), final), np.float64
     )
-    _, jac, *_ = laplace(pooled_problem, first.params)
-    pooled_error = _as_error(
-        pooled_problem,
-        jac,
-        covariance,
-        first.names,
-        n,
-        error.seconds + time.perf_counter() - start,
-        "tables",
-        estimates=error.estimates,
-        bias=bias,
+    information = np.linalg.inv(cov) - curvature / 2
+    if np.all(np.isfinite(information)) and np.linalg.eigvalsh(information).min() > 0:
+        cov = np.linalg.inv(information)
+    else:  # not convex there: the Gauss-Newton covariance, and say so
+        notes = [*notes, "the noise-corrected objective is not convex at the estimate: its covariance "
+                 "is the least squares' (Gauss-Newton)"]  # fmt: skip
+        warnings.warn(notes[-1], IdentifiabilityWarning, stacklevel=2)
+    _, stderr = final.sigma_units(corrected.params, cov)
+    result = dataclasses.replace(
+        corrected,
+        residual_norm=float(np.linalg.norm(r)),
+        jacobian=jac,
+        covariance=cov,
+        stderr=stderr,
+        singular_values=sv,
+        condition_number=cond,
+        adequacy=verdict,
+        residual_scale=scale,
+        renderer_error=pooled_error,
+        warnings=list(dict.fromkeys([*corrected.warnings, *notes])),
     )
-    result = fit(targets, pooled, init=first.material, renderer_error=pooled_error, **options)
     return result, pooled, pooled_error
+
+
+@eqx.filter_jit
+def _correction_hessian(theta, problem):
+    return jax.hessian(problem.noise_correction)(theta)
+
+
+def _jackknife_covariance(problem, theta, max_steps: int) -> np.ndarray:
+    """(p, p) the jackknife covariance of the noise-corrected estimate over the N pooled draws:
+    refit with each draw left out (the others pooled, the weights held), (N - 1) / N times the
+    scatter of those estimates.  It holds what C / N cannot: the noise of the correction itself
+    (its N draws' spread is an estimate, not the variance)."""
+    from bssrdf_jax.transport import pool_tables
+
+    n = len(problem.draws[0])
+    estimates = []
+    for left in range(n):
+        rest = tuple(tuple(t for k, t in enumerate(d) if k != left) for d in problem.draws)
+        cache = {}
+        loo = []
+        for d in rest:
+            if id(d[0]) not in cache:
+                cache[id(d[0])] = pool_tables(list(d))
+            loo.append(cache[id(d[0])])
+        sub = eqx.tree_at(lambda p: (p.prepared, p.draws), problem, (tuple(loo), rest))
+        theta_left, _, _ = _solve_corrected(theta, sub, max_steps)
+        estimates.append(theta_left)
+    estimates = np.array(estimates)
+    deviations = estimates - estimates.mean(axis=0)
+    return (n - 1) / n * deviations.T @ deviations
 
 
 def shift_covariance(jac: np.ndarray, shifts: np.ndarray, diagonal: np.ndarray | None = None):

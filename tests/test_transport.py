@@ -6,6 +6,8 @@ pixel's footprint, with chords from trimesh's Embree ray casting (not this packa
 reweighting equals a walk run at that albedo (Monte Carlo); gradients equal finite differences.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -411,23 +413,61 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     assert plain_ratio > 1.3, plain_ratio  # the per-pixel variance alone is too small
     assert 0.3 < widened_ratio < 3.0, widened_ratio
     assert abs(np.log(widened_ratio)) < abs(np.log(plain_ratio)), (plain_ratio, widened_ratio)
-    # pooled: 6 x the paths, covariance (J^T J)^-1 + C / 6 + b b^T, and closer to the truth than
-    # the single tables' fits (their error here is the tables' noise alone; measured: squared
-    # error in theta 0.0007 pooled, 0.67 on average over the independent single tables)
+    # pooled: 6 x the paths, the noise-corrected objective, covariance (J^T J)^-1 + C / 6 (+ what
+    # the jackknife over the draws adds); closer to the truth than the single tables' fits (their
+    # error here is the tables' noise alone; measured: squared error in theta 0.0007 pooled, 0.67
+    # on average over the single tables)
+    from fitting._least_squares import laplace, problem_at_optimum
+
     pooled_fit, pooled, pooled_error = fitting.pool_table_error(target, table, plain, error)
     assert pooled[0].stats_dict()["spp"] == 6 * 64
-    bias = pooled_error.bias
-    np.testing.assert_allclose(
-        pooled_error.parameter_covariance,
-        error.parameter_covariance / 6 + np.outer(bias, bias),
-        rtol=1e-6,
-        atol=1e-12,
+    assert len(pooled_error.draws) == 1 and len(pooled_error.draws[0]) == 6
+    extra = pooled_error.parameter_covariance - error.parameter_covariance / 6
+    assert np.linalg.eigvalsh(extra).min() > -1e-9  # C / 6, widened where the jackknife says so
+    assert (
+        np.linalg.eigvalsh(pooled_error.parameter_covariance - pooled_error.jackknife_covariance).min()
+        > -1e-9
     )
-    bare = fitting.fit(target, pooled[0], init=pooled_fit.material)
-    np.testing.assert_allclose(pooled_fit.params, bare.params, atol=2e-3)
-    np.testing.assert_allclose(
-        pooled_fit.covariance, bare.covariance + pooled_error.parameter_covariance, rtol=0.05, atol=1e-6
+    problem = problem_at_optimum(pooled_fit, target, pooled[0], low_rank=(pooled_error,))
+    bare = dataclasses.replace(problem, whiten=None)
+    theta = jnp.asarray(pooled_fit.params)
+    # the correction, against numpy: the weighted variance of the draws' mean, summed
+    draws = np.stack(
+        [
+            np.asarray(t.render_pixels(pooled_fit.material), np.float64)[np.asarray(problem.select[0])]
+            for t in pooled_error.draws[0]
+        ]
     )
+    weight = np.asarray(problem.weight[0], np.float64)
+    expected = np.sum(draws.var(axis=0, ddof=1) / 6 * weight**2)
+    np.testing.assert_allclose(float(bare.noise_correction(theta)), expected, rtol=1e-4)
+
+    # the estimate is the (unwhitened) corrected objective's stationary point: the Gauss-Newton
+    # step (J^T J)^-1 grad / 2 from it is a small fraction of a sigma
+    def corrected(p):
+        return lambda t: jnp.sum(p.residuals(t) ** 2) - p.noise_correction(t)
+
+    gradient = np.asarray(jax.grad(corrected(bare))(theta), np.float64)
+    _, jac, plain_cov, *_ = laplace(dataclasses.replace(bare, draws=None), pooled_fit.params)
+    step = np.linalg.solve(jac.T @ jac, gradient) / 2
+    assert np.max(np.abs(step) / np.sqrt(np.diag(pooled_fit.covariance))) < 0.05, step
+    # the covariance: the bare pooled table's Laplace covariance plus the tables' (Woodbury),
+    # its information less the correction's curvature
+    curvature = np.asarray(jax.hessian(problem.noise_correction)(theta), np.float64)
+    expected = np.linalg.inv(np.linalg.inv(plain_cov + pooled_error.parameter_covariance) - curvature / 2)
+    np.testing.assert_allclose(pooled_fit.covariance, expected, rtol=1e-3, atol=1e-9)
+    # MCMC's likelihood: its mode is the estimate, and its curvature along the covariance's
+    # axes is about -1 per sigma^2, by central differences one sigma wide (measured -1.00 to
+    # -0.54: along the weakest axis the Gauss-Newton information overstates the curvature)
+    posterior = fitting.log_posterior(target, pooled, pooled_fit)
+    values, vectors = np.linalg.eigh(pooled_fit.covariance)
+    axes = (vectors * np.sqrt(values)).T  # one sigma along each axis
+    centre = posterior.log_likelihood(pooled_fit.params[None])[0]
+    up = posterior.log_likelihood(pooled_fit.params + axes)
+    down = posterior.log_likelihood(pooled_fit.params - axes)
+    assert np.max(np.abs(up - down) / 2) < 0.1, (up - down) / 2
+    curvature = up + down - 2 * centre
+    assert np.all((curvature > -2.0) & (curvature < -0.45)), curvature
     theta_true = np.log(np.concatenate([np.asarray(truth.sigma_a), np.asarray(truth.sigma_s)]))
     single = np.mean(np.sum((np.array(fitted) - theta_true) ** 2, axis=1))
     assert np.sum((pooled_fit.params - theta_true) ** 2) < single

@@ -55,7 +55,8 @@ DEFAULT_ALBEDO_NODES = 48
 DEFAULT_SPP = 256
 DEFAULT_RELATIVE_STD = 0.05  # what max_spp refines a pixel's estimate towards
 # the longest piece of the smoothing spline in sigma_t: a single cubic over a factor 5.5 left a
-# bias below 0.13 of a 1,024-path node's std (64 px marble cube, eta 1.5; benchmarks/own_shape.py)
+# squared bias below 0.016 of a 1,024-path node's variance (32 px marble cube behind eta = 1.5,
+# two seeds' residuals multiplied; an experiment of stop 29, not a committed script)
 SMOOTHING_PIECE_RATIO = 6.0
 
 
@@ -182,7 +183,8 @@ class PathTable(eqx.Module):
         """Monte Carlo variance of :meth:`render_pixels` (P, 3).
 
         The entries' errors are taken as fully correlated along the ladder (neighbouring nodes
-        reweight mostly the same paths: measured correlation 0.8-0.9 on the 64 px marble cube,
+        reweight mostly the same paths: measured correlation 0.78-0.93 on the 64 px marble cube
+        behind eta = 1.5, 0.93-0.97 on skin1,
         and the smoothing in sigma_t keeps only the smooth part), so the spline's std is the
         spline of the nodes' stds; along s (the albedo nodes reweight the same paths) the std
         is interpolated linearly.  Independent nodes would halve the variance halfway
