@@ -291,9 +291,11 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
     of the corrected estimate over the 6 tables put its remaining bias within 0.63 of the
     noise's sigma, and the jackknifed estimate was no closer to the truth: none is subtracted.
 
-    The fit's covariance is (J^T J)^-1 + C / N: C / N, the single tables' spread scaled to N
-    times the paths.  (Subtracting the noise's curvature from J^T J, J^T J - H_correction / 2,
-    would widen sigma_s's by 7% there; it is not done.)
+    The estimate minimises the corrected objective with the weights and pixels the pooled least
+    squares chose, without the low-rank term.  Its covariance is [((J^T J)^-1 + C')^-1 - H / 2]^-1:
+    C' is C / N (the single tables' spread scaled to N times the paths) widened where a
+    leave-one-draw-out jackknife of the corrected estimate says more (the correction's own
+    noise); H is the correction's Hessian (MCMC's likelihood has that curvature too).
 
     Args:
         targets, tables: as fitted (:class:`bssrdf_jax.PathTable` s).
