@@ -525,7 +525,8 @@ def write_report(quick: bool = False) -> Path:
             "the start, or the brightness guess when that fit runs off), tracing included"
             + (
                 f", with the tables' correlated error estimated from {own['settings']['table_error']} tables "
-                "(`table_error=`; max |z| without it in brackets)"
+                "(`table_error=`; max |z| without it in brackets: from the fit's variance less the tables', "
+                "left out where that is negative)"
                 if own["settings"].get("table_error")
                 else ""
             )
@@ -731,7 +732,12 @@ def _max_z(inverse, key):
     """Largest |z| of a coefficient, with the one without the table error in brackets."""
     text = f"{max(abs(z) for z in inverse[key]['z']):.1f}"
     plain = inverse[key].get("z_without_table_error")
-    return text + (f" ({max(abs(z) for z in plain):.1f})" if plain else "")
+    if not plain:
+        return text
+    # NaN where the fit's variance less the table error's is negative (the noise-corrected fit's
+    # covariance is not exactly their sum): the others' largest
+    finite = [abs(z) for z in plain if math.isfinite(z)]
+    return text + (f" ({max(finite):.1f})" if finite else "")
 
 
 def _fits_line(entry):

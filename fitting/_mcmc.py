@@ -162,30 +162,27 @@ def _log_likelihood_batch(thetas, problem: Problem, scale):
     return jax.vmap(one)(thetas)
 
 
-def _quadratic_correction(problem: Problem, centre):
-    """(centre, value, slope, Hessian) of the second-order expansion of Problem.noise_correction
-    about the fit's estimate (the exact one costs N more table evaluations per walker).
+def _linear_correction(problem: Problem, centre):
+    """(centre, slope) of the noise correction's part in the likelihood: the linear term that
+    makes the fit's estimate the likelihood's mode, the gradient there of the (whitened) chi^2.
 
-    The slope is the one that makes the estimate the likelihood's mode: the gradient there of
-    the (whitened) chi^2.  The estimate minimises the corrected objective without the low-rank
-    term, which only widens the covariance; with it, the correction's own slope would move the
-    mode (measured: 1.5 sigma on the 16 px cube of tests/test_transport.py, where the tables'
-    error is 6-40x the noise's variance).  The curvature is the correction's: measured on the
-    64 px marble cube behind eta = 1.5 (6 pooled 256-path tables), at steps of twice the
-    Laplace sigma, the expansion's error was 0.005-0.6 chi^2 units (of 1300)."""
-    value, slope, hessian = _correction_terms(jnp.asarray(centre, jnp.result_type(float)), problem)
-    as64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
-    return as64(centre), float(value), as64(slope), as64(hessian)
+    The estimate minimises the corrected objective without the low-rank term, which only
+    widens the covariance; with it, the correction's own slope would move the mode (measured:
+    1.5 sigma on the 16 px cube of tests/test_transport.py).  The correction's curvature is left
+    out, as in the fit's covariance: with it (a second-order expansion) the likelihood grew
+    without bound far from the estimate and the walkers left it (measured on the 64 px marble
+    cube behind eta = 1.5: sigma_s[B] intervals around 1.9 mm^-1 for an estimate of 3.1)."""
+    slope = _chi2_gradient(jnp.asarray(centre, jnp.result_type(float)), problem)
+    return np.asarray(centre, np.float64), np.asarray(slope, np.float64)
 
 
 @eqx.filter_jit
-def _correction_terms(theta, problem: Problem):
+def _chi2_gradient(theta, problem: Problem):
     def chi2(t):
         r = problem.residuals(t)
         return jnp.sum(r * r)
 
-    value = problem.noise_correction(theta)
-    return value, jax.grad(chi2)(theta), jax.hessian(problem.noise_correction)(theta)
+    return jax.grad(chi2)(theta)
 
 
 def _log_uniform_prior(names, bounds):
@@ -204,8 +201,8 @@ class LogPosterior:
 
     The likelihood is the targets' Gaussian noise model (``-chi^2 / 2`` of the weighted
     residuals, divided by the fit's residual variance when the targets carry no noise model;
-    on pooled path tables chi^2 less ``Problem.noise_correction``, expanded to second order
-    about ``centre``, the fit's estimate, which is the mode: see ``_quadratic_correction``);
+    on pooled path tables chi^2 less the noise correction's slope at ``centre``, the fit's
+    estimate, which makes it the mode: see ``_linear_correction``);
     the prior is a callable of the same signature.  Made by :func:`log_posterior`.
 
     Attributes:
@@ -228,7 +225,7 @@ class LogPosterior:
         if problem.draws is not None:
             if centre is None:
                 raise ValueError("a problem with pooled tables' draws needs the fit's optimum as centre")
-            self._correction = _quadratic_correction(problem, centre)
+            self._correction = _linear_correction(problem, centre)
 
     def log_likelihood(self, thetas) -> np.ndarray:
         thetas = np.asarray(thetas, jnp.result_type(float))  # numpy in: no extra dispatch
@@ -237,10 +234,8 @@ class LogPosterior:
         scale = jnp.asarray(self._scale, thetas.dtype)
         out = np.asarray(_log_likelihood_batch(thetas, self.problem, scale), np.float64)
         if self._correction is not None:
-            centre, value, slope, hessian = self._correction
-            step = np.asarray(thetas, np.float64) - centre
-            quadratic = value + step @ slope + 0.5 * np.einsum("ni,ij,nj->n", step, hessian, step)
-            out = out + 0.5 * quadratic / self._scale
+            centre, slope = self._correction
+            out = out + 0.5 * ((np.asarray(thetas, np.float64) - centre) @ slope) / self._scale
         return out
 
     def __call__(self, thetas) -> np.ndarray:

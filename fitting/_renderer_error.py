@@ -33,8 +33,6 @@ import time
 import warnings
 
 import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import bssrdf_jax as bj
@@ -42,7 +40,6 @@ from bssrdf_jax.transport import PathTable, retrace_paths
 
 from ._least_squares import (
     FitResult,
-    IdentifiabilityWarning,
     OutsideTableError,
     _solve_corrected,
     assess,
@@ -292,10 +289,11 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
     noise's sigma, and the jackknifed estimate was no closer to the truth: none is subtracted.
 
     The estimate minimises the corrected objective with the weights and pixels the pooled least
-    squares chose, without the low-rank term.  Its covariance is [((J^T J)^-1 + C')^-1 - H / 2]^-1:
-    C' is C / N (the single tables' spread scaled to N times the paths) widened where a
-    leave-one-draw-out jackknife of the corrected estimate says more (the correction's own
-    noise); H is the correction's Hessian (MCMC's likelihood has that curvature too).
+    squares chose, without the low-rank term.  Its covariance is (J^T J)^-1 + C': C' is C / N
+    (the single tables' spread scaled to N times the paths) widened where a leave-one-draw-out
+    jackknife of the corrected estimate says more (the correction's own noise).  The
+    correction's curvature is left out (it lowered the information by up to 0.36 on the 16 px
+    cube of the tests), as in MCMC's likelihood (fitting._mcmc._linear_correction).
 
     Args:
         targets, tables: as fitted (:class:`bssrdf_jax.PathTable` s).
@@ -360,18 +358,6 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
         final, corrected.params, list(targets) if isinstance(targets, list | tuple) else [targets],
         fit_options.get("condition_threshold", 50.0), corrected.converged, corrected.iterations,
     )  # fmt: skip
-    # the correction's own curvature, as MCMC's likelihood has it (fitting._mcmc): it lowers the
-    # information (measured: up to 0.36 of the whitened J^T J on the 16 px cube of the tests)
-    curvature = np.asarray(
-        _correction_hessian(jnp.asarray(corrected.params, jnp.result_type(float)), final), np.float64
-    )
-    information = np.linalg.inv(cov) - curvature / 2
-    if np.all(np.isfinite(information)) and np.linalg.eigvalsh(information).min() > 0:
-        cov = np.linalg.inv(information)
-    else:  # not convex there: the Gauss-Newton covariance, and say so
-        notes = [*notes, "the noise-corrected objective is not convex at the estimate: its covariance "
-                 "is the least squares' (Gauss-Newton)"]  # fmt: skip
-        warnings.warn(notes[-1], IdentifiabilityWarning, stacklevel=2)
     _, stderr = final.sigma_units(corrected.params, cov)
     result = dataclasses.replace(
         corrected,
@@ -387,11 +373,6 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
         warnings=list(dict.fromkeys([*corrected.warnings, *notes])),
     )
     return result, pooled, pooled_error
-
-
-@eqx.filter_jit
-def _correction_hessian(theta, problem):
-    return jax.hessian(problem.noise_correction)(theta)
 
 
 def _jackknife_covariance(problem, theta, max_steps: int) -> np.ndarray:

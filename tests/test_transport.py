@@ -451,14 +451,12 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     _, jac, plain_cov, *_ = laplace(dataclasses.replace(bare, draws=None), pooled_fit.params)
     step = np.linalg.solve(jac.T @ jac, gradient) / 2
     assert np.max(np.abs(step) / np.sqrt(np.diag(pooled_fit.covariance))) < 0.05, step
-    # the covariance: the bare pooled table's Laplace covariance plus the tables' (Woodbury),
-    # its information less the correction's curvature
-    curvature = np.asarray(jax.hessian(problem.noise_correction)(theta), np.float64)
-    expected = np.linalg.inv(np.linalg.inv(plain_cov + pooled_error.parameter_covariance) - curvature / 2)
-    np.testing.assert_allclose(pooled_fit.covariance, expected, rtol=1e-3, atol=1e-9)
+    # the covariance: the bare pooled table's Laplace covariance plus the tables' (Woodbury)
+    np.testing.assert_allclose(
+        pooled_fit.covariance, plain_cov + pooled_error.parameter_covariance, rtol=1e-3, atol=1e-9
+    )
     # MCMC's likelihood: its mode is the estimate, and its curvature along the covariance's
-    # axes is about -1 per sigma^2, by central differences one sigma wide (measured -1.00 to
-    # -0.54: along the weakest axis the Gauss-Newton information overstates the curvature)
+    # axes is about -1 per sigma^2, by central differences one sigma wide
     posterior = fitting.log_posterior(target, pooled, pooled_fit)
     values, vectors = np.linalg.eigh(pooled_fit.covariance)
     axes = (vectors * np.sqrt(values)).T  # one sigma along each axis
@@ -467,7 +465,7 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     down = posterior.log_likelihood(pooled_fit.params - axes)
     assert np.max(np.abs(up - down) / 2) < 0.1, (up - down) / 2
     curvature = up + down - 2 * centre
-    assert np.all((curvature > -2.0) & (curvature < -0.45)), curvature
+    assert np.all((curvature > -1.5) & (curvature < -0.67)), curvature
     theta_true = np.log(np.concatenate([np.asarray(truth.sigma_a), np.asarray(truth.sigma_s)]))
     single = np.mean(np.sum((np.array(fitted) - theta_true) ** 2, axis=1))
     assert np.sum((pooled_fit.params - theta_true) ** 2) < single
