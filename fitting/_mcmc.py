@@ -154,35 +154,35 @@ class MCMCResult:
 
 
 @eqx.filter_jit
-def _log_likelihood_batch(thetas, problem: Problem, scale):
+def _log_likelihood_batch(thetas, problem: Problem, scale, shift=None):
     def one(theta):
         r = problem.residuals(theta)
+        if shift is not None:
+            r = r - shift
         return -0.5 * jnp.sum(r * r) / scale
 
     return jax.vmap(one)(thetas)
 
 
-def _linear_correction(problem: Problem, centre):
-    """(centre, slope) of the noise correction's part in the likelihood: the linear term that
-    makes the fit's estimate the likelihood's mode, the gradient there of the (whitened) chi^2.
+def _recentring_shift(problem: Problem, centre):
+    """(n_residuals,) the fixed shift of the (whitened) residuals that makes the fit's estimate
+    the likelihood's mode on pooled tables: the residuals' projection on the Jacobian's span there,
+    J (J^T J)^-1 J^T r(centre).
 
-    The estimate minimises the corrected objective without the low-rank term, which only
-    widens the covariance; with it, the correction's own slope would move the mode (measured:
-    1.5 sigma on the 16 px cube of tests/test_transport.py).  The correction's curvature is left
-    out, as in the fit's covariance: with it (a second-order expansion) the likelihood grew
-    without bound far from the estimate and the walkers left it (measured on the 64 px marble
-    cube behind eta = 1.5: sigma_s[B] intervals around 1.9 mm^-1 for an estimate of 3.1)."""
-    slope = _chi2_gradient(jnp.asarray(centre, jnp.result_type(float)), problem)
-    return np.asarray(centre, np.float64), np.asarray(slope, np.float64)
+    The estimate minimises chi^2 less the tables' noise (Problem.noise_correction), not chi^2;
+    the correction costs N more table evaluations per walker, so the chain samples chi^2 of
+    residuals shifted to be stationary at the estimate: still a sum of squares (bounded), with
+    chi^2's own curvature.  A correction term added to chi^2 instead (its slope, or its
+    second-order expansion) is unbounded: on the 64 px marble cube the walkers followed it to
+    the prior's edge (sigma_a[R] 1e-6 mm^-1 for an estimate of 1.7e-3)."""
+    r, jac = _residuals_and_jacobian(jnp.asarray(centre, jnp.result_type(float)), problem)
+    r, jac = np.asarray(r, np.float64), np.asarray(jac, np.float64)
+    return jac @ np.linalg.lstsq(jac, r, rcond=None)[0]
 
 
 @eqx.filter_jit
-def _chi2_gradient(theta, problem: Problem):
-    def chi2(t):
-        r = problem.residuals(t)
-        return jnp.sum(r * r)
-
-    return jax.grad(chi2)(theta)
+def _residuals_and_jacobian(theta, problem: Problem):
+    return problem.residuals(theta), jax.jacfwd(problem.residuals)(theta)
 
 
 def _log_uniform_prior(names, bounds):
@@ -201,8 +201,8 @@ class LogPosterior:
 
     The likelihood is the targets' Gaussian noise model (``-chi^2 / 2`` of the weighted
     residuals, divided by the fit's residual variance when the targets carry no noise model;
-    on pooled path tables chi^2 less the noise correction's slope at ``centre``, the fit's
-    estimate, which makes it the mode: see ``_linear_correction``);
+    on pooled path tables chi^2 of residuals shifted so that ``centre``, the fit's
+    noise-corrected estimate, is the mode: see ``_recentring_shift``);
     the prior is a callable of the same signature.  Made by :func:`log_posterior`.
 
     Attributes:
@@ -221,21 +221,18 @@ class LogPosterior:
         self._scale = float(scale)
         self._chi2 = CompressedChiSquare(problem) if compress is not False and compressible(problem) else None
         self.likelihood = "direct" if self._chi2 is None else "compressed"
-        self._correction = None
+        self._shift = None
         if problem.draws is not None:
             if centre is None:
                 raise ValueError("a problem with pooled tables' draws needs the fit's optimum as centre")
-            self._correction = _linear_correction(problem, centre)
+            self._shift = jnp.asarray(_recentring_shift(problem, centre), jnp.result_type(float))
 
     def log_likelihood(self, thetas) -> np.ndarray:
         thetas = np.asarray(thetas, jnp.result_type(float))  # numpy in: no extra dispatch
         if self._chi2 is not None:
             return -0.5 * self._chi2(thetas) / self._scale
         scale = jnp.asarray(self._scale, thetas.dtype)
-        out = np.asarray(_log_likelihood_batch(thetas, self.problem, scale), np.float64)
-        if self._correction is not None:
-            centre, slope = self._correction
-            out = out + 0.5 * ((np.asarray(thetas, np.float64) - centre) @ slope) / self._scale
+        out = np.asarray(_log_likelihood_batch(thetas, self.problem, scale, self._shift), np.float64)
         return out
 
     def __call__(self, thetas) -> np.ndarray:

@@ -293,7 +293,8 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
     (the single tables' spread scaled to N times the paths) widened where a leave-one-draw-out
     jackknife of the corrected estimate says more (the correction's own noise).  The
     correction's curvature is left out (it lowered the information by up to 0.36 on the 16 px
-    cube of the tests), as in MCMC's likelihood (fitting._mcmc._linear_correction).
+    cube of the tests); MCMC samples chi^2 recentred at the estimate
+    (``fitting._mcmc._recentring_shift``).
 
     Args:
         targets, tables: as fitted (:class:`bssrdf_jax.PathTable` s).
