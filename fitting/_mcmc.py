@@ -23,7 +23,7 @@ import numpy as np
 from bssrdf_jax.io import atomic_path
 
 from ._compressed import CompressedChiSquare, compressible
-from ._least_squares import FitResult, problem_at_optimum
+from ._least_squares import FitResult, _value_and_jacobian, problem_at_optimum
 from ._problem import Problem
 
 __all__ = [
@@ -175,14 +175,9 @@ def _recentring_shift(problem: Problem, centre):
     chi^2's own curvature.  A correction term added to chi^2 instead (its slope, or its
     second-order expansion) is unbounded: on the 64 px marble cube the walkers followed it to
     the prior's edge (sigma_a[R] 1e-6 mm^-1 for an estimate of 1.7e-3)."""
-    r, jac = _residuals_and_jacobian(jnp.asarray(centre, jnp.result_type(float)), problem)
+    r, jac = _value_and_jacobian(jnp.asarray(centre, jnp.result_type(float)), problem)
     r, jac = np.asarray(r, np.float64), np.asarray(jac, np.float64)
     return jac @ np.linalg.lstsq(jac, r, rcond=None)[0]
-
-
-@eqx.filter_jit
-def _residuals_and_jacobian(theta, problem: Problem):
-    return problem.residuals(theta), jax.jacfwd(problem.residuals)(theta)
 
 
 def _log_uniform_prior(names, bounds):
@@ -232,8 +227,7 @@ class LogPosterior:
         if self._chi2 is not None:
             return -0.5 * self._chi2(thetas) / self._scale
         scale = jnp.asarray(self._scale, thetas.dtype)
-        out = np.asarray(_log_likelihood_batch(thetas, self.problem, scale, self._shift), np.float64)
-        return out
+        return np.asarray(_log_likelihood_batch(thetas, self.problem, scale, self._shift), np.float64)
 
     def __call__(self, thetas) -> np.ndarray:
         thetas = np.atleast_2d(thetas)
