@@ -43,6 +43,19 @@ import numpy as np
 from benchmarks._common import machine, peak_rss_mb, timed, write_json
 
 
+def _pooled_choice(estimates, theta_true) -> dict:
+    """Which pooled estimate the fit reports (fitting.pool_table_error), each one's relative
+    bias against the truth, and the mean-square-error criterion that chose."""
+    if not estimates:
+        return {}
+    out = {"pooled_estimate": estimates["chosen"]}
+    if "corrected" in estimates:
+        out["pooled_corrected_relative_bias"] = np.expm1(estimates["corrected"] - theta_true).tolist()
+        out["uncorrected_squared_bias"] = float(estimates["uncorrected_squared_bias"])
+        out["correction_added_variance"] = float(estimates["correction_added_variance"])
+    return out
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=64)
@@ -184,6 +197,7 @@ def main(argv=None):
                             - (out.table_error.n_preparations - 1) * bias
                             - theta_true
                         ).tolist(),
+                        **_pooled_choice(out.table_error.pooled_estimates, theta_true),
                         "estimated_uncorrected_bias": np.expm1(bias).tolist(),
                         "estimated_uncorrected_bias_over_sigma": (
                             bias / np.sqrt(np.diag(result.covariance))

@@ -699,32 +699,41 @@ def write_report(quick: bool = False) -> Path:
 
 
 def _pooling_sentence(own) -> str:
-    """The single-table fit and the pooled least squares against the noise-corrected pooled fit
-    (fitting.pool_table_error), per case."""
+    """The single-table fit and the two pooled estimates (least squares, noise-corrected) and
+    which one the fit reported (fitting.pool_table_error), per case."""
+
+    def both(values):
+        return (
+            f"σ_a {' / '.join(_spct(b) for b in values[:3])}, σ_s {' / '.join(_spct(b) for b in values[3:])}"
+        )
+
     parts = []
     for material, d in own["materials"].items():
         te = d["inverse"].get("table_error", {})
         if not te.get("pooled"):
             continue
-        single = te["single_table_relative_bias"]
+        text = f"{material}: one table {both(te['single_table_relative_bias'])}"
         if "pooled_uncorrected_relative_bias" in te:
-            pooled = te["pooled_uncorrected_relative_bias"]
-            tail = (
-                f"; pooled least squares without the noise correction σ_a {' / '.join(_spct(b) for b in pooled[:3])}, "
-                f"σ_s {' / '.join(_spct(b) for b in pooled[3:])}"
+            text += f"; pooled least squares {both(te['pooled_uncorrected_relative_bias'])}"
+        if "pooled_corrected_relative_bias" in te:
+            text += (
+                f"; noise-corrected {both(te['pooled_corrected_relative_bias'])}; reported: "
+                f"{'noise-corrected' if te['pooled_estimate'] == 'corrected' else 'least squares'} "
+                f"(squared bias {te['uncorrected_squared_bias']:.2f} against the correction's "
+                f"added variance {te['correction_added_variance']:.2f})"
             )
-        else:  # results from before the noise correction
-            tail = ""
-        parts.append(
-            f"{material}: σ_a {' / '.join(_spct(b) for b in single[:3])}, σ_s "
-            f"{' / '.join(_spct(b) for b in single[3:])} on one table{tail}"
-        )
+        elif "pooled_estimate" not in te:  # results from before the choice: always corrected
+            text += "; reported: noise-corrected"
+        parts.append(text)
     if not parts:
         return ""
     return (
-        " The inverse fits above are on the table-error tables pooled, minimising χ² less the "
-        "variance the tables' spread estimates (`fitting.pool_table_error`: a table's noise biases "
-        "a weakly constrained fit by ~1 / paths). Bias before, R/G/B: " + "; ".join(parts) + "."
+        " The inverse fits above are on the table-error tables pooled (`fitting.pool_table_error`). "
+        "A table's noise biases a weakly constrained fit by ~1 / paths; minimising χ² less the variance "
+        "the tables' spread estimates removes that bias but adds its own noise, so the fit reports the "
+        "estimate of smaller estimated mean square error (squared bias b^T S^-1 b of least squares "
+        "against the correction's added variance, S the corrected estimate's covariance). Per case, "
+        "bias R/G/B: " + "; ".join(parts) + "."
     )
 
 

@@ -475,8 +475,17 @@ def _table_error_summary(error) -> dict | None:
     if error.bias is not None:
         summary["pooled"] = True
         summary["noise_corrected"] = bool(error.draws)
-        # what the noise correction removed: the uncorrected pooled fit's estimated bias
+        # the uncorrected pooled fit's estimated bias (what the correction would remove) and the
+        # criterion that chose between the two estimates (fitting.pool_table_error)
         summary["uncorrected_estimated_bias_log"] = np.asarray(error.bias).tolist()
+        estimates = error.pooled_estimates or {}
+        summary["pooled_estimate"] = estimates.get("chosen")
+        for key in ("uncorrected", "corrected"):
+            if key in estimates:
+                summary[f"{key}_estimate_log"] = np.asarray(estimates[key]).tolist()
+        for key in ("uncorrected_squared_bias", "correction_added_variance"):
+            if key in estimates:
+                summary[key] = float(estimates[key])
     return summary
 
 

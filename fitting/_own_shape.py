@@ -13,7 +13,7 @@ import bssrdf_jax as bj
 
 from ._least_squares import FitResult, IdentifiabilityWarning, InadequateModelWarning, OutsideTableError, fit
 from ._problem import _as_target, as_list, default_initial_material
-from ._renderer_error import RendererError, pool_table_error, renderer_error
+from ._renderer_error import NOISE_CORRECTIONS, RendererError, pool_table_error, renderer_error
 
 # a fast fit further than this factor from the brightness guess in any coefficient is not used
 _GUESS_RANGE = 30.0
@@ -92,6 +92,7 @@ def fit_own_shape(
     progress: bool = True,
     table_error: int = 0,
     pool: bool = True,
+    noise_correction: str = "auto",
     **fit_options,
 ) -> OwnShapeFit:
     """Fit sigma_a, sigma_s (mm^-1) with exact transport in each target's own scene.
@@ -117,6 +118,8 @@ def fit_own_shape(
        the likelihood (:func:`fitting.pool_table_error`): a table's noise biases a weakly
        constrained fit consistently (sigma_s -12...-26% from single 256-path tables on the
        marble cube behind eta = 1.5, -5% from 6 of them pooled, -1...+2% pooled and corrected).
+       By default the corrected estimate is kept only where its estimated mean square error is
+       the smaller (``noise_correction``).
 
     Args:
         targets: one target (image or ``data_synth`` target) or a list.
@@ -128,6 +131,9 @@ def fit_own_shape(
             trace, ``OwnShapeFit.tables[0].stats_dict()["trace_seconds"]``).
         pool: with ``table_error``, fit on the pooled tables (step 5; ``OwnShapeFit.tables`` are
             then the pooled ones); False: on the last single table, with its error.
+        noise_correction: with ``pool``, which pooled estimate is reported: ``"auto"`` (the one
+            of smaller estimated mean square error), ``"always"`` (noise-corrected) or
+            ``"never"`` (least squares); see :func:`fitting.pool_table_error`.
         fit_options: passed to :func:`fitting.fit` (``solver``, ``max_steps``, ``free``...).
     Raises:
         ValueError: naming the argument, before any tracing.
@@ -148,6 +154,8 @@ def fit_own_shape(
         (std := _as_target(t)[2]) is not None and np.any(std > 0) for t in target_list
     ):
         raise ValueError("table_error needs targets with a noise model (noise_std > 0)")
+    if noise_correction not in NOISE_CORRECTIONS:
+        raise ValueError(f"noise_correction must be one of {NOISE_CORRECTIONS}, got {noise_correction!r}")
     if "renderer_error" in fit_options:
         raise ValueError(
             "fit_own_shape estimates the tables' error itself: pass table_error=, not renderer_error="
@@ -237,7 +245,7 @@ def fit_own_shape(
         )  # fmt: skip
         if pool:
             result, table_list, error = pool_table_error(
-                target_list, table_list, result, error, **fit_options
+                target_list, table_list, result, error, noise_correction=noise_correction, **fit_options
             )
         else:
             result = fit(target_list, table_list, init=result.material, renderer_error=error, **fit_options)

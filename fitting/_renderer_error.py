@@ -72,13 +72,19 @@ class RendererError:
             one first); None otherwise.
         bias: for a pooled table's error (:func:`pool_table_error`), (p,) the bias estimated
             for the pooled least squares without the noise correction, in the fit's parameters
-            (what the correction removes; not part of ``parameter_covariance``); None otherwise.
+            (what the correction removes; part of ``parameter_covariance``, as b b^T, only where
+            that estimate is the one fitted: ``pooled_estimates["chosen"]``); None otherwise.
         draws: for a pooled table's error, per fitted (pooled) table, the N tables it pools:
             a fit with this error minimises the noise-corrected objective
             (``Problem.noise_correction``); () otherwise.
         jackknife_covariance: for a pooled table's error, (p, p) the leave-one-draw-out
             jackknife covariance of the corrected estimate; ``parameter_covariance`` is C / N
             plus what of it C / N does not hold.  None otherwise.
+        pooled_estimates: for a pooled table's error, a dict: ``"uncorrected"``, ``"corrected"``
+            ((p,) the two estimates, log mm^-1), ``"uncorrected_squared_bias"`` (b^T S^-1 b) and
+            ``"correction_added_variance"`` (tr(S^-1 (C' - C / N))), S the corrected estimate's
+            covariance, and ``"chosen"`` (the one the fit reports); with ``noise_correction=
+            "never"`` only ``"uncorrected"`` and ``"chosen"``.  None otherwise.
     """
 
     factors: tuple
@@ -93,6 +99,7 @@ class RendererError:
     bias: np.ndarray | None = None
     draws: tuple = ()
     jackknife_covariance: np.ndarray | None = None
+    pooled_estimates: dict | None = None
 
 
 def renderer_error(
@@ -267,9 +274,20 @@ def _table_shifts(targets, scene_list, problem, fit_result, n, seed, progress):
     return np.array(estimates), diagonal, tuple(tuple(retraced[id(p)]) for p in problem.prepared)
 
 
-def pool_table_error(targets, tables, fit_result: FitResult, error: RendererError, **fit_options):
+NOISE_CORRECTIONS = ("auto", "always", "never")
+
+
+def pool_table_error(
+    targets,
+    tables,
+    fit_result: FitResult,
+    error: RendererError,
+    noise_correction: str = "auto",
+    **fit_options,
+):
     """Refit on the fitted path tables pooled with their re-traces, correcting the objective for
-    the tables' own noise, with the pooled tables' error in the likelihood.
+    the tables' own noise where that lowers the estimate's error, with the pooled tables' error
+    in the likelihood.
 
     A table's noise does not only scatter a fit, it biases it: |residuals|^2 on a noisy table is,
     in expectation, the exact table's plus the noise's variance, which depends on the material,
@@ -278,9 +296,10 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
     sigma_s, Blanco & Fournier 2003) its minimum moves consistently in one direction, by an
     amount that falls as 1 / paths.  The refits of :func:`renderer_error` cannot see it (every
     table shares it).  So the N tables are pooled (N times the paths:
-    :func:`bssrdf_jax.transport.pool_tables`) and the fit minimises |r|^2 minus the variance
-    their spread estimates (``Problem.noise_correction``), an unbiased estimate of the exact
-    table's |r|^2.
+    :func:`bssrdf_jax.transport.pool_tables`) and fitted by least squares (the *uncorrected*
+    estimate), and again minimising |r|^2 minus the variance their spread estimates
+    (``Problem.noise_correction``), an unbiased estimate of the exact table's |r|^2 (the
+    *corrected* estimate).
 
     Measured on the 64 px marble cube behind eta = 1.5 (Mitsuba target; 256-path tables traced
     around the truth, fits from it): single tables sigma_s -12...-26%; N = 6 pooled, least squares
@@ -288,29 +307,45 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
     of the corrected estimate over the 6 tables put its remaining bias within 0.63 of the
     noise's sigma, and the jackknifed estimate was no closer to the truth: none is subtracted.
 
-    The estimate minimises the corrected objective with the weights and pixels the pooled least
-    squares chose, without the low-rank term.  Its covariance is (J^T J)^-1 + C': C' is C / N
-    (the single tables' spread scaled to N times the paths) widened where a leave-one-draw-out
-    jackknife of the corrected estimate says more (the correction's own noise).  The
-    correction's curvature is left out (it lowered the information by up to 0.36 on the 16 px
-    cube of the tests); MCMC samples chi^2 recentred at the estimate
-    (``fitting._mcmc._recentring_shift``).
+    The correction removes a bias but adds the noise of its own N draws, which is worse where
+    there was little bias to remove (benchmarks/own_shape.py at aa7be16, marble under a
+    directional light: estimated bias <= 0.1 sigma, corrected sigma_a -19/-12/-6% against
+    -8/-7/-2% uncorrected).  So ``"auto"`` keeps the estimate of the smaller estimated mean
+    square error, in the metric of the corrected estimate's covariance S: the uncorrected one
+    when b^T S^-1 b (its squared bias, b below) < tr(S^-1 (C' - C / N)) (what the correction's
+    noise adds), else the corrected one.  b is itself an estimate (from N + 1 fits); its noise
+    is not weighed.
+
+    The corrected estimate minimises the corrected objective with the weights and pixels the
+    pooled least squares chose, without the low-rank term.  Its covariance is (J^T J)^-1 + C':
+    C' is C / N (the single tables' spread scaled to N times the paths) widened where a
+    leave-one-draw-out jackknife of the corrected estimate says more (the correction's own
+    noise).  The correction's curvature is left out (it lowered the information by up to 0.36 on
+    the 16 px cube of the tests); MCMC samples chi^2 recentred at the estimate
+    (``fitting._mcmc._recentring_shift``).  The uncorrected estimate's covariance is
+    (J^T J)^-1 + C / N + b b^T (its estimated bias counted as error).
 
     Args:
         targets, tables: as fitted (:class:`bssrdf_jax.PathTable` s).
         fit_result: the fit on ``tables`` (``error`` was estimated for it).
         error: :func:`renderer_error` of ``fit_result`` on path tables (``kind == "tables"``).
+        noise_correction: ``"auto"`` (the smaller estimated mean square error, above),
+            ``"always"`` (the corrected estimate) or ``"never"`` (the uncorrected one; no
+            jackknife refits).
         fit_options: passed to :func:`fitting.fit` (not ``init``, ``renderer_error``).
     Returns:
-        (the corrected fit on the pooled tables, with the pooled error in its likelihood; the
-        pooled tables (in the fit's order); the pooled :class:`RendererError`, whose ``draws``
-        are the tables pooled and whose ``bias`` is the bias estimated for the uncorrected
-        pooled least squares, b = (mean single-table estimate - its estimate) / (N - 1)).
+        (the fit on the pooled tables, with the pooled error in its likelihood; the pooled
+        tables (in the fit's order); the pooled :class:`RendererError`: its ``draws`` are the
+        tables pooled when the estimate is the corrected one (() otherwise), its ``bias`` is the
+        bias estimated for the uncorrected estimate, b = (mean single-table estimate - its
+        estimate) / (N - 1), and ``pooled_estimates`` holds both estimates and the criterion).
     """
     from bssrdf_jax.transport import pool_tables
 
     if not isinstance(error, RendererError) or error.kind != "tables" or error.estimates is None:
         raise ValueError("pool_table_error needs a renderer_error of path tables (kind 'tables')")
+    if noise_correction not in NOISE_CORRECTIONS:
+        raise ValueError(f"noise_correction must be one of {NOISE_CORRECTIONS}, got {noise_correction!r}")
     start = time.perf_counter()
     problem = problem_at_optimum(fit_result, targets, tables)
     cache = {}
@@ -326,8 +361,9 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
     first = fit(targets, pooled, init=fit_result.material, **options)
     n = error.n_preparations
     bias = (error.estimates.mean(axis=0) - first.params) / (n - 1)
+    target_list = list(targets) if isinstance(targets, list | tuple) else [targets]
 
-    def error_at(at: FitResult, covariance) -> RendererError:
+    def error_at(at: FitResult, covariance, carried=()) -> RendererError:
         # V = J L at the estimate itself: there the covariance is exactly (J^T J)^-1 + C
         at_problem = problem_at_optimum(at, targets, pooled)
         _, jac, *_ = laplace(at_problem, at.params)
@@ -341,39 +377,71 @@ def pool_table_error(targets, tables, fit_result: FitResult, error: RendererErro
             "tables",
             estimates=error.estimates,
             bias=bias,
-            draws=draws,
+            draws=carried,
         )
 
-    # the estimate: the noise-corrected objective's optimum (weights and pixels as the pooled
-    # least squares chose them), without the low-rank term, which only widens the covariance
-    carrier = error_at(first, np.zeros_like(error.parameter_covariance))
+    def finish(at: FitResult, at_error: RendererError) -> FitResult:
+        # the Laplace covariance with the pooled error: (J^T J)^-1 + its C exactly (Woodbury)
+        final = problem_at_optimum(at, targets, pooled, low_rank=(at_error,))
+        r, jac, cov, sv, _, scale, notes, cond, verdict = assess(
+            final, at.params, target_list, fit_options.get("condition_threshold", 50.0),
+            at.converged, at.iterations,
+        )  # fmt: skip
+        _, stderr = final.sigma_units(at.params, cov)
+        return dataclasses.replace(
+            at,
+            residual_norm=float(np.linalg.norm(r)),
+            jacobian=jac,
+            covariance=cov,
+            stderr=stderr,
+            singular_values=sv,
+            condition_number=cond,
+            adequacy=verdict,
+            residual_scale=scale,
+            renderer_error=at_error,
+            warnings=list(dict.fromkeys([*at.warnings, *notes])),
+        )
+
+    scaled = error.parameter_covariance / n
+    uncorrected_covariance = scaled + np.outer(bias, bias)
+    if noise_correction == "never":
+        chosen = dataclasses.replace(
+            error_at(first, uncorrected_covariance),
+            pooled_estimates={"uncorrected": first.params, "chosen": "uncorrected"},
+        )
+        return finish(first, chosen), pooled, chosen
+
+    # the corrected estimate: the noise-corrected objective's optimum (weights and pixels as the
+    # pooled least squares chose them), without the low-rank term, which only widens the covariance
+    carrier = error_at(first, np.zeros_like(error.parameter_covariance), draws)
     corrected = fit(targets, pooled, init=first.material, renderer_error=carrier, **options)
     bare = problem_at_optimum(corrected, targets, pooled, low_rank=(carrier,))
-    covariance = error.parameter_covariance / n
     jackknife = _jackknife_covariance(bare, corrected.params, fit_options.get("max_steps", 200))
-    values, vectors = np.linalg.eigh(jackknife - covariance)  # what C / N does not already hold
-    covariance = covariance + (vectors * np.clip(values, 0.0, None)) @ vectors.T
-    pooled_error = dataclasses.replace(error_at(corrected, covariance), jackknife_covariance=jackknife)
-    final = problem_at_optimum(corrected, targets, pooled, low_rank=(pooled_error,))
-    r, jac, cov, sv, _, scale, notes, cond, verdict = assess(
-        final, corrected.params, list(targets) if isinstance(targets, list | tuple) else [targets],
-        fit_options.get("condition_threshold", 50.0), corrected.converged, corrected.iterations,
-    )  # fmt: skip
-    _, stderr = final.sigma_units(corrected.params, cov)
-    result = dataclasses.replace(
-        corrected,
-        residual_norm=float(np.linalg.norm(r)),
-        jacobian=jac,
-        covariance=cov,
-        stderr=stderr,
-        singular_values=sv,
-        condition_number=cond,
-        adequacy=verdict,
-        residual_scale=scale,
-        renderer_error=pooled_error,
-        warnings=list(dict.fromkeys([*corrected.warnings, *notes])),
+    values, vectors = np.linalg.eigh(jackknife - scaled)  # what C / N does not already hold
+    added = (vectors * np.clip(values, 0.0, None)) @ vectors.T
+    corrected_error = dataclasses.replace(
+        error_at(corrected, scaled + added, draws), jackknife_covariance=jackknife
     )
-    return result, pooled, pooled_error
+    corrected_result = finish(corrected, corrected_error)
+    # estimated mean square errors against each other, in the corrected estimate's metric
+    metric = np.linalg.inv(corrected_result.covariance)
+    squared_bias = float(bias @ metric @ bias)
+    added_variance = float(np.trace(metric @ added))
+    use_corrected = noise_correction == "always" or squared_bias >= added_variance
+    estimates = {
+        "uncorrected": first.params,
+        "corrected": corrected.params,
+        "uncorrected_squared_bias": squared_bias,
+        "correction_added_variance": added_variance,
+        "chosen": "corrected" if use_corrected else "uncorrected",
+    }
+    if use_corrected:
+        chosen = dataclasses.replace(corrected_error, pooled_estimates=estimates)
+        return dataclasses.replace(corrected_result, renderer_error=chosen), pooled, chosen
+    chosen = dataclasses.replace(
+        error_at(first, uncorrected_covariance), jackknife_covariance=jackknife, pooled_estimates=estimates
+    )
+    return finish(first, chosen), pooled, chosen
 
 
 def _jackknife_covariance(problem, theta, max_steps: int) -> np.ndarray:

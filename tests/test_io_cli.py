@@ -177,6 +177,14 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
     summary = json.loads(out.read_text())
     assert summary["table_error"]["tables"] == 3 and summary["table_error"]["pooled"]
     assert summary["tables"][0]["spp"] == 3 * 64
+    # the reported pooled estimate is the one of smaller estimated mean square error
+    te = summary["table_error"]
+    expected = (
+        "corrected" if te["uncorrected_squared_bias"] >= te["correction_added_variance"] else "uncorrected"
+    )
+    assert te["pooled_estimate"] == expected and te["noise_corrected"] == (expected == "corrected")
+    reported = np.log(np.concatenate([summary["material_per_mm"][k] for k in ("sigma_a", "sigma_s")]))
+    np.testing.assert_allclose(reported, te[f"{expected}_estimate_log"], rtol=1e-4, atol=1e-5)
 
 
 def test_cli_layered_render_synth_fit(tmp_path, capsys):

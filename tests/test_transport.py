@@ -419,7 +419,11 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     # on average over the single tables)
     from fitting._least_squares import laplace, problem_at_optimum
 
-    pooled_fit, pooled, pooled_error = fitting.pool_table_error(target, table, plain, error)
+    pooled_fit, pooled, pooled_error = fitting.pool_table_error(
+        target, table, plain, error, noise_correction="always"
+    )
+    assert pooled_error.pooled_estimates["chosen"] == "corrected"
+    np.testing.assert_array_equal(pooled_error.pooled_estimates["corrected"], pooled_fit.params)
     assert pooled[0].stats_dict()["spp"] == 6 * 64
     assert len(pooled_error.draws) == 1 and len(pooled_error.draws[0]) == 6
     extra = pooled_error.parameter_covariance - error.parameter_covariance / 6
@@ -472,5 +476,24 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     single = np.mean(np.sum((np.array(fitted) - theta_true) ** 2, axis=1))
     assert np.sum((pooled_fit.params - theta_true) ** 2) < single
     assert np.all(np.abs(pooled_fit.params - theta_true) < 4 * np.sqrt(np.diag(pooled_fit.covariance)))
+    # the pooled least squares ("never"): the same uncorrected estimate, no draws carried, its
+    # covariance the bare Laplace one plus C / 6 plus its estimated bias b b^T, with
+    # b = (mean single-table estimate - its estimate) / 5
+    least_squares, _, ls_error = fitting.pool_table_error(
+        target, table, plain, error, noise_correction="never"
+    )
+    np.testing.assert_allclose(least_squares.params, pooled_error.pooled_estimates["uncorrected"], atol=1e-6)
+    assert ls_error.draws == () and ls_error.pooled_estimates["chosen"] == "uncorrected"
+    b = (error.estimates.mean(axis=0) - least_squares.params) / 5
+    ls_problem = problem_at_optimum(least_squares, target, pooled[0])
+    _, _, ls_plain_cov, *_ = laplace(ls_problem, least_squares.params)
+    np.testing.assert_allclose(
+        least_squares.covariance,
+        ls_plain_cov + error.parameter_covariance / 6 + np.outer(b, b),
+        rtol=1e-3,
+        atol=1e-9,
+    )
+    with pytest.raises(ValueError, match="noise_correction must be one of"):
+        fitting.pool_table_error(target, table, plain, error, noise_correction="sometimes")
     with pytest.raises(ValueError, match="path tables"):
         fitting.fit(target, bj.prepare(scene, eta=1.0, n_samples=1024, progress=False), renderer_error=error)
