@@ -12,15 +12,17 @@ behind a smooth eta = 1.5 boundary under a uniform environment (Mitsuba: a diele
 - forward: the path table traced around the truth, evaluated at the truth, against the
   reference: mean radiance ratio per channel, per-pixel z-scores (difference over the combined
   Monte Carlo std) over the pixels where the reference is positive, and over those of them a fit
-  keeps (table relative std <= fitting.TABLE_RELATIVE_STD);
+  keeps (table relative std <= fitting.TABLE_RELATIVE_STD); and (``--independent-variance``) the
+  same with the variances from two more tables and a second Mitsuba render (other seeds), so
+  that no image is divided by its own variance estimate (which biases z for heavy-tailed pixels);
 - interpolation: the table at the truth against a direct walk at the truth's exact extinction
   and albedo with the same random numbers (mean and RMS error over the table's own noise; the
   table is smoothed in sigma_t, so this includes the noise the smoothing removed);
 - inverse: ``fitting.fit_own_shape`` from the pbd brightness guess (tracing included), with the
   tables' correlated error estimated from ``--table-error`` tables (0: none) and the fit
-  repeated on those tables pooled with the noise-corrected objective (fitting.pool_table_error):
-  bias of every coefficient (and of the first single-table fit, and of the pooled least squares
-  without the correction), Laplace z-score with and
+  repeated on those tables pooled (fitting.pool_table_error: least squares or the noise-corrected
+  objective, whichever has the smaller estimated mean square error): bias of every coefficient
+  (and of the first single-table fit, and of both pooled estimates), Laplace z-score with and
   without the table error, reduced chi^2, rounds, seconds; the fast models' error on
   this scene at the fitted material; ``fitting.mcmc`` on the (pooled) table (``--mcmc-steps``, 32
   walkers): whether each 68% interval covers the truth; Mitsuba prbvolpath + Adam (lr 0.02, 8 spp
@@ -41,6 +43,49 @@ import warnings
 import numpy as np
 
 from benchmarks._common import machine, peak_rss_mb, timed, write_json
+
+
+def _independent_z(args, scene, truth, mitsuba_spp, image, ref, rows) -> dict:
+    """Forward z-scores whose variances come from renders independent of the two images.
+
+    A heavy-tailed Monte Carlo pixel's variance estimate rises and falls with its value (a pixel
+    that missed its rare bright paths also looks less noisy), so a z-score over its own variance
+    is biased low: the table's own variance pulls z below 0, the reference's pulls it above.  Here
+    the table's variance is the mean of two tables traced with other seeds at the same settings,
+    and the reference's the pass spread of a second Mitsuba render (another seed), both
+    independent of the difference they divide: z's mean is then 0 for unbiased images.
+    """
+    import bssrdf_jax as bj
+    import data_synth
+    import fitting
+
+    t0 = time.perf_counter()
+    variance = np.mean(
+        [
+            np.asarray(
+                bj.trace_paths(scene, truth, spp=args.spp, seed=seed, progress=False).pixel_variance(truth),
+                np.float64,
+            )
+            for seed in (2, 3)
+        ],
+        axis=0,
+    )
+    _, mc_std = data_synth.render_mitsuba(scene, truth, spp=mitsuba_spp, passes=args.passes, seed=12)
+    ref_var = np.asarray(mc_std, np.float64).reshape(-1, 3)[rows] ** 2
+    positive = np.all(ref > 0, axis=1) & np.all(ref_var + variance > 0, axis=1)
+    z = (image - ref)[positive] / np.sqrt(ref_var[positive] + variance[positive])
+    # the pixels a fit would keep, judged by the independent variance against the reference
+    reliable = positive & np.all(np.sqrt(variance) <= fitting.TABLE_RELATIVE_STD * np.abs(ref), axis=1)
+    z_reliable = (image - ref)[reliable] / np.sqrt(ref_var[reliable] + variance[reliable])
+    return {
+        "independent_variance_seconds": time.perf_counter() - t0,
+        "independent_z_mean": z.mean(0).tolist(),
+        "independent_z_std": z.std(0).tolist(),
+        "independent_pixels": int(positive.sum()),
+        "independent_reliable_pixels": int(reliable.sum()),
+        "independent_reliable_z_mean": z_reliable.mean(0).tolist(),
+        "independent_reliable_z_std": z_reliable.std(0).tolist(),
+    }
 
 
 def _pooled_choice(estimates, theta_true) -> dict:
@@ -73,6 +118,10 @@ def main(argv=None):
     parser.add_argument(
         "--table-error", type=int, default=5, help="tables the tables' own error is estimated from; 0: none"
     )
+    parser.add_argument(
+        "--independent-variance", action=argparse.BooleanOptionalAction, default=True,
+        help="forward z-scores also with variances from independent renders (2 tables, 1 Mitsuba)",
+    )  # fmt: skip
     parser.add_argument(
         "--adam", action=argparse.BooleanOptionalAction, default=True,
         help="Mitsuba prbvolpath + Adam from the same start for the same wall time",
@@ -137,6 +186,8 @@ def main(argv=None):
             "reliable_z_mean": z_reliable.mean(0).tolist(),
             "reliable_z_std": z_reliable.std(0).tolist(),
         }
+        if args.independent_variance:
+            forward.update(_independent_z(args, scene, truth, mitsuba_spp, image, ref, rows))
         direct, _ = bj.transport.walk_direct(scene, truth, spp=args.spp, seed=1, alpha0=table.alpha0)
         lit = direct.mean(1) > 0
         interpolation = {

@@ -33,6 +33,7 @@ import time
 import warnings
 
 import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 import bssrdf_jax as bj
@@ -189,7 +190,7 @@ def _as_error(problem, jac, covariance, names, n_tables, seconds, kind, **extra)
         image = np.zeros((prep.height * prep.width, 3, v.shape[1]))
         image[np.asarray(prep.pixel_index)[np.asarray(select)]] = block
         factors.append(image.reshape(prep.height, prep.width, 3, -1))
-    noise_sigma = np.sqrt(np.diag(np.linalg.inv(normal)))
+    noise_sigma = np.sqrt(np.diag(np.linalg.pinv(normal)))  # pinv: as laplace, for a rank-deficient J
     return RendererError(
         factors=tuple(factors),
         parameter_covariance=covariance,
@@ -228,7 +229,7 @@ def _preparation_shifts(scene_list, problem, fit_result, jac, n, seed, progress)
         draws.append(np.concatenate(parts))
     deviations = np.array(draws)
     deviations -= deviations.mean(axis=0)
-    return np.linalg.solve(jac.T @ jac, jac.T @ deviations.T).T, None
+    return (np.linalg.pinv(jac) @ deviations.T).T, None
 
 
 def _table_shifts(targets, scene_list, problem, fit_result, n, seed, progress):
@@ -414,9 +415,26 @@ def pool_table_error(
     # the corrected estimate: the noise-corrected objective's optimum (weights and pixels as the
     # pooled least squares chose them), without the low-rank term, which only widens the covariance
     carrier = error_at(first, np.zeros_like(error.parameter_covariance), draws)
-    corrected = fit(targets, pooled, init=first.material, renderer_error=carrier, **options)
-    bare = problem_at_optimum(corrected, targets, pooled, low_rank=(carrier,))
-    jackknife = _jackknife_covariance(bare, corrected.params, fit_options.get("max_steps", 200))
+    try:
+        corrected = fit(targets, pooled, init=first.material, renderer_error=carrier, **options)
+        bare = problem_at_optimum(corrected, targets, pooled, low_rank=(carrier,))
+        jackknife = _jackknife_covariance(bare, corrected.params, fit_options.get("max_steps", 200))
+    except (OutsideTableError, FloatingPointError) as failure:
+        # |r|^2 less a variance that grows with the image is not bounded below: with few draws
+        # and pixels its minimum can run off (measured: a 16 px cube, 3 x 64 paths)
+        if noise_correction == "always":
+            raise
+        message = (
+            f"pool_table_error: the noise-corrected objective has no minimum inside the tables "
+            f"({failure}); the pooled least squares is reported"
+        )
+        warnings.warn(message, stacklevel=2)
+        chosen = dataclasses.replace(
+            error_at(first, uncorrected_covariance),
+            pooled_estimates={"uncorrected": first.params, "chosen": "uncorrected"},
+        )
+        result = finish(first, chosen)
+        return dataclasses.replace(result, warnings=[*result.warnings, message]), pooled, chosen
     values, vectors = np.linalg.eigh(jackknife - scaled)  # what C / N does not already hold
     added = (vectors * np.clip(values, 0.0, None)) @ vectors.T
     corrected_error = dataclasses.replace(
@@ -424,7 +442,7 @@ def pool_table_error(
     )
     corrected_result = finish(corrected, corrected_error)
     # estimated mean square errors against each other, in the corrected estimate's metric
-    metric = np.linalg.inv(corrected_result.covariance)
+    metric = np.linalg.pinv(corrected_result.covariance)
     squared_bias = float(bias @ metric @ bias)
     added_variance = float(np.trace(metric @ added))
     use_corrected = noise_correction == "always" or squared_bias >= added_variance
@@ -463,6 +481,14 @@ def _jackknife_covariance(problem, theta, max_steps: int) -> np.ndarray:
             loo.append(cache[id(d[0])])
         sub = eqx.tree_at(lambda p: (p.prepared, p.draws), problem, (tuple(loo), rest))
         theta_left, _, _ = _solve_corrected(theta, sub, max_steps)
+        if not np.all(np.isfinite(theta_left)):
+            raise FloatingPointError(f"the fit without draw {left} produced non-finite parameters")
+        material = sub.material(jnp.asarray(theta_left))
+        for table in loo:
+            try:
+                table.check_material(material)
+            except ValueError as outside:
+                raise OutsideTableError(f"the fit without draw {left}: {outside}", material) from None
         estimates.append(theta_left)
     estimates = np.array(estimates)
     deviations = estimates - estimates.mean(axis=0)
@@ -483,7 +509,7 @@ def shift_covariance(jac: np.ndarray, shifts: np.ndarray, diagonal: np.ndarray |
     deviations = shifts - shifts.mean(axis=0)
     covariance = deviations.T @ deviations / (len(deviations) - 1)
     if diagonal is not None:
-        projector = np.linalg.solve(jac.T @ jac, jac.T)  # A, (p, n)
+        projector = np.linalg.pinv(jac)  # A = (J^T J)^-1 J^T, (p, n); pinv for a rank-deficient J
         covariance = covariance - (projector * diagonal) @ projector.T
     values, vectors = np.linalg.eigh(covariance)
     root = vectors * np.sqrt(np.clip(values, 0.0, None))  # L, L L^T = C
