@@ -30,6 +30,7 @@ SCRIPTS = [
     ("benchmarks.samplers", ["--quick"], []),
     ("benchmarks.recover_mitsuba", ["--size", "32", "--steps", "1000"], []),
     ("benchmarks.own_shape", ["--size", "32", "--passes", "8"], []),
+    ("benchmarks.z_scores", ["--size", "32"], []),
     (
         "benchmarks.layered",
         ["--size", "24", "--spp", "256", "--fit-spp", "256", "--joint-spp", "0", "--calibration", "2"],

@@ -14,7 +14,9 @@ Per case: mean radiance ratio per channel; per-pixel z-scores of the difference 
 combined Monte Carlo std, over the pixels where either estimate has a relative std of 1e-3 or
 more (below it a pixel's paths nearly all miss the media: there Mitsuba's image lies up to 5e-4
 below the exact 1 of a clear path (float32 leaks at mesh edges), many sigma of a near-zero
-error); and over all pixels.
+error); and over all pixels; and the same with both variances from independent renders (another
+walk and another Mitsuba render, other seeds), which z over each image's own variance estimate
+is not (a heavy-tailed pixel's variance estimate rises and falls with its value).
 
 Inverse: Mitsuba targets of the index-matched sphere (shot noise 1e5), fitted by
 :func:`fitting.fit_layers` from 1.3 x the truth's sigma_a and sigma_s / 1.3: the core with the
@@ -77,6 +79,28 @@ def _forward(scene, args, seed):
             "mean": z.mean(0).tolist(),
             "std": z.std(0).tolist(),
         }
+    # the same z with both variances from independent renders (other seeds): a heavy-tailed
+    # pixel's own variance estimate rises and falls with its value, which biases z (own_shape.py)
+    t0 = time.perf_counter()
+    _, walk_var = bj.transport.walk_direct(scene, spp=args.spp, seed=seed + 202)
+    _, other_stderr = data_synth.render_mitsuba(
+        scene, None, spp=args.mitsuba_spp, passes=args.passes, seed=seed + 1
+    )
+    independent = walk_var + other_stderr.reshape(-1, 3)[rows].astype(np.float64) ** 2
+    for label, keep in (
+        (
+            "noisy",
+            np.all(np.sqrt(independent) >= 1e-3 * np.abs(ref), axis=1) & np.all(independent > 0, axis=1),
+        ),
+        ("all", np.all(independent > 0, axis=1)),
+    ):
+        z = (values - ref)[keep] / np.sqrt(independent[keep])
+        entry[f"independent_z_{label}"] = {
+            "pixels": int(keep.sum()),
+            "mean": z.mean(0).tolist(),
+            "std": z.std(0).tolist(),
+        }
+    entry["independent_variance_seconds"] = time.perf_counter() - t0
     return entry
 
 

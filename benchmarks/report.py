@@ -575,6 +575,7 @@ def write_report(quick: bool = False) -> Path:
                 for material, d in own["materials"].items()
             )
             + f". Peak memory {own['peak_rss_mb']:.0f} MiB."
+            + _independent_z_sentence(own)
             + _pooling_sentence(own)
             + (f" MCMC 68% intervals cover the truth for {covered} of {total} coefficients." if total else "")
             + (
@@ -596,6 +597,7 @@ def write_report(quick: bool = False) -> Path:
             "",
         ]
 
+    lines += _z_scores_section()
     lines += _layered_section()
     lines += _layered_fast_section()
 
@@ -696,6 +698,75 @@ def write_report(quick: bool = False) -> Path:
     path.write_text("\n".join(lines) + "\n")
     write_readme_figures()
     return path
+
+
+def _z_scores_section() -> list:
+    """benchmarks/z_scores.py: the forward z metric on two unbiased estimates of one image."""
+    zs, _ = _load("z_scores.json")
+    if not zs:
+        return []
+    st = zs["settings"]
+    lines = [
+        "### The forward z-score, tested where there is no model error",
+        "",
+        _machine_line(zs, "z_scores.json"),
+        "",
+        f"{st['material']}, cube {st['size']} px, directional light, index-matched: one {st['spp']}-path table "
+        f"(seed 1) against the mean of {st['reference_tables']} more (other seeds), all at the truth: two "
+        "unbiased estimates of one image, so an unbiased z has mean 0. The table's variance from its own paths "
+        f"(as the forward z above) or from {st['variance_tables']} independent tables; kept pixels judged by "
+        "that variance (own: against the table; independent: against the reference).",
+        "",
+        "| variance | pixels | pixels (n) | z mean (R/G/B) | z std (R/G/B) | radiance ratio (R/G/B) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, row in zs["rows"].items():
+        variance, subset = key.split("_")
+        lines.append(
+            f"| {variance} | {subset} | {row['pixels']} | {' / '.join(f'{z:+.3f}' for z in row['z_mean'])} | "
+            f"{' / '.join(f'{z:.2f}' for z in row['z_std'])} | {' / '.join(f'{r:.4f}' for r in row['mean_ratio'])} |"
+        )
+    return [*lines, ""]
+
+
+def _independent_z_sentence(own) -> str:
+    """Forward z-scores over variances from independent renders (benchmarks/own_shape.py
+    ``--independent-variance``), per case."""
+    parts = []
+    for material, d in own["materials"].items():
+        f = d["forward"]
+        if "independent_z_mean" not in f:
+            continue
+        parts.append(
+            f"{material}: z mean {' / '.join(f'{z:+.2f}' for z in f['independent_z_mean'])}, std "
+            f"{' / '.join(f'{z:.2f}' for z in f['independent_z_std'])} over {f['independent_pixels']} pixels; "
+            f"kept {' / '.join(f'{z:+.2f}' for z in f['independent_reliable_z_mean'])}, std "
+            f"{' / '.join(f'{z:.2f}' for z in f['independent_reliable_z_std'])} over "
+            f"{f['independent_reliable_pixels']}"
+        )
+    if not parts:
+        return ""
+    blown = [
+        material
+        for material, d in own["materials"].items()
+        if max(d["forward"].get("independent_reliable_z_std", [0.0])) > 3
+    ]
+    return (
+        " A heavy-tailed pixel's variance estimate rises and falls with its value (a pixel that missed its "
+        "rare bright paths also looks less noisy), so z over each image's own variance is biased: low from "
+        "the table's, high from the reference's. The same z with the table's variance from two more tables "
+        "and the reference's from a second Mitsuba render (other seeds; kept pixels judged by that variance "
+        "against the reference): "
+        + "; ".join(parts)
+        + "."
+        + (
+            f" For {', '.join(blown)} an independent variance sometimes misses the rare bright paths that one "
+            "image caught, and a few pixels with a near-zero variance dominate the mean: there no per-pixel "
+            "z tests bias, and the test below measures what the own-variance z reads without any model error."
+            if blown
+            else ""
+        )
+    )
 
 
 def _pooling_sentence(own) -> str:
@@ -881,6 +952,20 @@ def _layered_section() -> list:
             f"{' / '.join(f'{z:+.2f}' for z in zn['mean'])} | {' / '.join(f'{z:.2f}' for z in zn['std'])} | "
             f"{' / '.join(f'{z:+.2f}' for z in za['mean'])} | {f['walk_seconds']:.1f} | {f['mitsuba_seconds']:.1f} |"
         )
+    independent = [
+        f"{label}: z mean {' / '.join(f'{z:+.2f}' for z in f['independent_z_noisy']['mean'])}, std "
+        f"{' / '.join(f'{z:.2f}' for z in f['independent_z_noisy']['std'])} "
+        f"({f['independent_z_noisy']['pixels']} pixels)"
+        for label, f in layered["forward"].items()
+        if "independent_z_noisy" in f
+    ]
+    if independent:
+        lines += [
+            "",
+            "The same z with both variances from independent renders (another walk and another Mitsuba render, "
+            "other seeds; z over each image's own variance estimate is biased where pixels are heavy-tailed, "
+            "see the z-score test above): " + "; ".join(independent) + ".",
+        ]
     lines += [
         "",
         "Inverse: a Mitsuba target of the index-matched two-layer sphere (skin1 1 mm over skin2) under the "
