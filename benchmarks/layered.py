@@ -291,7 +291,7 @@ def main(argv=None):
             flush=True,
         )
         print("  notes", entry["notes"], flush=True)
-    for free in (("core",), ("outer",)):
+    for free in (("core",), ("outer",)) if spps and args.calibration else ():
         zs, plain, seconds = [], [], []
         for k in range(args.calibration):
             entry = _fit_case(target_of(2000 + k), matched, free, spps[0], 1 + k, 0, args.table_error)
