@@ -43,6 +43,23 @@ import numpy as np
 from benchmarks._common import machine, peak_rss_mb, write_json
 
 
+def _z_subsets(values, ref, variance, prefix) -> dict:
+    """z = (values - ref) / sqrt(variance) per channel, over the pixels whose relative std is at
+    least 1e-3 (``<prefix>_noisy``) and over all with a positive variance (``<prefix>_all``)."""
+    out = {}
+    for label, keep in (
+        ("noisy", np.all(np.sqrt(variance) >= 1e-3 * np.abs(ref), axis=1) & np.all(variance > 0, axis=1)),
+        ("all", np.all(variance > 0, axis=1)),
+    ):
+        z = (values - ref)[keep] / np.sqrt(variance[keep])
+        out[f"{prefix}_{label}"] = {
+            "pixels": int(keep.sum()),
+            "mean": z.mean(0).tolist(),
+            "std": z.std(0).tolist(),
+        }
+    return out
+
+
 def _forward(scene, args, seed):
     import bssrdf_jax as bj
     import data_synth
@@ -69,16 +86,7 @@ def _forward(scene, args, seed):
         "walk_spp": args.spp,
         "mitsuba_spp": args.mitsuba_spp * args.passes,
     }
-    for label, keep in (
-        ("noisy", np.all(np.sqrt(total) >= 1e-3 * np.abs(ref), axis=1) & np.all(total > 0, axis=1)),
-        ("all", np.all(total > 0, axis=1)),
-    ):
-        z = (values - ref)[keep] / np.sqrt(total[keep])
-        entry[f"z_{label}"] = {
-            "pixels": int(keep.sum()),
-            "mean": z.mean(0).tolist(),
-            "std": z.std(0).tolist(),
-        }
+    entry.update(_z_subsets(values, ref, total, "z"))
     # the same z with both variances from independent renders (other seeds): a heavy-tailed
     # pixel's own variance estimate rises and falls with its value, which biases z (own_shape.py)
     t0 = time.perf_counter()
@@ -87,19 +95,7 @@ def _forward(scene, args, seed):
         scene, None, spp=args.mitsuba_spp, passes=args.passes, seed=seed + 1
     )
     independent = walk_var + other_stderr.reshape(-1, 3)[rows].astype(np.float64) ** 2
-    for label, keep in (
-        (
-            "noisy",
-            np.all(np.sqrt(independent) >= 1e-3 * np.abs(ref), axis=1) & np.all(independent > 0, axis=1),
-        ),
-        ("all", np.all(independent > 0, axis=1)),
-    ):
-        z = (values - ref)[keep] / np.sqrt(independent[keep])
-        entry[f"independent_z_{label}"] = {
-            "pixels": int(keep.sum()),
-            "mean": z.mean(0).tolist(),
-            "std": z.std(0).tolist(),
-        }
+    entry.update(_z_subsets(values, ref, independent, "independent_z"))
     entry["independent_variance_seconds"] = time.perf_counter() - t0
     return entry
 
