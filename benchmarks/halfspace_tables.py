@@ -4,7 +4,8 @@
 
 Each table is :func:`bssrdf_jax.models.half_space_table` with the default settings but more
 photons than an on-demand table (2,000,000); its walk time, photon count and file size go to
-benchmarks/results/halfspace_tables.json.  ``--cache`` writes to the user cache instead (tables
+benchmarks/results/halfspace_tables.json (merged by (g, eta): each row records the commit and
+command that made it).  ``--cache`` writes to the user cache instead (tables
 for other g, e.g. the profile benchmark's g = 0.5 and 0.9).
 """
 
@@ -12,10 +13,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 
-from benchmarks._common import machine, write_json
+from benchmarks._common import RESULTS, machine, write_json
 
 
 def main(argv=None) -> int:
@@ -60,7 +62,22 @@ def main(argv=None) -> int:
             rows.append(row)
             print(row, flush=True)
     name = "halfspace_tables_cache.json" if args.cache else "halfspace_tables.json"
-    print(f"wrote {write_json(name, {'machine': machine(), 'settings': vars(args), 'tables': rows})}")
+    here = machine()
+    for row in rows:
+        row["commit"], row["dirty"], row["command"] = here["commit"], here["dirty"], here["command"]
+    # the shipped set grows run by run: rows of other (g, eta) keep the run that made them
+    path = RESULTS / name
+    if path.exists():
+        old = json.loads(path.read_text())
+        made = {(r["g"], r["eta"]) for r in rows}
+        for row in old.get("tables", []):
+            if (row["g"], row["eta"]) not in made:
+                row.setdefault("commit", old["machine"].get("commit"))
+                row.setdefault("dirty", old["machine"].get("dirty"))
+                row.setdefault("command", old["machine"].get("command"))
+                rows.append(row)
+    rows.sort(key=lambda r: (r["g"], r["eta"]))
+    print(f"wrote {write_json(name, {'machine': here, 'settings': vars(args), 'tables': rows})}")
     return 0
 
 
