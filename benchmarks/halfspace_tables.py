@@ -1,12 +1,14 @@
 """Walk the half-space tables the package ships (bssrdf_jax/data/halfspace) and time them.
 
     python -m benchmarks.halfspace_tables [--photons 10000000] [--g 0] [--etas 1,1.3,1.33,1.4,1.5]
+        [--walks deep,ladder]
 
 Each table is :func:`bssrdf_jax.models.half_space_table` with the default settings but more
-photons than an on-demand table (2,000,000); its walk time, photon count and file size go to
-benchmarks/results/halfspace_tables.json (merged by (g, eta): each row records the commit and
-command that made it).  ``--cache`` writes to the user cache instead (tables
-for other g, e.g. the profile benchmark's g = 0.5 and 0.9).
+photons than an on-demand table (2,000,000 x (1 - |g|)): the deep walk at the top albedo and the
+ladder walks (``TableSettings.albedo_ladder``, their photon factors times ``--photons``).  Walk
+time, photon count and file size go to benchmarks/results/halfspace_tables.json, merged by
+(g, eta, rung): each row records the commit and command that made it.  ``--cache`` writes to the
+user cache instead; ``--photons 0 --cache`` times the on-demand tables.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ def main(argv=None) -> int:
     parser.add_argument("--photons", type=int, default=10_000_000, help="0: the on-demand default for each g")
     parser.add_argument("--g", default="0")
     parser.add_argument("--etas", default="1,1.3,1.33,1.4,1.5")
+    parser.add_argument(
+        "--walks", default="deep,ladder", help="deep: the walk at the top albedo; ladder: the cheaper rungs"
+    )
     parser.add_argument("--cache", action="store_true", help="write to the user cache, not the package")
     args = parser.parse_args(argv)
 
@@ -34,33 +39,44 @@ def main(argv=None) -> int:
     for g in [float(x) for x in args.g.split(",")]:
         for eta in [float(x) for x in args.etas.split(",")]:
             settings = dataclasses.replace(tab.TableSettings(), n_photons=args.photons or None)
-            t0 = time.perf_counter()
-            tallies = tab.trace_half_space(
-                g,
-                eta,
-                settings.photons(g),
-                albedo_top=settings.albedo_top,
-                seed=int(1000 * g + 100 * eta),
-                radius_range=settings.radius_range,
-                n_radius=settings.n_radius,
-                max_order=settings.max_order,
-                progress=True,
-            )
-            table = tab.build_table(tallies, settings)
-            path = tab.table_path(g, eta, settings, shipped=not args.cache)
-            tab.save_table(path, table)
-            row = {
-                "g": g,
-                "eta": eta,
-                "photons": settings.photons(g),
-                "walk_s": tallies.seconds,
-                "total_s": time.perf_counter() - t0,
-                "file": str(path.name),
-                "bytes": path.stat().st_size,
-                "truncated_fraction": float(table["truncated_fraction"]),
-            }
-            rows.append(row)
-            print(row, flush=True)
+            base_seed = int(1000 * g + 100 * eta)
+            walks = []
+            if "deep" in args.walks.split(","):
+                walks.append((None, settings.albedo_top, settings.photons(g), base_seed))
+            if "ladder" in args.walks.split(","):
+                walks += [
+                    (top, top, settings.ladder_photons(g, factor), 100_000 + 10 * base_seed + i)
+                    for i, (top, factor) in enumerate(settings.albedo_ladder)
+                ]
+            for ladder_top, top, photons, seed in walks:
+                t0 = time.perf_counter()
+                tallies = tab.trace_half_space(
+                    g,
+                    eta,
+                    photons,
+                    albedo_top=top,
+                    seed=seed,
+                    radius_range=settings.radius_range,
+                    n_radius=settings.n_radius,
+                    max_order=settings.max_order,
+                    progress=True,
+                )
+                table = tab.build_table(tallies, settings)
+                path = tab.table_path(g, eta, settings, shipped=not args.cache, ladder_top=ladder_top)
+                tab.save_table(path, table)
+                row = {
+                    "g": g,
+                    "eta": eta,
+                    "ladder_top": ladder_top,
+                    "photons": photons,
+                    "walk_s": tallies.seconds,
+                    "total_s": time.perf_counter() - t0,
+                    "file": str(path.name),
+                    "bytes": path.stat().st_size,
+                    "truncated_fraction": float(table["truncated_fraction"]),
+                }
+                rows.append(row)
+                print(row, flush=True)
     name = "halfspace_tables_cache.json" if args.cache else "halfspace_tables.json"
     here = machine()
     for row in rows:
@@ -69,14 +85,15 @@ def main(argv=None) -> int:
     path = RESULTS / name
     if path.exists():
         old = json.loads(path.read_text())
-        made = {(r["g"], r["eta"]) for r in rows}
+        made = {(r["g"], r["eta"], r["ladder_top"]) for r in rows}
         for row in old.get("tables", []):
-            if (row["g"], row["eta"]) not in made:
+            row.setdefault("ladder_top", None)
+            if (row["g"], row["eta"], row["ladder_top"]) not in made:
                 row.setdefault("commit", old["machine"].get("commit"))
                 row.setdefault("dirty", old["machine"].get("dirty"))
                 row.setdefault("command", old["machine"].get("command"))
                 rows.append(row)
-    rows.sort(key=lambda r: (r["g"], r["eta"]))
+    rows.sort(key=lambda r: (r["g"], r["eta"], -(r["ladder_top"] or 1.0)))
     print(f"wrote {write_json(name, {'machine': here, 'settings': vars(args), 'tables': rows})}")
     return 0
 

@@ -197,3 +197,35 @@ def test_renders_linearises_and_fits_like_the_other_models():
     assert result.model.name == "tabulated"
     np.testing.assert_allclose(np.asarray(result.material.sigma_a), np.asarray(truth.sigma_a), rtol=5e-3)
     np.testing.assert_allclose(np.asarray(result.material.sigma_s), np.asarray(truth.sigma_s), rtol=5e-3)
+
+
+def test_albedo_ladder_averages_cheaper_walks_in(tmp_path, monkeypatch):
+    """The ladder's walks at top albedos 0.99 and 0.9 cut the table's error below them, and the
+    averaged totals still agree with adding-doubling (the independent reference) within it."""
+    monkeypatch.setenv("BSSRDF_JAX_CACHE", str(tmp_path))
+    # 40 albedo nodes: not the shipped table's key
+    settings = dataclasses.replace(tab.TableSettings(), n_photons=20_000, n_albedos=40)
+    table = tab.half_space_table(0.0, 1.3, settings, progress=False)
+    deep = tab.load_table(tab.table_path(0.0, 1.3, settings), settings.key(0.0, 1.3))
+    albedos = 1.0 - table["u_nodes"] ** 2
+    np.testing.assert_allclose(table["ladder_tops"], [0.99, 0.9])
+    np.testing.assert_array_equal(table["ladder_photons"], [80_000, 400_000])
+    # above 0.99 only the deep walk covers a node; below 0.9, every walk
+    above = albedos > 0.99
+    np.testing.assert_array_equal(table["ladder_weights"][0, above], 1.0)
+    np.testing.assert_array_equal(table["total"][above], deep["total"][above])
+    below = albedos < 0.9
+    assert np.all(table["ladder_weights"][:, below] > 0)
+    gain = deep["total_stderr"][below] / table["total_stderr"][below]
+    assert np.all(gain > 3.0), gain.min()  # 21x the photons, most of them cheap ones
+    model = bj.models.TabulatedHalfSpace.for_medium(0.0, 1.3, settings, progress=False)
+    single = bj.profiles.reflectance
+    for (albedo, g, eta), exact in _adding_doubling().items():
+        if g == 0.0 and eta == 1.3 and 0.3 <= albedo <= 0.9:
+            m = medium(albedo, 0.0, 1.3)
+            k = int(np.argmin(np.abs(albedos - albedo)))
+            err = table["total_stderr"][k]
+            total = float(single(m, model)[0])
+            assert abs(total - exact) < 4 * err + 1e-4 * exact, (albedo, total, exact, err)
+    with pytest.raises(ValueError, match="albedo_ladder"):
+        tab.TableSettings(albedo_ladder=((0.99999, 2.0),))

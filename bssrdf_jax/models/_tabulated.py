@@ -4,7 +4,9 @@ Every scattering order of a semi-infinite medium with the HG phase and a Fresnel
 (:mod:`._halfspace_mc`), for one (g, eta): the multiple-scattering (orders >= 2) share of the
 entering light that leaves within radius rho, C(u, rho), on a grid of u = sqrt(1 - albedo)
 (log-spaced, dense towards albedo 1) and rho = sigma_t r (mean free paths, log-spaced), filled
-from one walk at the top albedo by reweighting each photon by (albedo / albedo_top)^n.  Evaluated
+from one walk at the top albedo by reweighting each photon by (albedo / albedo_top)^n, averaged
+node by node with cheaper walks at lower top albedos (the albedo ladder), which cover the
+lower albedos with many more photons for the same time.  Evaluated
 with C^2 bicubic splines (interpax ``cubic2``) in (log u, log rho); the similarity relation
 R(r; sigma_t) = sigma_t^2 R(sigma_t r; sigma_t = 1) gives every extinction.  Disk and bin integrals
 are differences of C (exact for the interpolant: no quadrature); the profile is its rho-derivative.
@@ -48,6 +50,7 @@ from ._pbd import LogRadiusTable
 __all__ = ["TableSettings", "TabulatedHalfSpace", "half_space_table", "table_path"]
 
 TABLE_FORMAT = "bssrdf-halfspace-table/1"
+LADDER_FORMAT = "bssrdf-halfspace-ladder/1"
 SHIPPED_ETAS = (1.0, 1.3, 1.33, 1.4, 1.5)
 
 
@@ -58,7 +61,12 @@ class TableSettings:
     ``albedo_top``: the albedo walked at (the table covers albedo_min .. albedo_top, the diffusion
     tail beyond); ``n_albedos`` log-spaced nodes in u = sqrt(1 - albedo); ``radius_range`` (mfp)
     and ``n_radius`` log-spaced radius bins; ``max_order``: the longest walk.  ``n_photons`` is
-    the walk's size (a table with at least as many photons is taken from the cache).
+    the deep walk's size (a table with at least as many photons is taken from the cache).
+    ``albedo_ladder``: (top albedo, photon factor) of each cheaper walk averaged into the nodes
+    it covers (:func:`combine_tables`).  A photon that may scatter 10^4 times costs far more than
+    one absorbed within 10^2, so below albedo 0.99 (0.9) the rungs give about 5x (25x) the
+    photons for a walk time comparable to the deep walk's; they are not part of the deep walk's
+    key, so shipped and cached deep walks stay valid.
     """
 
     albedo_top: float = 0.9999
@@ -68,6 +76,15 @@ class TableSettings:
     n_radius: int = 96
     max_order: int = 65536
     n_photons: int | None = None
+    albedo_ladder: tuple = ((0.99, 4.0), (0.9, 20.0))
+
+    def __post_init__(self):
+        for rung in self.albedo_ladder:
+            if len(rung) != 2 or not 0.0 < rung[0] < self.albedo_top or not rung[1] > 0:
+                raise ValueError(
+                    f"albedo_ladder: each rung is (top albedo in (0, {self.albedo_top}), photon factor > 0), "
+                    f"got {rung}"
+                )
 
     def photons(self, g: float) -> int:
         """The walk's size: ``n_photons``, or by default 2,000,000 x (1 - |g|) (at least 200,000):
@@ -77,11 +94,21 @@ class TableSettings:
             return int(self.n_photons)
         return max(200_000, int(2_000_000 * (1.0 - abs(float(g)))))
 
+    def ladder_photons(self, g: float, factor: float) -> int:
+        """A ladder walk's size: ``factor`` times the deep walk's (:meth:`photons`)."""
+        return max(1, int(round(factor * self.photons(g))))
+
     def key(self, g: float, eta: float) -> dict:
+        """The deep walk's key (the ladder and the walk's size are not part of it)."""
         fields = dataclasses.asdict(self)
         fields.pop("n_photons")
+        fields.pop("albedo_ladder")
         fields["radius_range"] = list(fields["radius_range"])
         return {"format": TABLE_FORMAT, "g": round(float(g), 6), "eta": round(float(eta), 6), **fields}
+
+    def ladder_key(self, g: float, eta: float, top: float) -> dict:
+        """A ladder walk's key: the deep key (its grid) with the format and the walk's own top albedo."""
+        return {**self.key(g, eta), "format": LADDER_FORMAT, "walk_albedo_top": round(float(top), 9)}
 
 
 def _cache_root() -> Path:
@@ -91,23 +118,33 @@ def _cache_root() -> Path:
     return Path(base) / "bssrdf-jax"
 
 
-def table_path(g: float, eta: float, settings: TableSettings, shipped: bool = False) -> Path:
-    """Where the table of (g, eta, settings) lives: in the cache, or among the shipped tables."""
-    digest = hashlib.sha1(json.dumps(settings.key(g, eta), sort_keys=True).encode()).hexdigest()[:10]
-    name = f"halfspace_g{float(g):g}_eta{float(eta):g}_{digest}.npz"
+def table_path(
+    g: float, eta: float, settings: TableSettings, shipped: bool = False, ladder_top: float | None = None
+) -> Path:
+    """Where the table of (g, eta, settings) lives: in the cache, or among the shipped tables;
+    with ``ladder_top``, the ladder walk at that top albedo."""
+    key = settings.key(g, eta) if ladder_top is None else settings.ladder_key(g, eta, ladder_top)
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+    rung = "" if ladder_top is None else f"_ladder{float(ladder_top):g}"
+    name = f"halfspace_g{float(g):g}_eta{float(eta):g}{rung}_{digest}.npz"
     if shipped:
         return Path(str(importlib.resources.files("bssrdf_jax").joinpath("data", "halfspace", name)))
     return _cache_root() / "tables" / name
 
 
 def build_table(tallies, settings: TableSettings) -> dict:
-    """Table arrays (numpy, float64) from a walk's tallies (module docstring)."""
+    """Table arrays (numpy, float64) from a walk's tallies (module docstring).
+
+    A walk at a top albedo below ``settings.albedo_top`` (a ladder walk) fills only the nodes it
+    covers (albedo <= its top); ``valid`` marks them, the other rows are zero."""
     n = tallies.n_photons
     u_nodes = np.geomspace(
         np.sqrt(1.0 - settings.albedo_top), np.sqrt(1.0 - settings.albedo_min), settings.n_albedos
     )
     albedos = 1.0 - u_nodes**2
-    weights = albedo_weights(albedos, settings.albedo_top, settings.max_order)  # (K, orders)
+    valid = albedos <= tallies.albedo_top * (1.0 + 1e-12)
+    weights = np.zeros((len(albedos), settings.max_order + 2))
+    weights[valid] = albedo_weights(albedos[valid], tallies.albedo_top, settings.max_order)  # (K, orders)
     counts = tallies.radius_counts.astype(np.float64)  # (orders, J + 2)
     multiple = counts.copy()
     multiple[:2] = 0.0  # orders 0 and 1: the renderer's exact single scattering
@@ -121,12 +158,17 @@ def build_table(tallies, settings: TableSettings) -> dict:
     cosine_counts = tallies.cosine_counts.astype(np.float64)
     cosine_counts[:2] = 0.0
     cosines = np.einsum("ko,orm->krm", weights, cosine_counts) / n  # (K, radius class, cosine bin)
+    if tallies.albedo_top < settings.albedo_top:
+        key = settings.ladder_key(tallies.g, tallies.eta, tallies.albedo_top)
+    else:
+        key = settings.key(tallies.g, tallies.eta)
     return {
-        "key": json.dumps(settings.key(tallies.g, tallies.eta), sort_keys=True),
+        "key": json.dumps(key, sort_keys=True),
         "n_photons": np.int64(n),
         "seconds": np.float64(tallies.seconds),
         "truncated_fraction": np.float64(tallies.truncated / n),
         "u_nodes": u_nodes,
+        "valid": valid,
         "radius_edges": tallies.radius_edges,
         "cumulative": mean,
         "cumulative_stderr": np.sqrt(np.maximum(second - mean**2, 0.0) / n),
@@ -135,6 +177,45 @@ def build_table(tallies, settings: TableSettings) -> dict:
         "single_total": single_total,
         "exit_cosines": cosines,
     }
+
+
+def combine_tables(deep: dict, ladder: list[dict]) -> dict:
+    """The deep walk's table with the ladder walks averaged in, node by node.
+
+    Each albedo node takes every walk that covers it, weighted by the inverse variance of its
+    total (one weight per node, so a row stays a monotone cumulative profile); a node where a
+    walk saw no light gives that walk no weight.  Errors combine as sqrt(sum w_L^2 stderr_L^2).
+    All walks are unbiased for the nodes they cover, so the average is too (up to the O(1/N)
+    correlation of a weight with its own estimate)."""
+    if not ladder:
+        return deep
+    tables = [deep, *ladder]
+    valid = np.stack([t.get("valid", np.ones(len(t["u_nodes"]), bool)) for t in tables])  # (L, K)
+    variance = np.stack([t["total_stderr"] ** 2 for t in tables])
+    seen = valid & (np.stack([t["total"] for t in tables]) > 0) & (variance > 0)
+    inverse = np.where(seen, 1.0 / np.where(seen, variance, 1.0), 0.0)
+    # a node no walk saw keeps the deep walk's (zero) values
+    inverse[0] = np.where(inverse.sum(0) > 0, inverse[0], 1.0)
+    w = inverse / inverse.sum(0, keepdims=True)  # (L, K)
+
+    def along_nodes(weight, array):  # (K,) weights against a (K, ...) array
+        return weight.reshape((-1,) + (1,) * (array.ndim - 1)) * array
+
+    def mean(name):
+        return sum(along_nodes(wl, t[name]) for wl, t in zip(w, tables, strict=True))
+
+    def error(name):
+        return np.sqrt(sum(along_nodes(wl**2, t[name] ** 2) for wl, t in zip(w, tables, strict=True)))
+
+    out = dict(deep)
+    for name in ("cumulative", "total", "single_total", "exit_cosines"):
+        out[name] = mean(name)
+    out["cumulative_stderr"] = error("cumulative_stderr")
+    out["total_stderr"] = error("total_stderr")
+    out["ladder_tops"] = np.array([json.loads(str(t["key"]))["walk_albedo_top"] for t in ladder])
+    out["ladder_photons"] = np.array([int(t["n_photons"]) for t in ladder], np.int64)
+    out["ladder_weights"] = w
+    return out
 
 
 _ARRAYS = {
@@ -166,7 +247,8 @@ def load_table(path: Path, key: dict) -> dict:
             table = {name: data[name] for name in data.files}
     except Exception as error:  # zipfile, OSError, EOFError, ValueError ...
         raise ValueError(f"table {path} cannot be read ({type(error).__name__}: {error})") from None
-    missing = [name for name in (*_ARRAYS, "key", "n_photons") if name not in table]
+    required = (*_ARRAYS, "key", "n_photons") + (("valid",) if key.get("format") == LADDER_FORMAT else ())
+    missing = [name for name in required if name not in table]
     if missing:
         raise ValueError(f"table {path} lacks {missing}")
     stored = json.loads(str(table["key"]))
@@ -175,6 +257,8 @@ def load_table(path: Path, key: dict) -> dict:
     for name, ndim in _ARRAYS.items():
         if table[name].ndim != ndim or not np.all(np.isfinite(table[name])):
             raise ValueError(f"table {path}: {name} has the wrong shape or non-finite values")
+    if "valid" in table and table["valid"].shape != table["u_nodes"].shape:
+        raise ValueError(f"table {path}: valid has the wrong shape")
     slack = 1e-12 * max(float(np.max(table["total"])), 1e-300)  # summation order
     if np.any(np.diff(table["cumulative"], axis=1) < -slack) or np.any(
         table["cumulative"][:, -1] > table["total"] + slack
@@ -183,18 +267,10 @@ def load_table(path: Path, key: dict) -> dict:
     return table
 
 
-def half_space_table(
-    g: float, eta: float, settings: TableSettings | None = None, progress: bool = True, seed: int = 0
-) -> dict:
-    """The table for (g, eta): shipped, cached, or walked now (and cached).
-
-    A cached file that fails to load (truncated, another key, corrupt) is reported, replaced and
-    never used.  Generating takes about 1-2 minutes on 2 cores (:meth:`TableSettings.photons`).
-    """
-    settings = settings or TableSettings()
-    key = settings.key(g, eta)
+def _load_or_walk(g, eta, settings, key, photons, top, ladder_top, progress, seed) -> dict:
+    """One walk's table: shipped, cached (with at least ``photons``), or walked now and cached."""
     for shipped in (True, False):
-        path = table_path(g, eta, settings, shipped=shipped)
+        path = table_path(g, eta, settings, shipped=shipped, ladder_top=ladder_top)
         if not path.exists():
             continue
         try:
@@ -202,15 +278,15 @@ def half_space_table(
         except ValueError as error:
             if shipped:
                 raise
-            warnings.warn(f"{error}; regenerating it", stacklevel=2)
+            warnings.warn(f"{error}; regenerating it", stacklevel=3)
             continue
-        if int(table["n_photons"]) >= settings.photons(g) or shipped:
+        if int(table["n_photons"]) >= photons or shipped:
             return table
     tallies = trace_half_space(
         g,
         eta,
-        settings.photons(g),
-        albedo_top=settings.albedo_top,
+        photons,
+        albedo_top=top,
         seed=seed,
         radius_range=settings.radius_range,
         n_radius=settings.n_radius,
@@ -218,8 +294,39 @@ def half_space_table(
         progress=progress,
     )
     table = build_table(tallies, settings)
-    save_table(table_path(g, eta, settings), table)
+    save_table(table_path(g, eta, settings, ladder_top=ladder_top), table)
     return table
+
+
+def half_space_table(
+    g: float, eta: float, settings: TableSettings | None = None, progress: bool = True, seed: int = 0
+) -> dict:
+    """The table for (g, eta): the deep walk at ``settings.albedo_top`` and the cheaper ladder
+    walks at lower top albedos (``settings.albedo_ladder``), each shipped, cached, or walked now
+    (and cached), averaged node by node (:func:`combine_tables`).
+
+    A cached file that fails to load (truncated, another key, corrupt) is reported, replaced and
+    never used.  Generating takes about 1-2 minutes on 2 cores (:meth:`TableSettings.photons`).
+    """
+    settings = settings or TableSettings()
+    deep = _load_or_walk(
+        g, eta, settings, settings.key(g, eta), settings.photons(g), settings.albedo_top, None, progress, seed
+    )
+    ladder = [
+        _load_or_walk(
+            g,
+            eta,
+            settings,
+            settings.ladder_key(g, eta, top),
+            settings.ladder_photons(g, factor),
+            top,
+            top,
+            progress,
+            seed + 1 + i,
+        )
+        for i, (top, factor) in enumerate(settings.albedo_ladder)
+    ]
+    return combine_tables(deep, ladder)
 
 
 def exit_shape_nodes(table: dict, eta: float) -> np.ndarray:
