@@ -150,6 +150,8 @@ def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
             for name in free
         },
         "table_error_tables": table_error,
+        "table_error_pooled": out.table_bias is not None,
+        "table_bias_log": None if out.table_bias is None else np.asarray(out.table_bias).tolist(),
     }
     if out.table_error is not None:  # z with the noise and per-pixel table variance only
         plain_var = np.diag(out.covariance) - np.diag(out.table_error)

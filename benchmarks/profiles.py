@@ -133,6 +133,7 @@ def compare(model_name, config, mc, exact, index):
         table = bj.models.half_space_table(g, eta, model.settings, progress=False)
         u = np.sqrt(1 - albedo)
         k = int(np.argmin(np.abs(np.log(table["u_nodes"]) - np.log(u))))
+        row["table_photons"] = [int(table["n_photons"])] + [int(x) for x in table.get("ladder_photons", [])]
         row["table_total_stderr_rel"] = float(table["total_stderr"][k] / table["total"][k])
         cumulative, stderr = table["cumulative"][k], table["cumulative_stderr"][k]
         bins = np.diff(cumulative)
@@ -142,7 +143,41 @@ def compare(model_name, config, mc, exact, index):
         row["table_bin_stderr_rel_0.05-20"] = [
             float(x) for x in np.percentile(bin_err[sel] / bins[sel], [50, 90, 100])
         ]
+        ours = bin_averages(edges, m, model, "all")
+        row["noise_0.05-20_se0.01"] = _noise_check(table, k, mc, index, ours)
     return row
+
+
+def _noise_check(table, k, mc, index, ours):
+    """How far the tabulated profile is from the tracer in the criterion's bins (tracer stderr
+    < 1%, 0.05-20 mfp), in units of the two Monte Carlo errors together: the tracer's counting
+    error and the table's own (its cumulative variance at node k, interpolated in log radius to
+    the tracer's edges and differenced).  Also the number of bins beyond 3% that those errors
+    alone would give an exact model (sum over bins of P(|N(0, sigma)| > 0.03 ref))."""
+    from math import erfc, sqrt
+
+    edges = mc["edges"]
+    centres = np.sqrt(edges[1:] * edges[:-1])
+    areas = np.pi * np.diff(edges**2)
+    ref = mc["profile"][index].sum(0)
+    ref_err = np.sqrt((mc["stderr"][index] ** 2).sum(0))
+    good = (ref > 0) & (ref_err < 0.01 * np.maximum(ref, 1e-300)) & (centres >= 0.05) & (centres <= 20.0)
+    counting = np.sqrt(ref / (float(mc["n_photons"]) * areas))
+    variance = np.interp(np.log(edges), np.log(table["radius_edges"]), table["cumulative_stderr"][k] ** 2)
+    table_err = np.sqrt(np.maximum(np.diff(variance), 0.0)) / areas
+    sigma = np.sqrt(counting**2 + table_err**2)[good]
+    diff = (ours - ref)[good]
+    z = diff / sigma
+    return {
+        "bins": int(good.sum()),
+        "beyond_3pct": int(np.sum(np.abs(diff) > 0.03 * ref[good])),
+        "expected_beyond_3pct": float(
+            sum(erfc(0.03 * r / (s * sqrt(2))) for r, s in zip(ref[good], sigma, strict=True))
+        ),
+        "sum_z2": float(np.sum(z**2)),
+        "max_abs_z": float(np.max(np.abs(z))) if z.size else None,
+        "table_share_of_variance": float(np.sum((table_err[good] / sigma) ** 2) / max(z.size, 1)),
+    }
 
 
 def totals_grid(exact):
@@ -531,14 +566,48 @@ def _default_verdict(report):
         "|---|---|---|",
     ]
     lines += [f"| {what} | {'yes' if ok else 'no'} | {value} |" for what, ok, value in checks]
+    noise = [r["noise_0.05-20_se0.01"] for r in rows if "noise_0.05-20_se0.01" in r]
+    if noise:
+        from scipy.stats import poisson
+
+        n_bins = sum(x["bins"] for x in noise)
+        beyond = sum(x["beyond_3pct"] for x in noise)
+        expected = sum(x["expected_beyond_3pct"] for x in noise)
+        mean_z2 = sum(x["sum_z2"] for x in noise) / max(n_bins, 1)
+        max_z = max(x["max_abs_z"] for x in noise if x["max_abs_z"] is not None)
+        p_value = float(poisson.sf(beyond - 1, expected)) if beyond else 1.0
+        table_share = sum(x["table_share_of_variance"] * x["bins"] for x in noise) / max(n_bins, 1)
+        lines += [
+            "",
+            f"The profile criterion against the two Monte Carlo errors: of its {n_bins:,} bins, {beyond} lie beyond "
+            f"3%, where the tracer's counting error and the table's own would put {expected:.1f} beyond 3% "
+            f"for an exact model (Poisson probability of {beyond} or more: {p_value:.2g}). In units of those "
+            f"errors together the differences have mean square {mean_z2:.2f} per bin (1 for pure noise; "
+            f"{100 * table_share:.0f}% of that variance is the table's) and max |z| {max_z:.1f}. "
+            "A bin whose tracer error is near 1% is 3 of its own standard errors from the 3% bound, so the bound "
+            "is a test of the references' noise as much as of the table.",
+        ]
     lines += [
         "",
         "All met: the tabulated model should be the default."
         if met
-        else "Not all met, so the default stays `pbd`. The on-demand tables (g != 0: 200,000-1,000,000 photons) "
-        "carry Monte Carlo errors of their own (the stderr line under the summary), which with the tracer's "
-        "decide the profile column; the shipped g = 0 tables have 10,000,000.",
+        else "Not all met, so the default stays `pbd`. Every table carries Monte Carlo errors of its own (the "
+        "stderr line under the summary), which with the tracer's decide the profile column.",
     ]
+    walks = {}
+    for r in report["models"]["tabulated"]:
+        if "table_photons" in r:
+            walks[(r["g"], r["eta"])] = r["table_photons"]
+    if walks:
+        lines += [
+            "",
+            "Photons per table (the deep walk at albedo 0.9999; the ladder's walks at 0.99 and 0.9): "
+            + "; ".join(
+                f"g {g}, eta {eta}: " + " / ".join(f"{n:,}" for n in counts)
+                for (g, eta), counts in sorted(walks.items())
+            )
+            + ".",
+        ]
     return lines
 
 

@@ -1389,12 +1389,32 @@ def readme_figures() -> list:
     cache, _ = _load("halfspace_tables_cache.json")
     if tables:
         rows = tables["tables"]
+        groups = {}
+        for r in rows:
+            rung = "deep walk" if r.get("ladder_top") is None else f"ladder walk at {r['ladder_top']:g}"
+            groups.setdefault((r["g"], rung), []).append(r)
+
+        def etas(rs):
+            return ", ".join(f"{r['eta']:g}" for r in rs)
+
+        parts = [
+            f"g = {g:g}, {rung}: {len(rs)} (η {etas(rs)}), "
+            + "/".join(sorted({f"{r['photons']:,}" for r in rs}))
+            + " photons, "
+            + f"{min(r['walk_s'] for r in rs):.0f}-{max(r['walk_s'] for r in rs):.0f} s each"
+            for (g, rung), rs in sorted(groups.items())
+        ]
+        commits = sorted({(r.get("commit") or "unknown")[:8] for r in rows})
+        on_demand = {}
+        for r in cache["tables"] if cache else []:
+            on_demand[(r["g"], r["eta"])] = on_demand.get((r["g"], r["eta"]), 0.0) + r["walk_s"]
         out += [
-            f"**Half-space tables** ({_stamp(tables, 'halfspace_tables.json')}): {len(rows)} shipped, "
-            f"{rows[0]['photons']:,} photons each, {sum(r['bytes'] for r in rows) / 1024:.0f} KB in all"
+            f"**Half-space tables** ({_stamp(tables, 'halfspace_tables.json')}; rows from commits "
+            f"{', '.join(commits)}): {len(rows)} files shipped, {sum(r['bytes'] for r in rows) / 1024:.0f} KB in all; "
+            + "; ".join(parts)
             + (
-                f"; an on-demand table walks in {min(r['walk_s'] for r in cache['tables']):.0f}-"
-                f"{max(r['walk_s'] for r in cache['tables']):.0f} s ({_stamp(cache, 'halfspace_tables_cache.json')})"
+                f". An on-demand table (every walk of one g, η) takes {min(on_demand.values()):.0f}-"
+                f"{max(on_demand.values()):.0f} s ({_stamp(cache, 'halfspace_tables_cache.json')})"
                 if cache
                 else ""
             )

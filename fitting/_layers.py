@@ -29,7 +29,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import bssrdf_jax as bj
-from bssrdf_jax.transport import JointPathTable
+from bssrdf_jax.transport import JointPathTable, pool_joint_tables, pool_tables
 
 from ._adequacy import Adequacy
 from ._least_squares import (
@@ -186,9 +186,10 @@ class LayeredFit:
         residual_norm, iterations, converged, seconds (least squares, tracing excluded),
         trace_seconds, rounds (tables traced per scene), tables, noise_known, residual_scale.
         problem: the fitted likelihood (what :func:`mcmc_layers` samples).
-        table_error: with ``table_error`` tables, the (p, p) covariance C their correlated
-            Monte Carlo error adds to the estimate (already in ``covariance`` and ``problem``);
-            None without.
+        table_error: with ``table_error`` tables, the (p, p) covariance their correlated
+            Monte Carlo error adds to the estimate (already in ``covariance`` and ``problem``:
+            C, or C / N + b b^T when pooled); None without.
+        table_bias: when pooled, b (p,), the pooled estimate's estimated bias (log units).
     """
 
     materials: dict
@@ -212,9 +213,10 @@ class LayeredFit:
     residual_scale: float
     problem: object
     table_error: np.ndarray | None = None
+    table_bias: np.ndarray | None = None
 
     def summary(self) -> dict:
-        return {
+        out = {
             "materials_per_mm": {
                 name: {"sigma_a": np.asarray(m.sigma_a).tolist(), "sigma_s": np.asarray(m.sigma_s).tolist()}
                 for name, m in self.materials.items()
@@ -231,6 +233,14 @@ class LayeredFit:
             "rounds": self.rounds,
             "warnings": self.warnings,
         }
+        if self.table_error is not None:
+            out["table_error"] = {
+                "pooled": self.table_bias is not None,
+                "estimated_bias_log": None
+                if self.table_bias is None
+                else np.asarray(self.table_bias).tolist(),
+            }
+        return out
 
 
 def _why_retrace(materials, tables) -> str | None:
@@ -298,6 +308,7 @@ def fit_layers(
     seed: int = 0,
     progress: bool = True,
     table_error: int = 0,
+    pool: bool = True,
 ) -> LayeredFit:
     """Fit the sigma_a, sigma_s (mm^-1) of one or two regions of a layered object, the others known.
 
@@ -325,6 +336,11 @@ def fit_layers(
             Carlo error is estimated and added to the likelihood as a low-rank covariance
             (:func:`fitting.renderer_error`'s method; the optimum stays, the covariance grows by
             the spread of the estimate over tables).  >= 3; each more costs one trace.
+        pool: with ``table_error``, fit again on each table pooled with its re-traces (N times
+            the paths, so a table noise's bias on the fit falls N-fold), with C / N + b b^T in
+            the likelihood (b: the estimated bias of the pooled estimate, see
+            :func:`fitting.pool_table_error`); ``tables`` are then the pooled ones.  False: the
+            first table's fit, with C.
     Raises:
         ValueError: naming the argument, before any tracing.
     """
@@ -422,14 +438,26 @@ def fit_layers(
             break
         around = [bj.Material(m.sigma_a, m.sigma_s, b.g, b.eta) for m, b in zip(optimum, base, strict=True)]
         print(f"fit_layers: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
-    extra = None
+    extra, bias = None, None
     if table_error:
         t0 = time.perf_counter()
-        extra, whiten = _table_error(
+        extra, whiten, estimates, retraced = _table_error(
             problem, theta, at, target_list, scene_list, regions, around, spread, spp, seed, progress,
             joint_albedos, max_spp, int(table_error), max_table_relative_std, solve_with, max_steps,
         )  # fmt: skip
         trace_seconds += time.perf_counter() - t0
+        pooled = None
+        if pool:
+            t0 = time.perf_counter()
+            pooled = _pooled_fit(
+                target_list, scene_list, tables, retraced, estimates, extra, regions, base, theta,
+                max_table_relative_std, solve_with, max_steps,
+            )  # fmt: skip
+            seconds += time.perf_counter() - t0
+        if pooled is not None:
+            theta, converged, more, problem, at, extra, bias, table_list, whiten = pooled
+            steps += more
+            optimum = _materials_of(theta, base)
         problem = eqx.tree_at(lambda p: p.whiten, problem, whiten, is_leaf=lambda x: x is None)
     r, jac, cov, s, vt, scale, notes, cond, verdict = assess(
         problem, theta, target_list, condition_threshold, bool(converged), int(steps)
@@ -452,7 +480,7 @@ def fit_layers(
     return LayeredFit(
         materials, fitted_scene, theta, names, cov, stderr, s, cond, notes, verdict, float(np.linalg.norm(r)),
         steps, bool(converged), seconds, trace_seconds, round_, table_list, problem.noise_known, scale, problem,
-        extra,
+        extra, bias,
     )  # fmt: skip
 
 
@@ -482,22 +510,31 @@ def _irls(target_list, table_list, regions, base, theta, screen, solve_with, max
 
 def _table_error(problem, theta, at, target_list, scene_list, regions, around, spread, spp, seed, progress,
                  joint_albedos, max_spp, n_tables, screen, solve_with, max_steps):  # fmt: skip
-    """(C, whiten) of the tables' correlated error: the estimate refitted from the optimum on
-    ``n_tables - 1`` more tables around ``around`` (other seeds), the fitted one the first draw
-    (fitting._renderer_error's method for path tables)."""
+    """(C, whiten, estimates, retraced) of the tables' correlated error: the estimate refitted
+    from the optimum on ``n_tables - 1`` more tables around ``around`` (other seeds), the fitted
+    one the first draw (fitting._renderer_error's method for path tables); ``retraced``: per
+    draw, the new tables by ``id`` of their scene."""
     jac = np.asarray(jax.jacfwd(problem.residuals)(jnp.asarray(theta, jnp.result_type(float))), np.float64)
     estimates = [np.asarray(theta, np.float64)]
     unique = {id(s): s for s in scene_list}
+    retraced = []
     for j in tqdm(range(1, n_tables), desc="fit_layers: tables for the table error", disable=not progress):
         again = {
             k: _trace(s, regions, around, spread, spp, seed + 1_000_003 + j, False, joint_albedos, max_spp)
             for k, s in unique.items()
         }
+        retraced.append(again)
         tables = [again[id(s)] for s in scene_list]
         estimates.append(
             _irls(target_list, tables, regions, problem.base, theta, screen, solve_with, max_steps)[0]
         )
-    diagonal = np.concatenate(
+    covariance, v = shift_covariance(jac, np.array(estimates), _table_diagonal(problem, at))
+    return covariance, whitening_of(v), np.array(estimates), retraced
+
+
+def _table_diagonal(problem, at) -> np.ndarray:
+    """(n,) the per-pixel table variance the weights already hold, in weighted units."""
+    return np.concatenate(
         [
             (
                 np.asarray(_variance(t, at), np.float64)[np.asarray(sel)] * np.asarray(w, np.float64) ** 2
@@ -505,9 +542,50 @@ def _table_error(problem, theta, at, target_list, scene_list, regions, around, s
             for t, sel, w in zip(problem.prepared, problem.select, problem.weight, strict=True)
         ]
     )
-    covariance, v = shift_covariance(jac, np.array(estimates), diagonal)
-    basis, shrink = whitening_of(v)
-    return covariance, (basis, shrink)
+
+
+def _pool(tables):
+    if isinstance(tables[0], JointPathTable):
+        return pool_joint_tables(tables)
+    return pool_tables(tables)
+
+
+def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance, regions, base, theta, screen,
+                solve_with, max_steps):  # fmt: skip
+    """Least squares on each table pooled with its re-traces (N times the paths), with the
+    pooled error in the likelihood: (theta, converged, steps, problem, at, C_pooled, bias), or
+    None (with a warning) where the pooled optimum leaves the tables or the solve fails.
+
+    A table's noise biases a weakly constrained fit by an amount that falls as 1 / paths
+    (:func:`fitting.pool_table_error`), so pooling divides it by N.  C_pooled = C / N + b b^T:
+    the single tables' correlated error scaled to N times the paths, and the estimated bias
+    b = (mean single-table estimate - pooled estimate) / (N - 1) counted as error."""
+    n = len(estimates)
+    pooled = {k: _pool([t, *(again[k] for again in retraced)]) for k, t in tables.items()}
+    pooled_list = [pooled[id(s)] for s in scene_list]
+    try:
+        theta_p, converged, steps, problem, at = _irls(
+            target_list, pooled_list, regions, base, theta, screen, solve_with, max_steps
+        )
+    except (FloatingPointError, ValueError) as error:
+        warnings.warn(
+            f"fit_layers: the fit on the pooled tables failed ({error}); kept the single table's",
+            stacklevel=3,
+        )
+        return None
+    outside = _outside(_materials_of(theta_p, base), pooled_list)
+    if outside:
+        warnings.warn(
+            f"fit_layers: the pooled optimum left the tables ({outside}); kept the single table's",
+            stacklevel=3,
+        )
+        return None
+    bias = (estimates.mean(axis=0) - theta_p) / (n - 1)
+    c_pooled = covariance / n + np.outer(bias, bias)
+    jac = np.asarray(jax.jacfwd(problem.residuals)(jnp.asarray(theta_p, jnp.result_type(float))), np.float64)
+    values, vectors = np.linalg.eigh(c_pooled)
+    root = vectors * np.sqrt(np.clip(values, 0.0, None))
+    return theta_p, converged, steps, problem, at, root @ root.T, bias, pooled_list, whitening_of(jac @ root)
 
 
 def _materials_of(theta, base):

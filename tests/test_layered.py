@@ -210,6 +210,25 @@ def test_joint_table_matches_its_walks_and_finite_differences(sphere_pair, x64):
         assert abs(float(grad[k]) - fd) <= 1e-6 * max(abs(fd), 1.0), (k, float(grad[k]), fd)
     with pytest.raises(ValueError, match="region 'outer'"):
         table.check_materials((bj.Material(0.05, 100.0, 0.0, 1.0), core))
+    # pooled with a re-trace (another seed): the render is the mean of the two (linear in the
+    # entries), the variance a quarter of the sum, the paths the sum
+    again = bj.trace_joint_paths(scene, ("outer", "core"), spp=16, n_albedos=8, seed=1, progress=False)
+    pooled = bj.transport.pool_joint_tables([table, again])
+    np.testing.assert_allclose(
+        np.asarray(pooled.render_pixels((outer, core))),
+        0.5 * (image + np.asarray(again.render_pixels((outer, core)), np.float64)),
+        rtol=1e-6,  # the tables' entries are float32
+    )
+    np.testing.assert_allclose(
+        np.asarray(pooled.pixel_variance((outer, core))),
+        0.25
+        * (np.asarray(table.pixel_variance((outer, core))) + np.asarray(again.pixel_variance((outer, core)))),
+        rtol=1e-6,
+    )
+    assert pooled.stats_dict()["spp"] == 32 and pooled.stats_dict()["pooled_seeds"] == (0, 1)
+    other = bj.trace_joint_paths(scene, ("outer", "core"), spp=4, n_albedos=6, progress=False)
+    with pytest.raises(ValueError, match="differs from table 0"):
+        bj.transport.pool_joint_tables([table, other])
 
 
 def test_fit_layers_refuses_bad_arguments_before_tracing(sphere_pair):
@@ -268,6 +287,10 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
     np.testing.assert_allclose(
         out.covariance, np.linalg.inv(jac.T @ jac) + out.table_error, rtol=0.05, atol=1e-7
     )
+    # fitted on the three tables pooled; the estimated bias counted in the error
+    assert out.tables[0].stats_dict()["pooled_seeds"] == (0, 1_000_004, 1_000_005)
+    assert out.table_bias is not None and out.summary()["table_error"]["pooled"]
+    assert np.all(np.linalg.eigvalsh(out.table_error - np.outer(out.table_bias, out.table_bias)) > -1e-12)
     fitted = out.materials["core"]
     for key in ("sigma_a", "sigma_s"):
         value, truth, error = (

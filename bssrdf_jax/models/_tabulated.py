@@ -18,8 +18,9 @@ node take the better dipole's tail shape, matched at the edge; albedos below the
 as albedo^2 (orders >= 2); radii below the first node as rho^2 (those two edges are C^0).
 
 Tables are cached on disk (``$BSSRDF_JAX_CACHE``, else ``~/.cache/bssrdf-jax``), keyed by g, eta
-and the table settings; the package ships tables for g = 0 and the common indices.  A file that
-does not read back whole, or whose key differs, is refused and regenerated, never used.
+and the table settings; the package ships tables for g = 0 (the common indices) and g = 0.5, 0.9
+(eta 1, 1.3, 1.5), each with its ladder walks.  A file that does not read back whole, or whose key
+differs, is refused and regenerated, never used.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ once (:class:`JointPathTable`, made by :func:`trace_joint_paths`).
 Units: mm, mm^-1.
 """
 
-from ._joint_table import JointPathTable, trace_joint_paths
+from ._joint_table import JointPathTable, pool_joint_tables, trace_joint_paths
 from ._path_table import (
     DEFAULT_SIGMA_T_RATIO,
     PathTable,
@@ -24,6 +24,7 @@ __all__ = [
     "JointPathTable",
     "PathTable",
     "ladder_nodes",
+    "pool_joint_tables",
     "pool_tables",
     "render_direct",
     "retrace_paths",

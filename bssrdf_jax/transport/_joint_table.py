@@ -13,6 +13,7 @@ per region suffice.  Units: mm, mm^-1.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import equinox as eqx
@@ -26,7 +27,7 @@ from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
 from ._path_table import DEFAULT_SIGMA_T_RATIO, _check_material, _LayeredWalker, ladder_nodes
 
-__all__ = ["JointPathTable", "trace_joint_paths"]
+__all__ = ["JointPathTable", "pool_joint_tables", "trace_joint_paths"]
 
 DEFAULT_JOINT_ALBEDOS = 12
 DEFAULT_S_MARGIN = 2.0  # the albedo window reaches this far in s beyond the guess's channels
@@ -350,4 +351,45 @@ def trace_joint_paths(
         tuple(g),
         tuple(eta),
         stats,
+    )
+
+
+def pool_joint_tables(tables) -> JointPathTable:
+    """Independent joint tables of one scene and grid (re-traces with other seeds) pooled into
+    one: the mean of their entries, whose variance is the mean variance over N (as
+    :func:`bssrdf_jax.transport.pool_tables` for one region's tables).
+
+    Raises ``ValueError`` unless every table has the same pixels, regions, ladders, albedo
+    windows, top albedos, g, eta and lights.
+    """
+    tables = list(tables)
+    if not tables or not all(isinstance(t, JointPathTable) for t in tables):
+        raise TypeError("pool_joint_tables needs a non-empty list of bssrdf_jax.JointPathTable")
+    first = tables[0]
+    for k, t in enumerate(tables[1:], start=1):
+        same = (
+            (t.regions, t.log_sigma_t, t.s_nodes, t.alpha0, t.g, t.eta)
+            == (first.regions, first.log_sigma_t, first.s_nodes, first.alpha0, first.g, first.eta)
+            and (t.height, t.width, t.n_pixels, t.n_channels)
+            == (first.height, first.width, first.n_pixels, first.n_channels)
+            and np.array_equal(np.asarray(t.pixel_index), np.asarray(first.pixel_index))
+            and np.array_equal(np.asarray(t.light_color), np.asarray(first.light_color))
+        )
+        if not same:
+            raise ValueError(
+                f"pool_joint_tables: table {k} differs from table 0 in its pixels, regions, ladders, "
+                "albedo windows, alpha0, g, eta or lights (pool only re-traces of one table)"
+            )
+    n = len(tables)
+    stats = first.stats_dict()
+    everyone = [t.stats_dict() for t in tables]
+    for name in ("spp", "paths", "scattering_events", "cut_paths", "leaked_paths"):
+        stats[name] = sum(int(d[name]) for d in everyone)
+    stats["trace_seconds"] = sum(float(d["trace_seconds"]) for d in everyone)
+    stats["pooled_seeds"] = tuple(int(d["seed"]) for d in everyone)
+    return dataclasses.replace(
+        first,
+        table=sum(t.table for t in tables) / n,
+        variance=sum(t.variance for t in tables) / n**2,
+        stats=tuple(stats.items()),
     )
