@@ -35,6 +35,7 @@ def main(argv=None) -> int:
 
     from bssrdf_jax.models import _tabulated as tab
 
+    here = machine()  # before walking: the tables this run writes are outputs, not source changes
     rows = []
     for g in [float(x) for x in args.g.split(",")]:
         for eta in [float(x) for x in args.etas.split(",")]:
@@ -78,7 +79,6 @@ def main(argv=None) -> int:
                 rows.append(row)
                 print(row, flush=True)
     name = "halfspace_tables_cache.json" if args.cache else "halfspace_tables.json"
-    here = machine()
     for row in rows:
         row["commit"], row["dirty"], row["command"] = here["commit"], here["dirty"], here["command"]
     # the shipped set grows run by run: rows of other (g, eta) keep the run that made them
