@@ -283,7 +283,7 @@ def render_cost(size):
         marble = bj.materials.get("marble")
         prepared = bj.prepare(data_synth.scenes.cube(size=size), eta=1.5, n_samples=16384, progress=False)
         theta = jnp.log(jnp.concatenate([marble.sigma_a, marble.sigma_s]))
-        out = {}
+        functions, out = {}, {}
         for name in MODELS:
             model = bj.models.resolve_model(name).for_material(marble)
 
@@ -291,21 +291,23 @@ def render_cost(size):
                 m = bj.Material(jnp.exp(t[:3]), jnp.exp(t[3:]), marble.g, marble.eta)
                 return bj.render_pixels(prepared, m, model=model)
 
-            forward, jacobian = jax.jit(pixels), jax.jit(jax.jacfwd(pixels))
-            timings = {}
-            for label, fn in (("forward", forward), ("value_jacobian", jacobian)):
+            functions[name] = {"forward": jax.jit(pixels), "value_jacobian": jax.jit(jax.jacfwd(pixels))}
+            out[name] = {}
+            for label, fn in functions[name].items():
                 t0 = time.perf_counter()
                 jax.block_until_ready(fn(theta))
-                compile_s = time.perf_counter() - t0
-                best = np.inf
-                for _ in range(5):
+                out[name][f"{label}_compile_s"] = time.perf_counter() - t0
+                out[name][f"{label}_s"] = np.inf
+        # the models interleaved, best of 30 rounds: a few ms moves by tens of percent from one
+        # moment to the next on a shared machine, and a ratio must not compare different moments
+        for _ in range(30):
+            for name, fns in functions.items():
+                for label, fn in fns.items():
                     t0 = time.perf_counter()
                     jax.block_until_ready(fn(theta))
-                    best = min(best, time.perf_counter() - t0)
-                timings[f"{label}_s"] = best
-                timings[f"{label}_compile_s"] = compile_s
-            out[name] = timings
-            print(name, timings, flush=True)
+                    out[name][f"{label}_s"] = min(out[name][f"{label}_s"], time.perf_counter() - t0)
+        for name in MODELS:
+            print(name, out[name], flush=True)
     return {"size": size, "pixels": prepared.n_pixels, "models": out}
 
 
@@ -494,7 +496,8 @@ def write_docs(report):
         "",
         "## Cost inside a render",
         "",
-        f"Marble cube, {cost['size']} px ({cost['pixels']} pixels), 16,384 samples, binned, float32, after compile "
+        f"Marble cube, {cost['size']} px ({cost['pixels']} pixels), 16,384 samples, binned, float32, after compile, "
+        "the best of 30 rounds with the models interleaved "
         "(compile in brackets):",
         "",
         "| model | forward ms | value + Jacobian (6 coefficients) ms |",
