@@ -346,6 +346,15 @@ def exit_shape_nodes(table: dict, eta: float) -> np.ndarray:
     return shape / ((shape @ hats.T) @ assumed)[:, None]
 
 
+def _multiple_at_albedo_one(g: float, eta: float) -> float:
+    """Orders >= 2 per unit entering flux of a conservative half-space: 1 - single (exact: a
+    conservative half-space returns all the light that entered)."""
+    with jax.enable_x64(True):
+        white = Material.unchecked(jnp.zeros(3), jnp.ones(3), jnp.full(3, float(g)), float(eta))
+        entering = optics.fresnel_transmittance(jnp.ones(()), float(eta))
+        return float(1.0 - single.total_reflectance(white, 1.0)[0] / entering)
+
+
 def _safe_ratio(num, den):
     """num / den with den = 0 mapped to a ratio of 1 (the double-where guard for derivatives)."""
     ok = den > 0
@@ -373,6 +382,9 @@ class TabulatedHalfSpace(ProfileModel):
     exit_shapes: interpax.Interpolator1D | None = None
     log_u_range: tuple | None = eqx.field(static=True, default=None)
     log_rho_range: tuple | None = eqx.field(static=True, default=None)
+    # orders >= 2 of a conservative half-space: all the entering light but the single-scattered
+    # (depends on g and eta only: computed once at binding, a 64 x 64 quadrature)
+    multiple_at_albedo_one: float | None = eqx.field(static=True, default=None)
     name: ClassVar[str] = "tabulated"
     separates_single: ClassVar[bool] = True
 
@@ -406,6 +418,7 @@ class TabulatedHalfSpace(ProfileModel):
             ),
             log_u_range=(float(log_u[0]), float(log_u[-1])),
             log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
+            multiple_at_albedo_one=_multiple_at_albedo_one(g, eta),
         )
 
     def for_material(self, material: Material) -> TabulatedHalfSpace:
@@ -507,9 +520,7 @@ class TabulatedHalfSpace(ProfileModel):
         u_lo = np.exp(self.log_u_range[0])
         x_lo = jnp.full_like(u, self.log_u_range[0])
         value, slope = self.totals(x_lo), self.totals(x_lo, dx=1) / u_lo  # d/du = (d/d log u) / u
-        white = Material.unchecked(jnp.zeros_like(u), jnp.ones_like(u), material.g, material.eta)
-        entering = optics.fresnel_transmittance(jnp.ones((), u.dtype), material.eta)
-        at_one = 1.0 - single.total_reflectance(white, 1.0) / entering
+        at_one = self.multiple_at_albedo_one
         curvature = (at_one + slope * u_lo - value) / u_lo**2
         return at_one + (slope - 2.0 * curvature * u_lo) * u + curvature * u * u
 
