@@ -1405,16 +1405,24 @@ def readme_figures() -> list:
             for (g, rung), rs in sorted(groups.items())
         ]
         commits = sorted({(r.get("commit") or "unknown")[:8] for r in rows})
-        on_demand = {}
+        # one on-demand table: its deep walk and every ladder walk (rows from before the ladder,
+        # deep walks alone, are left out)
+        walks, on_demand = {}, {}
         for r in cache["tables"] if cache else []:
-            on_demand[(r["g"], r["eta"])] = on_demand.get((r["g"], r["eta"]), 0.0) + r["walk_s"]
+            walks.setdefault((r["g"], r["eta"]), []).append(r)
+        for key, rs in walks.items():
+            if any(r.get("ladder_top") is None for r in rs) and any(r.get("ladder_top") for r in rs):
+                on_demand[key] = sum(r["walk_s"] for r in rs)
+        cache = cache if on_demand else None
         out += [
             f"**Half-space tables** ({_stamp(tables, 'halfspace_tables.json')}; rows from commits "
             f"{', '.join(commits)}): {len(rows)} files shipped, {sum(r['bytes'] for r in rows) / 1024:.0f} KB in all; "
             + "; ".join(parts)
             + (
                 f". An on-demand table (every walk of one g, η) takes {min(on_demand.values()):.0f}-"
-                f"{max(on_demand.values()):.0f} s ({_stamp(cache, 'halfspace_tables_cache.json')})"
+                f"{max(on_demand.values()):.0f} s ((g, η) = "
+                + ", ".join(f"({g:g}, {eta:g})" for g, eta in sorted(on_demand))
+                + f"; {_stamp(cache, 'halfspace_tables_cache.json')})"
                 if cache
                 else ""
             )
