@@ -43,34 +43,23 @@ def main(argv=None) -> int:
             base_seed = int(1000 * g + 100 * eta)
             walks = []
             if "deep" in args.walks.split(","):
-                walks.append((None, settings.albedo_top, settings.photons(g), base_seed))
+                walks.append((None, settings.photons(g), base_seed))
             if "ladder" in args.walks.split(","):
                 walks += [
-                    (top, top, settings.ladder_photons(g, factor), 100_000 + 10 * base_seed + i)
+                    (top, settings.ladder_photons(g, factor), 100_000 + 10 * base_seed + i)
                     for i, (top, factor) in enumerate(settings.albedo_ladder)
                 ]
-            for ladder_top, top, photons, seed in walks:
+            for ladder_top, photons, seed in walks:
                 t0 = time.perf_counter()
-                tallies = tab.trace_half_space(
-                    g,
-                    eta,
-                    photons,
-                    albedo_top=top,
-                    seed=seed,
-                    radius_range=settings.radius_range,
-                    n_radius=settings.n_radius,
-                    max_order=settings.max_order,
-                    progress=True,
+                table, path = tab.walk_table(
+                    g, eta, settings, photons, ladder_top, seed, progress=True, shipped=not args.cache
                 )
-                table = tab.build_table(tallies, settings)
-                path = tab.table_path(g, eta, settings, shipped=not args.cache, ladder_top=ladder_top)
-                tab.save_table(path, table)
                 row = {
                     "g": g,
                     "eta": eta,
                     "ladder_top": ladder_top,
                     "photons": photons,
-                    "walk_s": tallies.seconds,
+                    "walk_s": float(table["seconds"]),
                     "total_s": time.perf_counter() - t0,
                     "file": str(path.name),
                     "bytes": path.stat().st_size,

@@ -43,7 +43,7 @@ from ._least_squares import (
 )
 from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, check_prior_bounds, sample, start_ball
 from ._problem import CHANNELS, _as_target, floored_mask, whitening_of
-from ._renderer_error import shift_covariance
+from ._renderer_error import psd_root, shift_covariance
 
 __all__ = ["LayeredFit", "fit_layers", "mcmc_layers"]
 
@@ -583,8 +583,7 @@ def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance
     bias = (estimates.mean(axis=0) - theta_p) / (n - 1)
     c_pooled = covariance / n + np.outer(bias, bias)
     jac = np.asarray(jax.jacfwd(problem.residuals)(jnp.asarray(theta_p, jnp.result_type(float))), np.float64)
-    values, vectors = np.linalg.eigh(c_pooled)
-    root = vectors * np.sqrt(np.clip(values, 0.0, None))
+    root = psd_root(c_pooled)
     return theta_p, converged, steps, problem, at, root @ root.T, bias, pooled_list, whitening_of(jac @ root)
 
 

@@ -511,6 +511,11 @@ def shift_covariance(jac: np.ndarray, shifts: np.ndarray, diagonal: np.ndarray |
     if diagonal is not None:
         projector = np.linalg.pinv(jac)  # A = (J^T J)^-1 J^T, (p, n); pinv for a rank-deficient J
         covariance = covariance - (projector * diagonal) @ projector.T
-    values, vectors = np.linalg.eigh(covariance)
-    root = vectors * np.sqrt(np.clip(values, 0.0, None))  # L, L L^T = C
+    root = psd_root(covariance)
     return root @ root.T, jac @ root
+
+
+def psd_root(covariance: np.ndarray) -> np.ndarray:
+    """L with L L^T = C for a symmetric C, its negative eigenvalues dropped."""
+    values, vectors = np.linalg.eigh(covariance)
+    return vectors * np.sqrt(np.clip(values, 0.0, None))

@@ -268,8 +268,38 @@ def load_table(path: Path, key: dict) -> dict:
     return table
 
 
-def _load_or_walk(g, eta, settings, key, photons, top, ladder_top, progress, seed) -> dict:
+def walk_table(
+    g: float,
+    eta: float,
+    settings: TableSettings,
+    photons: int,
+    ladder_top: float | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    shipped: bool = False,
+) -> tuple[dict, Path]:
+    """Walk one table now (the deep walk, or with ``ladder_top`` that rung), build it and save it
+    to the cache (or, ``shipped``, among the package's tables): (table, path)."""
+    tallies = trace_half_space(
+        g,
+        eta,
+        photons,
+        albedo_top=settings.albedo_top if ladder_top is None else ladder_top,
+        seed=seed,
+        radius_range=settings.radius_range,
+        n_radius=settings.n_radius,
+        max_order=settings.max_order,
+        progress=progress,
+    )
+    table = build_table(tallies, settings)
+    path = table_path(g, eta, settings, shipped=shipped, ladder_top=ladder_top)
+    save_table(path, table)
+    return table, path
+
+
+def _load_or_walk(g, eta, settings, ladder_top, photons, progress, seed) -> dict:
     """One walk's table: shipped, cached (with at least ``photons``), or walked now and cached."""
+    key = settings.key(g, eta) if ladder_top is None else settings.ladder_key(g, eta, ladder_top)
     for shipped in (True, False):
         path = table_path(g, eta, settings, shipped=shipped, ladder_top=ladder_top)
         if not path.exists():
@@ -283,20 +313,7 @@ def _load_or_walk(g, eta, settings, key, photons, top, ladder_top, progress, see
             continue
         if int(table["n_photons"]) >= photons or shipped:
             return table
-    tallies = trace_half_space(
-        g,
-        eta,
-        photons,
-        albedo_top=top,
-        seed=seed,
-        radius_range=settings.radius_range,
-        n_radius=settings.n_radius,
-        max_order=settings.max_order,
-        progress=progress,
-    )
-    table = build_table(tallies, settings)
-    save_table(table_path(g, eta, settings, ladder_top=ladder_top), table)
-    return table
+    return walk_table(g, eta, settings, photons, ladder_top, seed, progress)[0]
 
 
 def half_space_table(
@@ -310,21 +327,9 @@ def half_space_table(
     never used.  Generating takes about 1-2 minutes on 2 cores (:meth:`TableSettings.photons`).
     """
     settings = settings or TableSettings()
-    deep = _load_or_walk(
-        g, eta, settings, settings.key(g, eta), settings.photons(g), settings.albedo_top, None, progress, seed
-    )
+    deep = _load_or_walk(g, eta, settings, None, settings.photons(g), progress, seed)
     ladder = [
-        _load_or_walk(
-            g,
-            eta,
-            settings,
-            settings.ladder_key(g, eta, top),
-            settings.ladder_photons(g, factor),
-            top,
-            top,
-            progress,
-            seed + 1 + i,
-        )
+        _load_or_walk(g, eta, settings, top, settings.ladder_photons(g, factor), progress, seed + 1 + i)
         for i, (top, factor) in enumerate(settings.albedo_ladder)
     ]
     return combine_tables(deep, ladder)

@@ -25,7 +25,7 @@ import numpy as np
 from ..physics._material import Material, _is_traced
 from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
-from ._path_table import DEFAULT_SIGMA_T_RATIO, _check_material, _LayeredWalker, ladder_nodes
+from ._path_table import DEFAULT_SIGMA_T_RATIO, _check_material, _LayeredWalker, ladder_nodes, pooled_stats
 
 __all__ = ["JointPathTable", "pool_joint_tables", "trace_joint_paths"]
 
@@ -381,15 +381,9 @@ def pool_joint_tables(tables) -> JointPathTable:
                 "albedo windows, alpha0, g, eta or lights (pool only re-traces of one table)"
             )
     n = len(tables)
-    stats = first.stats_dict()
-    everyone = [t.stats_dict() for t in tables]
-    for name in ("spp", "paths", "scattering_events", "cut_paths", "leaked_paths"):
-        stats[name] = sum(int(d[name]) for d in everyone)
-    stats["trace_seconds"] = sum(float(d["trace_seconds"]) for d in everyone)
-    stats["pooled_seeds"] = tuple(int(d["seed"]) for d in everyone)
     return dataclasses.replace(
         first,
         table=sum(t.table for t in tables) / n,
         variance=sum(t.variance for t in tables) / n**2,
-        stats=tuple(stats.items()),
+        stats=pooled_stats(tables, ("spp", "paths", "scattering_events", "cut_paths", "leaked_paths")),
     )

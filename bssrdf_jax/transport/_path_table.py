@@ -245,6 +245,18 @@ def sigma_t_smoothing(log_sigma_t) -> np.ndarray:
     return basis @ np.linalg.pinv(basis)
 
 
+def pooled_stats(tables, counts) -> tuple:
+    """The first table's stats with ``counts`` (and the trace seconds) summed over ``tables``
+    and their seeds listed (``pooled_seeds``): the stats of a pooled table."""
+    everyone = [t.stats_dict() for t in tables]
+    stats = dict(everyone[0])
+    for name in counts:
+        stats[name] = sum(int(d[name]) for d in everyone)
+    stats["trace_seconds"] = sum(float(d["trace_seconds"]) for d in everyone)
+    stats["pooled_seeds"] = tuple(int(d["seed"]) for d in everyone)
+    return tuple(stats.items())
+
+
 def pool_tables(tables) -> PathTable:
     """Independent path tables of one scene and ladder (e.g. :func:`retrace_paths` draws) pooled
     into one: the mean of their entries, whose variance is the mean variance over N.
@@ -276,18 +288,10 @@ def pool_tables(tables) -> PathTable:
     n = len(tables)
     mean = sum(t.image.f for t in tables) / n
     variance = sum(t.variance for t in tables) / n**2
-    stats = first.stats_dict()
-    everyone = [t.stats_dict() for t in tables]
-    stats.update(
-        spp=sum(int(d["spp"]) for d in everyone),
-        paths=sum(int(d["paths"]) for d in everyone),
-        trace_seconds=sum(float(d["trace_seconds"]) for d in everyone),
-        pooled_seeds=tuple(int(d["seed"]) for d in everyone),
-    )
-    if stats.get("max_spp") is not None:
-        stats["max_spp"] = sum(int(d["max_spp"]) for d in everyone)
+    adaptive = first.stats_dict().get("max_spp") is not None
+    stats = pooled_stats(tables, ("spp", "paths") + (("max_spp",) if adaptive else ()))
     image = interpax.Interpolator2D(first.image.x, first.image.y, mean, method="cubic2", extrap=True)
-    return dataclasses.replace(first, image=image, variance=variance, stats=tuple(stats.items()))
+    return dataclasses.replace(first, image=image, variance=variance, stats=stats)
 
 
 def _pixels_of_object(mesh, camera) -> np.ndarray:
