@@ -1,3 +1,4 @@
+import gc
 import os
 import subprocess
 import sys
@@ -5,6 +6,40 @@ import sys
 import jax
 import numpy as np
 import pytest
+
+
+def _mapped_regions() -> tuple[int, int] | None:
+    """(memory mappings of this process, the kernel's limit), where Linux says; else None."""
+    try:
+        with open("/proc/self/maps") as maps, open("/proc/sys/vm/max_map_count") as limit:
+            return sum(1 for _ in maps), int(limit.read())
+    except (OSError, ValueError):
+        return None
+
+
+def _release_compiled_code():
+    jax.clear_caches()
+    gc.collect()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code_per_module():
+    """Free each module's compiled XLA executables when it ends.
+
+    Each executable holds a few memory mappings for its machine code, and jit caches keep them
+    all: the whole suite in one process reached Linux's vm.max_map_count (65,530 mappings, about
+    21,000 of them executable code) in test_transport, where the next compile segfaulted."""
+    yield
+    _release_compiled_code()
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_code_near_the_limit():
+    """Within a module, free them too once the mappings pass half the kernel's limit."""
+    yield
+    regions = _mapped_regions()
+    if regions is not None and regions[0] > regions[1] // 2:
+        _release_compiled_code()
 
 
 @pytest.fixture
