@@ -179,8 +179,7 @@ def renderer_error(
 def _as_error(problem, jac, covariance, names, n_tables, seconds, kind, **extra) -> RendererError:
     """The :class:`RendererError` of parameter covariance C for ``problem`` (weighted Jacobian
     ``jac``): the factors U of its residual covariance, V = J L with L L^T = C."""
-    values, vectors = np.linalg.eigh(covariance)
-    v = jac @ (vectors * np.sqrt(np.clip(values, 0.0, None)))
+    v = jac @ psd_root(covariance)
     normal = jac.T @ jac
     factors, row = [], 0
     for prep, select, weight in zip(problem.prepared, problem.select, problem.weight, strict=True):
@@ -435,8 +434,8 @@ def pool_table_error(
         )
         result = finish(first, chosen)
         return dataclasses.replace(result, warnings=[*result.warnings, message]), pooled, chosen
-    values, vectors = np.linalg.eigh(jackknife - scaled)  # what C / N does not already hold
-    added = (vectors * np.clip(values, 0.0, None)) @ vectors.T
+    root = psd_root(jackknife - scaled)  # what C / N does not already hold, its PSD part
+    added = root @ root.T
     corrected_error = dataclasses.replace(
         error_at(corrected, scaled + added, draws), jackknife_covariance=jackknife
     )
