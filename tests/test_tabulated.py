@@ -229,3 +229,101 @@ def test_albedo_ladder_averages_cheaper_walks_in(tmp_path, monkeypatch):
             assert abs(total - exact) < 4 * err + 1e-4 * exact, (albedo, total, exact, err)
     with pytest.raises(ValueError, match="albedo_ladder"):
         tab.TableSettings(albedo_ladder=((0.99999, 2.0),))
+
+
+def test_oblique_walk_against_the_photon_tracer():
+    """A beam entering at outside cosine 0.5 (60 degrees): the walk's single and multiple totals
+    against the independent test tracer's (their difference within 4 combined standard errors)."""
+    import sys
+
+    sys.path.insert(0, str(REFERENCE.parent))
+    from reference import photon_tracer
+
+    n = 200_000
+    for eta, albedo in ((1.0, 0.9), (1.3, 0.5)):
+        walk = trace_half_space(
+            0.0, eta, n, albedo_top=albedo, max_order=4096, progress=False, incidence_cosine=0.5
+        )
+        mine = np.array([walk.radius_counts[1].sum(), walk.radius_counts[2:].sum()]) / n
+        _, theirs = photon_tracer.trace(albedo, 0.0, eta, n, np.random.default_rng(5), cos_incidence=0.5)
+        theirs = theirs / n
+        error = np.sqrt(mine / n + theirs / n)
+        assert np.all(np.abs(mine - theirs) < 4 * error), (eta, albedo, mine, theirs, error)
+    normal = trace_half_space(0.0, 1.0, n, albedo_top=0.5, max_order=4096, progress=False)
+    oblique = trace_half_space(
+        0.0, 1.0, n, albedo_top=0.5, max_order=4096, progress=False, incidence_cosine=0.5
+    )
+    # the effect itself: 60 degrees leaves ~20% more multiply scattered light at albedo 0.5
+    assert oblique.radius_counts[2:].sum() > 1.15 * normal.radius_counts[2:].sum()
+    with pytest.raises(ValueError, match="incidence_cosine"):
+        trace_half_space(0.0, 1.0, 10, incidence_cosine=0.0, progress=False)
+    with pytest.raises(ValueError, match="incidence_cosine"):
+        tab.TableSettings(incidence_cosine=1.5)
+
+
+def test_incidence_tables_render_light_at_its_entry_angle():
+    """The model tabulated over the entry angle, through the renderer: a wide flat box lit at
+    outside cosine 0.7 (a node), seen at its centre, where the diffusion term is the half-space
+    total.  Its ratio to the normal-incidence table's render equals the independent photon
+    tracer's ratio of the multiply scattered totals at 0.7 and at normal incidence (three albedos
+    as the channels); exact = binned, the linear form = binned, and bad preparation refused."""
+    import sys
+
+    import trimesh
+
+    sys.path.insert(0, str(REFERENCE.parent))
+    from reference import photon_tracer
+
+    mu = 0.7
+    mesh = trimesh.creation.box(extents=(60.0, 60.0, 20.0))
+    camera = bj.Camera(
+        origin=(0, 0, 60.0), target=(0, 0, 10.0), up=(0, 1.0, 0), fov_deg=4.0, width=8, height=8
+    )
+    light = bj.DirectionalLight(direction=(-np.sqrt(1 - mu**2), 0.0, -mu), irradiance=(1.0, 1.0, 1.0))
+    scene = bj.Scene(mesh, camera, (light,))
+    settings = dataclasses.replace(tab.TableSettings(), n_photons=50_000)
+    model = bj.models.IncidenceTabulatedHalfSpace.for_medium(
+        0.0, 1.0, settings, cosines=(1.0, mu), progress=False
+    )
+    assert model.incidence_nodes == (1.0, mu)
+    with pytest.raises(ValueError, match="prepare the scene with incidence_nodes"):
+        bj.render_pixels(
+            bj.prepare(scene, eta=1.0, n_samples=1024, progress=False), bj.Material(1, 1, 0, 1), model=model
+        )
+    with pytest.raises(ValueError, match="incidence_nodes"):
+        bj.prepare(scene, eta=1.0, n_samples=1024, progress=False, incidence_nodes=(0.7, 1.0))
+    prepared = bj.prepare(scene, eta=1.0, n_samples=16384, progress=False, incidence_nodes=(1.0, mu))
+    np.testing.assert_allclose(
+        np.asarray(prepared.incidence_histogram.sum(0)), np.asarray(prepared.histogram), rtol=1e-5, atol=1e-6
+    )
+    albedos = np.array([0.5, 0.9, 0.99])
+    material = bj.Material(2.0 * (1 - albedos), 2.0 * albedos, 0.0, 1.0)  # sigma_t = 2 mm^-1
+    n = prepared.n_pixels
+    oblique = np.asarray(bj.render_pixels(prepared, material, model=model, terms=("diffusion",)))[:n]
+    normal = np.asarray(
+        bj.render_pixels(prepared, material, model=model.at_incidence(0), terms=("diffusion",))
+    )[:n]
+    rendered = (oblique / normal).mean(0)
+    tables = [
+        tab.half_space_table(0.0, 1.0, dataclasses.replace(settings, incidence_cosine=c), progress=False)
+        for c in (1.0, mu)
+    ]
+    photons = 200_000
+    for channel, albedo in enumerate(albedos):
+        _, at_normal = photon_tracer.trace(
+            albedo, 0.0, 1.0, photons, np.random.default_rng(1), cos_incidence=1.0
+        )
+        _, at_mu = photon_tracer.trace(albedo, 0.0, 1.0, photons, np.random.default_rng(2), cos_incidence=mu)
+        expected = at_mu[1] / at_normal[1]
+        k = int(np.argmin(np.abs(1 - tables[0]["u_nodes"] ** 2 - albedo)))
+        table_rel = [t["total_stderr"][k] / t["total"][k] for t in tables]
+        error = expected * np.sqrt(1 / at_mu[1] + 1 / at_normal[1] + sum(r**2 for r in table_rel))
+        assert abs(rendered[channel] - expected) < 4 * error, (albedo, rendered[channel], expected, error)
+    assert rendered[0] > 1.1  # the effect at albedo 0.5: ~14% more light than normal incidence gives
+    exact = np.asarray(bj.render_pixels(prepared, material, model=model, terms=("diffusion",), mode="exact"))[
+        :n
+    ]
+    rel = np.abs(oblique - exact) / exact  # the renderer's stated binned-vs-exact bounds
+    assert np.mean(rel) < 0.005 and np.percentile(rel, 99) < 0.03, (np.mean(rel), rel.max())
+    form = bj.linear_form(prepared, model, terms=("diffusion",))
+    np.testing.assert_allclose(np.asarray(bj.evaluate_linear(form, material))[:n], oblique, rtol=2e-5)

@@ -4,7 +4,8 @@
 and ``PhotonBeamDiffusion`` implement it; :func:`resolve_model` turns a name from :data:`MODELS`
 into a model; :mod:`profiles` has the same quantities as plain functions.  ``TwoLayerDiffusion``
 (a planar layer over a base, the fast layered approximation) is built with its layer's thickness
-and the fixed material, so it has no name.
+and the fixed material, so it has no name; ``IncidenceTabulatedHalfSpace`` (the table over the
+light's entry angle too) is built by hand, as its oblique tables are walked on first use.
 """
 
 from . import profiles
@@ -14,13 +15,16 @@ from ._dipole import Jensen2001
 from ._pbd import PhotonBeamDiffusion
 from ._registry import DEFAULT_MODEL, MODELS, describe_models, resolve_model
 from ._tabulated import TableSettings, TabulatedHalfSpace, half_space_table
+from ._tabulated_incidence import INCIDENCE_NODES, IncidenceTabulatedHalfSpace
 from ._two_layer import TwoLayerDiffusion
 
 __all__ = [
     "DEFAULT_MODEL",
     "EXIT_NODES",
+    "INCIDENCE_NODES",
     "MODELS",
     "BetterDipole",
+    "IncidenceTabulatedHalfSpace",
     "Jensen2001",
     "PhotonBeamDiffusion",
     "ProfileModel",

@@ -155,6 +155,19 @@ class ProfileModel(eqx.Module):
         del material
         return self
 
+    @property
+    def incidence_nodes(self) -> tuple | None:
+        """Outside cosines of the light's entry at which the model has its own profile (a model
+        tabulated over the entry angle), or None: one profile for light from every direction (the
+        default).  A scene rendered with such a model is prepared with the same
+        ``incidence_nodes``, which splits each sample's power among them (linear hats in cos)."""
+        return None
+
+    def at_incidence(self, node: int) -> ProfileModel:
+        """The model for light entering at ``incidence_nodes[node]`` (default: itself)."""
+        del node
+        return self
+
     def pointwise(self, material: Material, r_min, r_max) -> eqx.Module:
         """A callable pytree ``d (...) mm -> R(d) (..., 3)`` for the exact pixels x samples sum,
         needed on ``[r_min, r_max]`` (mm, scalars, possibly traced).  Default: :meth:`profile` itself; a model

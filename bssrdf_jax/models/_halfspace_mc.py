@@ -2,8 +2,10 @@
 
 A semi-infinite medium z > 0 with sigma_t = 1 (lengths in mean free paths), the Henyey-Greenstein
 phase of mean cosine g and a smooth boundary of relative index eta (Fresnel reflection and total
-internal reflection at z = 0).  A pencil beam enters at the origin along +z (per unit flux that
-entered; normal incidence).  Photons walk at a top albedo alpha_0 (analog absorption: each
+internal reflection at z = 0).  A pencil beam enters at the origin (per unit flux that entered),
+along +z at normal incidence, or for an oblique beam of outside cosine mu_i along its refracted
+direction (sin_t, 0, cos_t), sin_t = sqrt(1 - mu_i^2) / eta; exit radii are measured from the entry
+point (the azimuthal average the renderer's radial profile uses).  Photons walk at a top albedo alpha_0 (analog absorption: each
 collision survives with probability alpha_0); every photon that leaves is tallied by its exit
 radius and its scattering order n, and by its exit cosine.  For any albedo alpha <= alpha_0 the
 exact tallies are then the same photons weighted by (alpha / alpha_0)^n (weights <= 1: no
@@ -44,7 +46,8 @@ class HalfSpaceTallies:
     order n (row n; the last row holds orders > max_order) and exit radius (column 0: below the
     first edge, column J + 1: beyond the last); ``cosine_counts`` (max_order + 2, 3, 16): by
     order, radius class (< 0.3, 0.3-3, > 3 mfp) and the outside exit cosine (16 equal bins);
-    ``n_photons`` walked, ``truncated``: photons still inside at ``max_order`` collisions.
+    ``n_photons`` walked, ``truncated``: photons still inside at ``max_order`` collisions;
+    ``incidence_cosine``: the beam's outside cosine.
     """
 
     g: float
@@ -57,6 +60,7 @@ class HalfSpaceTallies:
     cosine_counts: np.ndarray
     truncated: int
     seconds: float
+    incidence_cosine: float = 1.0
 
 
 def albedo_weights(albedos, albedo_top: float, max_order: int) -> np.ndarray:
@@ -112,7 +116,9 @@ def _rotate(d, cos_t, phi):
 
 
 @functools.partial(jax.jit, static_argnames=("n_iterations", "max_order", "n_radius"))
-def _advance(state, key, budget, albedo_top, g, eta, log_edge0, log_step, n_iterations, max_order, n_radius):
+def _advance(
+    state, key, budget, albedo_top, g, eta, log_edge0, log_step, entry, n_iterations, max_order, n_radius
+):
     """Step every lane ``n_iterations`` times (or until the budget is spent and all lanes idle)."""
 
     def cond(carry):
@@ -162,7 +168,7 @@ def _advance(state, key, budget, albedo_top, g, eta, log_edge0, log_step, n_iter
         spawn = idle & (s["started"] + rank < budget)
         n_spawned = jnp.sum(spawn, dtype=jnp.int32)
         pos = jnp.where(spawn[:, None], 0.0, pos)
-        d = jnp.where(spawn[:, None], jnp.array([0.0, 0.0, 1.0], d.dtype), d)
+        d = jnp.where(spawn[:, None], entry.astype(d.dtype), d)
         order = jnp.where(spawn, 0, order)
         new = {
             "pos": pos,
@@ -225,6 +231,7 @@ def trace_half_space(
     max_order: int = 65536,
     lanes: int = 32768,
     progress: bool = True,
+    incidence_cosine: float = 1.0,
 ) -> HalfSpaceTallies:
     """Walk ``n_photons`` photons through the half-space (module docstring); float64 throughout.
 
@@ -236,6 +243,7 @@ def trace_half_space(
         max_order: collisions after which a walk is ended (counted as truncated).
         lanes: photons stepped at once (memory ~ lanes x 100 bytes plus the tallies,
             (max_order + 2) x (n_radius + 50) x 4 bytes).
+        incidence_cosine: the beam's cosine outside the medium, in (0, 1] (1: normal incidence).
     """
     import time
 
@@ -245,6 +253,8 @@ def trace_half_space(
         raise ValueError(f"eta must lie in [1, 3], got {eta}")
     if not 0.0 < albedo_top < 1.0:
         raise ValueError(f"albedo_top must lie in (0, 1), got {albedo_top}")
+    if not 0.0 < incidence_cosine <= 1.0:
+        raise ValueError(f"incidence_cosine must lie in (0, 1], got {incidence_cosine}")
     if int(n_photons) != n_photons or n_photons < 1:
         raise ValueError(f"n_photons must be a positive integer, got {n_photons}")
     start = time.perf_counter()
@@ -254,10 +264,13 @@ def trace_half_space(
         key = jax.random.PRNGKey(seed)
         state = _empty_state(lanes, max_order, n_radius, seed)
         f32 = np.float32
-        args = (f32(albedo_top), f32(g), f32(eta), f32(math.log(edges[0])), f32(log_step))
+        sin_t = math.sqrt(1.0 - float(incidence_cosine) ** 2) / float(eta)
+        entry = jnp.asarray([sin_t, 0.0, math.sqrt(1.0 - sin_t * sin_t)], jnp.float32)
+        args = (f32(albedo_top), f32(g), f32(eta), f32(math.log(edges[0])), f32(log_step), entry)
         bar = tqdm(
             total=int(n_photons),
-            desc=f"half-space walk g={g:g} eta={eta:g}",
+            desc=f"half-space walk g={g:g} eta={eta:g}"
+            + ("" if incidence_cosine == 1.0 else f" mu_i={incidence_cosine:g}"),
             disable=not progress,
             leave=False,
         )
@@ -291,4 +304,5 @@ def trace_half_space(
         cosine_counts=cosine_counts,
         truncated=truncated,
         seconds=time.perf_counter() - start,
+        incidence_cosine=float(incidence_cosine),
     )

@@ -67,7 +67,8 @@ class TableSettings:
     it covers (:func:`combine_tables`).  A photon that may scatter 10^4 times costs far more than
     one absorbed within 10^2, so below albedo 0.99 (0.9) the rungs give about 5x (25x) the
     photons for a walk time comparable to the deep walk's; they are not part of the deep walk's
-    key, so shipped and cached deep walks stay valid.
+    key, so shipped and cached deep walks stay valid.  ``incidence_cosine``: the beam's outside
+    cosine (1: normal incidence, the key of every table before oblique ones existed).
     """
 
     albedo_top: float = 0.9999
@@ -78,8 +79,11 @@ class TableSettings:
     max_order: int = 65536
     n_photons: int | None = None
     albedo_ladder: tuple = ((0.99, 4.0), (0.9, 20.0))
+    incidence_cosine: float = 1.0
 
     def __post_init__(self):
+        if not 0.0 < float(self.incidence_cosine) <= 1.0:
+            raise ValueError(f"incidence_cosine must lie in (0, 1], got {self.incidence_cosine}")
         for rung in self.albedo_ladder:
             if len(rung) != 2 or not 0.0 < rung[0] < self.albedo_top or not rung[1] > 0:
                 raise ValueError(
@@ -104,6 +108,10 @@ class TableSettings:
         fields = dataclasses.asdict(self)
         fields.pop("n_photons")
         fields.pop("albedo_ladder")
+        if float(fields["incidence_cosine"]) == 1.0:  # normal incidence: the original key
+            fields.pop("incidence_cosine")
+        else:
+            fields["incidence_cosine"] = round(float(fields["incidence_cosine"]), 6)
         fields["radius_range"] = list(fields["radius_range"])
         return {"format": TABLE_FORMAT, "g": round(float(g), 6), "eta": round(float(eta), 6), **fields}
 
@@ -127,6 +135,8 @@ def table_path(
     key = settings.key(g, eta) if ladder_top is None else settings.ladder_key(g, eta, ladder_top)
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     rung = "" if ladder_top is None else f"_ladder{float(ladder_top):g}"
+    if settings.incidence_cosine != 1.0:
+        rung = f"_mu{float(settings.incidence_cosine):g}{rung}"
     name = f"halfspace_g{float(g):g}_eta{float(eta):g}{rung}_{digest}.npz"
     if shipped:
         return Path(str(importlib.resources.files("bssrdf_jax").joinpath("data", "halfspace", name)))
@@ -138,6 +148,11 @@ def build_table(tallies, settings: TableSettings) -> dict:
 
     A walk at a top albedo below ``settings.albedo_top`` (a ladder walk) fills only the nodes it
     covers (albedo <= its top); ``valid`` marks them, the other rows are zero."""
+    if abs(getattr(tallies, "incidence_cosine", 1.0) - settings.incidence_cosine) > 1e-12:
+        raise ValueError(
+            f"the walk's incidence cosine {tallies.incidence_cosine} differs from the settings' "
+            f"{settings.incidence_cosine}"
+        )
     n = tallies.n_photons
     u_nodes = np.geomspace(
         np.sqrt(1.0 - settings.albedo_top), np.sqrt(1.0 - settings.albedo_min), settings.n_albedos
@@ -290,6 +305,7 @@ def walk_table(
         n_radius=settings.n_radius,
         max_order=settings.max_order,
         progress=progress,
+        incidence_cosine=settings.incidence_cosine,
     )
     table = build_table(tallies, settings)
     path = table_path(g, eta, settings, shipped=shipped, ladder_top=ladder_top)

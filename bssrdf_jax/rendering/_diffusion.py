@@ -7,6 +7,9 @@ the near-field disk's control-variate estimate) times the bin-averaged profile; 
 :func:`diffusion_weights`, which :mod:`._linear` reuses.
 Exact: the full pixels x samples sum beyond the near-field disk, chunked over pixels and
 rematerialised under autodiff; the disk as in the binned mode.
+A model tabulated over the light's entry angle (``model.incidence_nodes``) sums each node's share
+of the sample power (``Prepared.incidence_histogram``, ``incidence_sample_power``) with that node's
+profile (``model.at_incidence(k)``).
 """
 
 from __future__ import annotations
@@ -19,7 +22,41 @@ from ..models._base import exit_hats
 from ..physics._material import Material
 from ..scene._prepare import Prepared, pixel_mesh
 
-__all__ = ["diffusion_binned", "diffusion_exact", "diffusion_weights", "exit_factor"]
+__all__ = [
+    "by_incidence",
+    "check_incidence",
+    "diffusion_binned",
+    "diffusion_exact",
+    "diffusion_weights",
+    "exit_factor",
+]
+
+
+def check_incidence(prepared: Prepared, model: ProfileModel) -> None:
+    """ValueError unless ``prepared`` was split at the model's incidence nodes (when it has any)."""
+    nodes = model.incidence_nodes
+    if nodes is None:
+        return
+    if (
+        prepared.incidence_nodes is None
+        or len(prepared.incidence_nodes) != len(nodes)
+        or any(abs(a - b) > 1e-9 for a, b in zip(prepared.incidence_nodes, nodes, strict=True))
+    ):
+        raise ValueError(
+            f"model {model.name!r} has a profile per incidence cosine {tuple(nodes)}: prepare the scene "
+            f"with incidence_nodes={tuple(nodes)} (it was prepared with {prepared.incidence_nodes})"
+        )
+
+
+def by_incidence(prepared: Prepared, model: ProfileModel):
+    """[(histogram (3, P, B), sample power (N, 3), model)] per incidence node of ``model`` (one
+    entry, the whole histogram, for a model without nodes)."""
+    if model.incidence_nodes is None:
+        return [(prepared.histogram, prepared.sample_power, model)]
+    return [
+        (prepared.incidence_histogram[k], prepared.incidence_sample_power[k], model.at_incidence(k))
+        for k in range(len(model.incidence_nodes))
+    ]
 
 
 def exit_factor(prepared: Prepared, model: ProfileModel, material: Material):
@@ -43,28 +80,35 @@ def diffusion_weights(model: ProfileModel, material: Material, bin_edges, near_r
 
 def diffusion_binned(prepared: Prepared, model: ProfileModel, material: Material):
     """(P, 3) diffusion radiance from the radial histograms."""
-    weights = diffusion_weights(model, material, prepared.bin_edges, prepared.near_radius)
-    summed = jnp.einsum("cpb,cb->pc", prepared.histogram, weights)
+    summed = 0.0
+    for histogram, _, node_model in by_incidence(prepared, model):
+        weights = diffusion_weights(node_model, material, prepared.bin_edges, prepared.near_radius)
+        summed = summed + jnp.einsum("cpb,cb->pc", histogram, weights)
     return prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material) * summed
 
 
 def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material, chunk: int):
     """(P, 3) diffusion radiance from the full pixels x samples sum (the reference)."""
     radius = prepared.near_radius
-    evaluator = model.pointwise(material, radius, prepared.bin_edges[-1])
+    nodes = by_incidence(prepared, model)
+    evaluators = tuple(m.pointwise(material, radius, prepared.bin_edges[-1]) for _, _, m in nodes)
+    powers = tuple(power for _, power, _ in nodes)
 
-    def local_sum(positions, sample_position, sample_power, evaluator):
+    def local_sum(positions, sample_position, sample_powers, evaluators):
         @jax.checkpoint
         def one_chunk(chunk_positions):
             d2 = jnp.sum((chunk_positions[:, None, :] - sample_position[None, :, :]) ** 2, axis=-1)
             d = jnp.sqrt(d2)
-            rd = jnp.where((d < radius)[..., None], 0.0, evaluator(d))  # (C, N, 3)
-            return jnp.einsum("pnc,nc->pc", rd, sample_power)
+            out = 0.0
+            for sample_power, evaluator in zip(sample_powers, evaluators, strict=True):
+                rd = jnp.where((d < radius)[..., None], 0.0, evaluator(d))  # (C, N, 3)
+                out = out + jnp.einsum("pnc,nc->pc", rd, sample_power)
+            return out
 
         n = positions.shape[0]
         return jax.lax.map(one_chunk, positions.reshape(n // chunk, chunk, 3)).reshape(n, 3)
 
-    args = (prepared.position, prepared.sample_position, prepared.sample_power, evaluator)
+    args = (prepared.position, prepared.sample_position, powers, evaluators)
     mesh = pixel_mesh()
     if mesh is None:
         summed = local_sum(*args)
@@ -74,7 +118,9 @@ def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material,
             local_sum, mesh=mesh, in_specs=(spec, rep, rep, rep), out_specs=spec, check_vma=False
         )(*args)
     # the near-field disk: its control-variate power (histogram bin 0) times the disk average
-    disk = model.disk(jnp.asarray(radius, prepared.position.dtype), material) / (jnp.pi * radius**2)
-    near = prepared.histogram[:, :, 0].T * disk
+    near = 0.0
+    for histogram, _, node_model in nodes:
+        disk = node_model.disk(jnp.asarray(radius, prepared.position.dtype), material) / (jnp.pi * radius**2)
+        near = near + histogram[:, :, 0].T * disk
     exit_ = prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material)
     return model.exit_scale(material) * exit_ * (summed + near)

@@ -7,7 +7,8 @@ vector of material-dependent weights (K = B + 2 J per channel):
   near-field disk, then over each radial bin, times the model's exit scale); operator
   ``diffuse_exit x`` the radial histogram (bin 0: the near field's control-variate power); for
   a model with an exit shape, M such blocks, each times one hat function of the pixels' exit
-  cosines;
+  cosines; for a model tabulated over the light's entry angle, such blocks per incidence node
+  (each node's share of the histogram, each with its own profile);
 - columns B .. B+2J-1: single scattering through a :class:`SingleScatteringTable` (g fixed).
 
 A fit's likelihood can then be reduced once to K x K numbers per channel (QR of the weighted
@@ -25,7 +26,7 @@ from ..models import DEFAULT_MODEL, ProfileModel
 from ..models._base import exit_hats
 from ..physics._material import Material
 from ..scene._prepare import Prepared
-from ._diffusion import diffusion_weights
+from ._diffusion import by_incidence, diffusion_weights
 from ._render import check_eta, check_render
 from ._single_table import check_g, check_table, table_weights
 
@@ -66,12 +67,13 @@ def linear_form(prepared: Prepared, model=DEFAULT_MODEL, terms=None, single_tabl
     columns = []
     bin_edges = path_nodes = g = None
     if "diffusion" in terms:
-        block = prepared.diffuse_exit[None, :, None] * prepared.histogram  # (3, P, B)
-        if model.exit_shape(probe) is None:
-            columns.append(block)
-        else:  # one block per exit node: the shape's hat functions at each pixel's exit cosine
-            hats = exit_hats(prepared.exit_cosine)  # (P, M)
-            columns += [block * hats[None, :, m, None] for m in range(hats.shape[-1])]
+        for histogram, _, _ in by_incidence(prepared, model):
+            block = prepared.diffuse_exit[None, :, None] * histogram  # (3, P, B)
+            if model.exit_shape(probe) is None:
+                columns.append(block)
+            else:  # one block per exit node: the shape's hat functions at each pixel's exit cosine
+                hats = exit_hats(prepared.exit_cosine)  # (P, M)
+                columns += [block * hats[None, :, m, None] for m in range(hats.shape[-1])]
         bin_edges = prepared.bin_edges
     if "single" in terms and prepared.has_single:
         if single_table is None:
@@ -105,12 +107,15 @@ def linear_weights(form: LinearForm, material: Material):
     material = check_eta(material, form.eta, "the linear form was made for")
     parts = []
     if form.bin_edges is not None:
-        weights = diffusion_weights(form.model, material, form.bin_edges, form.near_radius)  # (3, B)
+        nodes = form.model.incidence_nodes
         shape = form.model.exit_shape(material)
-        if shape is None:
-            parts.append(weights)
-        else:  # (3, M x B): the blocks of linear_form, node by node
-            parts.append((shape[:, :, None] * weights[:, None, :]).reshape(3, -1))
+        for k in range(1 if nodes is None else len(nodes)):
+            node_model = form.model.at_incidence(k)
+            weights = diffusion_weights(node_model, material, form.bin_edges, form.near_radius)  # (3, B)
+            if shape is None:
+                parts.append(weights)
+            else:  # (3, M x B): the blocks of linear_form, node by node
+                parts.append((shape[:, :, None] * weights[:, None, :]).reshape(3, -1))
     if form.path_nodes is not None:
         material = check_g(material, np.asarray(form.g), "the linear form")
         parts.append(table_weights(form.path_nodes, material))

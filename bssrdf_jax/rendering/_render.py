@@ -20,7 +20,7 @@ from ..physics import single
 from ..physics._material import Material
 from ..scene._prepare import Prepared
 from ..transport import PathTable
-from ._diffusion import diffusion_binned, diffusion_exact
+from ._diffusion import check_incidence, diffusion_binned, diffusion_exact
 from ._single_table import check_table, evaluate_table
 
 __all__ = ["MODES", "TERMS", "check_render", "render", "render_lambertian", "render_pixels", "resolve_terms"]
@@ -93,6 +93,8 @@ def check_render(prepared, material, terms, mode, model, single_table=None):
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     check_eta(material, prepared.eta, "the scene was prepared with")
+    if "diffusion" in terms:
+        check_incidence(prepared, model)
     if single_table is not None:
         check_table(single_table, prepared, material)
     return terms, model

@@ -64,6 +64,10 @@ class Prepared(eqx.Module):
     K + 1) scattering-angle cosine, ``ss_weight`` (P, L, K + 1, 3) in-medium beam flux density,
     ``ss_exit`` (P,) = T_o/eta^2.  ``constant`` (P, 3): the Fresnel mirror reflection of the
     environment (material-independent once eta is fixed).
+    Prepared with ``incidence_nodes`` (K outside cosines, for a model tabulated over the light's
+    entry angle): ``incidence_histogram`` (K, 3, P, B) and ``incidence_sample_power`` (K, N, 3),
+    the histogram and sample power split by the cosine the light arrives at (their sums over K are
+    ``histogram`` and ``sample_power``); None otherwise.
     """
 
     pixel_index: jax.Array
@@ -91,6 +95,9 @@ class Prepared(eqx.Module):
     near_radius: float = eqx.field(static=True)
     n_pixels: int = eqx.field(static=True)
     settings: tuple = eqx.field(static=True)
+    incidence_histogram: jax.Array | None = None
+    incidence_sample_power: jax.Array | None = None
+    incidence_nodes: tuple | None = eqx.field(static=True, default=None)
 
     @property
     def has_single(self) -> bool:
@@ -132,9 +139,24 @@ def _log(progress, message):
         tqdm.write(f"[prepare] {message}")
 
 
-def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_directions):
-    """E_i (n, 3): Fresnel-transmitted irradiance at each surface sample, shadow rays included."""
-    irradiance = np.zeros((len(positions), 3))
+def incidence_hats(cosine, nodes) -> np.ndarray:
+    """(..., K): the linear hat functions of the decreasing outside cosines ``nodes`` at ``cosine``
+    (...), constant beyond the end nodes (rows sum to one)."""
+    ascending = np.asarray(nodes, np.float64)[::-1]
+    eye = np.eye(len(nodes))[::-1]  # column k: node k's hat, on the ascending grid
+    cosine = np.asarray(cosine, np.float64)
+    return np.stack([np.interp(cosine, ascending, eye[:, k]) for k in range(len(nodes))], axis=-1)
+
+
+def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_directions, nodes=None):
+    """E_i (n, 3): Fresnel-transmitted irradiance at each surface sample, shadow rays included.
+
+    With ``nodes`` (outside cosines, decreasing), (n, K, 3): the same irradiance split among them
+    by the cosine each light arrives at (:func:`incidence_hats`); its sum over K is E_i."""
+    split = (
+        (lambda cos: np.ones(cos.shape + (1,))) if nodes is None else (lambda cos: incidence_hats(cos, nodes))
+    )
+    irradiance = np.zeros((len(positions), 1 if nodes is None else len(nodes), 3))
     offset = positions + eps * normals
     for light in scene.lights:
         if isinstance(light, DirectionalLight):
@@ -144,7 +166,8 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
             if np.any(lit):
                 lit[lit] &= ~occluded(scene.mesh, offset[lit], to_light[lit])
             t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
-            irradiance += np.where(lit, t * cos, 0.0)[:, None] * light.irradiance
+            amount = np.where(lit, t * cos, 0.0)[:, None] * split(cos)
+            irradiance += amount[:, :, None] * light.irradiance
         elif isinstance(light, PointLight):
             delta = light.position - positions
             dist = np.linalg.norm(delta, axis=1)
@@ -154,7 +177,8 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
             if np.any(lit):
                 lit[lit] &= ~occluded(scene.mesh, offset[lit], to_light[lit], dist[lit])
             t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
-            irradiance += np.where(lit, t * cos / dist**2, 0.0)[:, None] * light.intensity
+            amount = np.where(lit, t * cos / dist**2, 0.0)[:, None] * split(cos)
+            irradiance += amount[:, :, None] * light.intensity
         elif isinstance(light, EnvironmentLight):
             dirs = cosine_directions(normals, n_env_directions, rng)  # (n, m, 3)
             cos = np.einsum("nmj,nj->nm", dirs, normals)
@@ -163,8 +187,9 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
             ).reshape(cos.shape)
             t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
             # E = int L T cos dw = pi L E_cos[T V] for cosine-weighted directions
-            irradiance += np.pi * np.mean(np.where(blocked, 0.0, t), axis=1)[:, None] * light.radiance
-    return irradiance
+            amount = np.pi * np.mean(np.where(blocked, 0.0, t)[:, :, None] * split(cos), axis=1)
+            irradiance += amount[:, :, None] * light.radiance
+    return irradiance[:, 0] if nodes is None else irradiance
 
 
 def _single_scattering_lights(scene, n_env_directions):
@@ -274,6 +299,7 @@ def prepare(
     chunk: int = 256,
     progress: bool = True,
     timings: dict | None = None,
+    incidence_nodes=None,
 ) -> Prepared:
     """Do all material-independent work for ``scene`` once.
 
@@ -299,6 +325,10 @@ def prepare(
         progress: show progress.
         timings: a dict to fill with the seconds of each stage (primary rays, surface samples
             and their irradiance, pixel irradiance, single scattering, histogram).
+        incidence_nodes: None, or the outside cosines of a model tabulated over the light's entry
+            angle (its ``incidence_nodes``, e.g. ``IncidenceTabulatedHalfSpace().incidence_nodes``):
+            each sample's irradiance is also split among them by the cosine it arrives at, one
+            histogram per node (K times the histogram's time and memory).
     Returns:
         a :class:`Prepared` pytree of fixed arrays; nothing in it depends on sigma_a, sigma_s, g.
     Raises:
@@ -325,6 +355,10 @@ def prepare(
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if not isinstance(near_field, numbers.Real) or not np.isfinite(near_field) or near_field <= 0:
         raise ValueError(f"near_field must be a finite number > 0 (in sample radii), got {near_field!r}")
+    if incidence_nodes is not None:
+        from ..models._tabulated_incidence import check_incidence_nodes
+
+        incidence_nodes = check_incidence_nodes(incidence_nodes)
     t_start = time.perf_counter()
     timings = {} if timings is None else timings
     clock = [t_start]
@@ -354,11 +388,17 @@ def prepare(
     stage("primary rays")
 
     sample_pos, sample_nrm, sample_area = stratified_surface_samples(mesh, int(n_samples), rng)
-    sample_e = _sample_irradiance(scene, sample_pos, sample_nrm, eta, eps, rng, n_env_directions)
+    sample_e_nodes = _sample_irradiance(
+        scene, sample_pos, sample_nrm, eta, eps, rng, n_env_directions, incidence_nodes
+    )
+    sample_e = sample_e_nodes if incidence_nodes is None else sample_e_nodes.sum(1)
     sample_power = sample_e * sample_area
     near_radius = float(near_field * np.sqrt(sample_area / np.pi))
     stage("surface samples")
-    pixel_e = _sample_irradiance(scene, hit_pos, normals, eta, eps, rng, n_env_directions)
+    pixel_e_nodes = _sample_irradiance(
+        scene, hit_pos, normals, eta, eps, rng, n_env_directions, incidence_nodes
+    )
+    pixel_e = pixel_e_nodes if incidence_nodes is None else pixel_e_nodes.sum(1)
     pixel_direct = _sample_irradiance(scene, hit_pos, normals, 1.0, eps, rng, n_env_directions)
 
     constant = np.zeros((len(pixel_index), 3))
@@ -408,14 +448,22 @@ def prepare(
     spow = jnp.asarray(sample_power, dtype)
     edges_j = jnp.asarray(edges, dtype)
     stage("single scattering")
-    with tqdm(total=n_pix, desc="distance histogram", disable=not progress, leave=False) as bar:
-        hist, in_disk = radial_histogram(
-            hit_pos, sample_pos, sample_power, bins, progress=bar.update, return_disk_count=True
-        )
-    # the near-field control variate (class docstring): bin 0 (the disk) becomes
-    # E_o pi r^2 + sum_(disk) (E_i - E_o) dA, which needs each pixel's count of samples in the disk
-    hist[:, 0, :] += pixel_e * (np.pi * near_radius**2 - sample_area * in_disk[:, None])
-    hist = np.pad(hist, [(0, pad), (0, 0), (0, 0)])
+    # one histogram per incidence node (the histogram is linear in the power: their sum is the total)
+    powers = (
+        [sample_power] if incidence_nodes is None else list(np.moveaxis(sample_e_nodes * sample_area, 1, 0))
+    )
+    pixel_parts = [pixel_e] if incidence_nodes is None else list(np.moveaxis(pixel_e_nodes, 1, 0))
+    histograms = []
+    with tqdm(total=n_pix * len(powers), desc="distance histogram", disable=not progress, leave=False) as bar:
+        for power, pixel_part in zip(powers, pixel_parts, strict=True):
+            hist, in_disk = radial_histogram(
+                hit_pos, sample_pos, power, bins, progress=bar.update, return_disk_count=True
+            )
+            # the near-field control variate (class docstring): bin 0 (the disk) becomes
+            # E_o pi r^2 + sum_(disk) (E_i - E_o) dA, which needs each pixel's count of samples in the disk
+            hist[:, 0, :] += pixel_part * (np.pi * near_radius**2 - sample_area * in_disk[:, None])
+            histograms.append(np.pad(hist, [(0, pad), (0, 0), (0, 0)]))
+    hist = histograms[0] if incidence_nodes is None else np.sum(histograms, axis=0)
     stage("histogram")
     _log(progress, f"histogram of {n_pix} x {n_samples} distances in {timings['histogram']:.1f} s")
     _log(progress, f"prepared in {time.perf_counter() - t_start:.1f} s")
@@ -430,7 +478,7 @@ def prepare(
         ("near_field", float(near_field)),
         ("chunk", int(chunk)),
         ("eta", eta),
-    )
+    ) + (() if incidence_nodes is None else (("incidence_nodes", incidence_nodes),))
     as_j = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
     prepared = Prepared(
         pixel_index=jnp.asarray(pixel_index, jnp.int32),
@@ -456,6 +504,11 @@ def prepare(
         n_pixels=n_pix,
         settings=settings,
         seed=jnp.asarray(int(seed), jnp.int32),
+        incidence_histogram=None
+        if incidence_nodes is None
+        else jnp.asarray(np.stack([np.moveaxis(h, -1, 0) for h in histograms]), dtype),
+        incidence_sample_power=None if incidence_nodes is None else jnp.asarray(np.stack(powers), dtype),
+        incidence_nodes=incidence_nodes,
     )
     return shard_pixels(prepared)
 
@@ -499,6 +552,12 @@ def shard_pixels(prepared: Prepared) -> Prepared:
         value = getattr(prepared, field)
         if value is not None:
             updates[field] = jax.device_put(value, channel_first if field == "histogram" else sharded)
+    if prepared.incidence_histogram is not None:
+        node_channel_first = jax.sharding.NamedSharding(
+            mesh, jax.sharding.PartitionSpec(None, None, "pixels")
+        )
+        updates["incidence_histogram"] = jax.device_put(prepared.incidence_histogram, node_channel_first)
+        updates["incidence_sample_power"] = jax.device_put(prepared.incidence_sample_power, replicated)
     for field in ("bin_edges", "sample_position", "sample_power", "seed"):
         updates[field] = jax.device_put(getattr(prepared, field), replicated)
     return eqx.tree_at(lambda p: [getattr(p, f) for f in updates], prepared, list(updates.values()))
