@@ -1,14 +1,16 @@
 """Walk the half-space tables the package ships (bssrdf_jax/data/halfspace) and time them.
 
     python -m benchmarks.halfspace_tables [--photons 10000000] [--g 0] [--etas 1,1.3,1.33,1.4,1.5]
-        [--walks deep,ladder]
+        [--walks deep,ladder] [--incidence 1]
 
 Each table is :func:`bssrdf_jax.models.half_space_table` with the default settings but more
 photons than an on-demand table (2,000,000 x (1 - |g|)): the deep walk at the top albedo and the
 ladder walks (``TableSettings.albedo_ladder``, their photon factors times ``--photons``).  Walk
 time, photon count and file size go to benchmarks/results/halfspace_tables.json, merged by
 (g, eta, rung): each row records the commit and command that made it.  ``--cache`` writes to the
-user cache instead; ``--photons 0 --cache`` times the on-demand tables.
+user cache instead; ``--photons 0 --cache`` times the on-demand tables.  ``--incidence`` lists the
+beam's outside cosines (1: normal incidence, the ``tabulated`` model's tables; the oblique ones are
+``tabulated_incidence``'s other nodes, bssrdf_jax.models.INCIDENCE_NODES).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main(argv=None) -> int:
         "--walks", default="deep,ladder", help="deep: the walk at the top albedo; ladder: the cheaper rungs"
     )
     parser.add_argument("--cache", action="store_true", help="write to the user cache, not the package")
+    parser.add_argument("--incidence", default="1", help="comma-separated outside cosines of the beam")
     args = parser.parse_args(argv)
 
     from bssrdf_jax.models import _tabulated as tab
@@ -38,9 +41,14 @@ def main(argv=None) -> int:
     here = machine()  # before walking: the tables this run writes are outputs, not source changes
     rows = []
     for g in [float(x) for x in args.g.split(",")]:
-        for eta in [float(x) for x in args.etas.split(",")]:
-            settings = dataclasses.replace(tab.TableSettings(), n_photons=args.photons or None)
-            base_seed = int(1000 * g + 100 * eta)
+        for eta, mu in [
+            (float(e), float(c)) for e in args.etas.split(",") for c in args.incidence.split(",")
+        ]:
+            settings = dataclasses.replace(
+                tab.TableSettings(), n_photons=args.photons or None, incidence_cosine=mu
+            )
+            # normal incidence keeps the seeds its shipped tables were walked with
+            base_seed = int(1000 * g + 100 * eta) + (0 if mu == 1.0 else 7_000_000 + int(round(1000 * mu)))
             walks = []
             if "deep" in args.walks.split(","):
                 walks.append((None, settings.photons(g), base_seed))
@@ -57,6 +65,7 @@ def main(argv=None) -> int:
                 row = {
                     "g": g,
                     "eta": eta,
+                    "incidence_cosine": mu,
                     "ladder_top": ladder_top,
                     "photons": photons,
                     "walk_s": float(table["seconds"]),
@@ -74,15 +83,16 @@ def main(argv=None) -> int:
     path = RESULTS / name
     if path.exists():
         old = json.loads(path.read_text())
-        made = {(r["g"], r["eta"], r["ladder_top"]) for r in rows}
+        made = {(r["g"], r["eta"], r["incidence_cosine"], r["ladder_top"]) for r in rows}
         for row in old.get("tables", []):
             row.setdefault("ladder_top", None)
-            if (row["g"], row["eta"], row["ladder_top"]) not in made:
+            row.setdefault("incidence_cosine", 1.0)
+            if (row["g"], row["eta"], row["incidence_cosine"], row["ladder_top"]) not in made:
                 row.setdefault("commit", old["machine"].get("commit"))
                 row.setdefault("dirty", old["machine"].get("dirty"))
                 row.setdefault("command", old["machine"].get("command"))
                 rows.append(row)
-    rows.sort(key=lambda r: (r["g"], r["eta"], -(r["ladder_top"] or 1.0)))
+    rows.sort(key=lambda r: (r["g"], r["eta"], -r["incidence_cosine"], -(r["ladder_top"] or 1.0)))
     print(f"wrote {write_json(name, {'machine': here, 'settings': vars(args), 'tables': rows})}")
     return 0
 

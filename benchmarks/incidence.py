@@ -10,7 +10,7 @@
    ``IncidenceTabulatedHalfSpace``'s hat interpolation of its node tables (nodes
    bssrdf_jax.models.INCIDENCE_NODES; the normal node is the shipped table, the oblique nodes are
    walked here with ``--photons`` deep photons and the default ladder, then cached).
-2. Cost.  The 128 px marble cube (eta 1.5, constant environment, 16,384 samples): binned forward
+2. Cost.  The 128 px marble cube (eta 1.5, its directional light, 16,384 samples): binned forward
    and value + Jacobian (6 coefficients), tabulated vs tabulated_incidence vs pbd, interleaved,
    best of 30 (compile separately); prepare with and without the incidence split.
 3. Against Mitsuba 3 (volpath, every order): the cube at ``--size`` px, marble and skin1, under
@@ -90,8 +90,7 @@ def cost(settings, size=128):
     import data_synth
 
     marble = bj.materials.get("marble")
-    cube = data_synth.scenes.cube(size=size)
-    scene = bj.Scene(cube.mesh, cube.camera, [bj.EnvironmentLight(1.0)])
+    scene = data_synth.scenes.cube(size=size)  # its directional light: docs/profiles.md's cost scene
     out = {"size": size}
     t0 = time.perf_counter()
     plain = bj.prepare(scene, eta=1.5, n_samples=16384, progress=False)

@@ -1,6 +1,7 @@
 """Profile models vs exact transport: the tables and plots of docs/profiles.md.
 
     python -m benchmarks.profiles [--quick]
+    python -m benchmarks.profiles --docs-only   # rewrite the docs from results/profiles.json
 
 References (tests/reference, independent of the package): the photon tracer's radial exit
 profiles per scattering order (mc_profiles.npz, 2,000,000 photons per medium) and adding-doubling
@@ -479,9 +480,9 @@ def write_docs(report):
         "",
         "## Incidence angle",
         "",
-        "Every profile model (the table included) is for a normally incident beam; the renderer uses it for "
-        "light from any direction (times T(cos_i) cos_i). Total reflectance per unit entering flux at 60 and 80 "
-        "degrees over normal incidence (photon tracer):",
+        "Every named profile model (the table included) is for a normally incident beam; the renderer uses it for "
+        "light from any direction (times T(cos_i) cos_i). Total reflectance (single scattering included) per unit "
+        "entering flux at 60 and 80 degrees over normal incidence (photon tracer):",
         "",
         "| eta | albedo | normal | 60 deg | 80 deg | MC rel. stderr |",
         "|---|---|---|---|---|---|",
@@ -491,6 +492,7 @@ def write_docs(report):
             f"| {e['eta']} | {e['albedo']} | {e['total_normal']:.4f} | {_pct(e['rel_change_60'])} | "
             f"{_pct(e['rel_change_80'])} | {100 * e['stderr_rel']:.2f}% |"
         )
+    lines += _incidence_model_section()
     cost = report["render_cost"]
     lines += [
         "",
@@ -514,6 +516,113 @@ def write_docs(report):
 
 # the exact isotropic, index-matched totals R = 1 - H(1) sqrt(1 - albedo) (Chandrasekhar)
 CHANDRASEKHAR = {0.9: 0.41495, 0.99: 0.75272, 0.999: 0.91285}
+
+
+def _load_incidence():
+    path = ROOT / "benchmarks" / "results" / "incidence.json"
+    if not path.exists():
+        return None
+    import json
+
+    return json.loads(path.read_text())
+
+
+def _incidence_worst(inc):
+    """Worst signed errors of the multiply scattered total over the oblique cosines: (incidence
+    model, normal-incidence table)."""
+    rows = [r for r in inc["totals"] if r["incidence_cosine"] < 1.0]
+    return (
+        signed_worst([r["incidence_model_error"] for r in rows]),
+        signed_worst([r["normal_table_error"] for r in rows]),
+    )
+
+
+def _incidence_check():
+    what = (
+        "incidence angle: tabulated where it changes the total by > 3%, within 3% of the tracer at 46-80 deg"
+    )
+    inc = _load_incidence()
+    if inc is None:
+        return (what, False, "not tabulated")
+    model, normal = _incidence_worst(inc)
+    return (what, abs(model) <= 0.03, f"{_pct(model)} per angle ({_pct(normal)} normal-incidence table)")
+
+
+def _incidence_model_section():
+    """From benchmarks/results/incidence.json (python -m benchmarks.incidence), when present."""
+    inc = _load_incidence()
+    if inc is None:
+        return []
+    commit = str(inc["machine"].get("commit", "?"))[:8]
+    cosines = sorted(
+        {r["incidence_cosine"] for r in inc["totals"] if r["incidence_cosine"] < 1.0}, reverse=True
+    )
+    head = " | ".join(f"{np.degrees(np.arccos(c)):.0f} deg: normal table / per angle" for c in cosines)
+    lines = [
+        "",
+        "### Tabulated over the entry angle",
+        "",
+        "`bssrdf_jax.models.IncidenceTabulatedHalfSpace` walks a table per outside cosine of the beam (nodes "
+        f"{', '.join(f'{c:g}' for c in inc['settings']['incidence_nodes'])}; the oblique ones with "
+        f"{inc['settings']['photons']:,} deep photons and the ladder) and the renderer splits each sample's "
+        "irradiance among them by its arrival cosine (`prepare(..., incidence_nodes=...)`). Error of the multiply "
+        "scattered total (orders >= 2, per unit entering flux) against the photon tracer "
+        f"({inc['settings']['tracer_photons']:,} photons per point), g = 0, for the normal-incidence table and for "
+        f"the per-angle tables interpolated in cos (`python -m benchmarks.incidence`, commit {commit}):",
+        "",
+        f"| eta | albedo | {head} | tracer rel. stderr |",
+        "|---|---|" + "---|" * len(cosines) + "---|",
+    ]
+    for eta in sorted({r["eta"] for r in inc["totals"]}):
+        for albedo in sorted({r["albedo"] for r in inc["totals"]}):
+            rows = {
+                r["incidence_cosine"]: r for r in inc["totals"] if r["eta"] == eta and r["albedo"] == albedo
+            }
+            cells = " | ".join(
+                f"{_pct(rows[c]['normal_table_error'])} / {_pct(rows[c]['incidence_model_error'])}"
+                for c in cosines
+            )
+            worst_se = max(rows[c]["tracer_stderr_rel"] for c in cosines)
+            lines.append(f"| {eta} | {albedo} | {cells} | {100 * worst_se:.2f}% |")
+    model, normal = _incidence_worst(inc)
+    lines += ["", f"Worst: {_pct(model)} per angle, {_pct(normal)} with the normal-incidence table."]
+    cost = inc.get("cost")
+    if cost:
+        t = cost["models"]
+        lines += [
+            "",
+            f"Cost (marble cube, {cost['size']} px, eta 1.5, its directional light, 16,384 samples, float32, best of 30 "
+            f"interleaved): forward {1e3 * t['tabulated_incidence']['forward_s']:.2f} ms per angle vs "
+            f"{1e3 * t['tabulated']['forward_s']:.2f} ms (tabulated) and {1e3 * t['pbd']['forward_s']:.2f} ms (pbd); "
+            f"value + Jacobian {1e3 * t['tabulated_incidence']['value_jacobian_s']:.1f} vs "
+            f"{1e3 * t['tabulated']['value_jacobian_s']:.1f} and {1e3 * t['pbd']['value_jacobian_s']:.1f} ms; "
+            f"prepare {cost['prepare_incidence_s']:.1f} s with the split vs {cost['prepare_s']:.1f} s without; "
+            f"compile {t['tabulated_incidence']['value_jacobian_compile_s']:.0f} s (value + Jacobian) vs "
+            f"{t['tabulated']['value_jacobian_compile_s']:.0f} s.",
+        ]
+    vm = inc.get("versus_mitsuba")
+    if vm:
+        lines += [
+            "",
+            "Against Mitsuba 3 (the cube of benchmarks.model_vs_mitsuba, "
+            f"{inc['settings']['size']} px, {inc['settings']['spp']} spp x {inc['settings']['passes']}; the cube's "
+            "finite shape is in both): mean radiance ours / Mitsuba per channel, and mean relative error:",
+            "",
+            "| scene | tabulated ratio | per angle ratio | tabulated error | per angle error |",
+            "|---|---|---|---|---|",
+        ]
+        for label, entry in vm.items():
+            a, b = entry["tabulated"], entry["tabulated_incidence"]
+
+            def fmt(values):
+                return ", ".join(f"{v:.3f}" for v in values)
+
+            lines.append(
+                f"| {label} | {fmt(a['mean_radiance_ratio_ours_over_mitsuba'])} | "
+                f"{fmt(b['mean_radiance_ratio_ours_over_mitsuba'])} | {fmt(a['mean_relative_error'])} | "
+                f"{fmt(b['mean_relative_error'])} |"
+            )
+    return lines
 
 
 def _default_verdict(report):
@@ -556,7 +665,7 @@ def _default_verdict(report):
             ratio <= 1.0 and ratio_jac <= 1.0,
             f"{ratio:.2f}x; {ratio_jac:.2f}x",
         ),
-        ("incidence angle: tabulated where it changes the total by > 3% (above)", False, "not tabulated"),
+        _incidence_check(),
     ]
     met = all(ok for _, ok, _ in checks)
     lines = [
@@ -617,7 +726,18 @@ def _default_verdict(report):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer incidence photons, 64 px render")
+    parser.add_argument(
+        "--docs-only",
+        action="store_true",
+        help="only rewrite docs/profiles.md and .png from benchmarks/results/profiles.json (and incidence.json)",
+    )
     args = parser.parse_args(argv)
+    if args.docs_only:
+        import json
+
+        write_docs(json.loads((ROOT / "benchmarks" / "results" / "profiles.json").read_text()))
+        print("wrote docs/profiles.md, docs/profiles.png")
+        return 0
     mc, exact = load_references()
     report = {"machine": machine(), "settings": vars(args), "models": {}}
     for name in MODELS:

@@ -668,13 +668,14 @@ def write_report(quick: bool = False) -> Path:
                 "",
                 _machine_line(tables, name),
                 "",
-                "| g | eta | photons | walk s | file KB | truncated fraction |",
-                "|---|---|---|---|---|---|",
+                "| g | eta | incidence cosine | walk | photons | walk s | file KB | truncated fraction |",
+                "|---|---|---|---|---|---|---|---|",
             ]
             for r in tables["tables"]:
+                rung = "deep" if r.get("ladder_top") is None else f"ladder {r['ladder_top']:g}"
                 lines.append(
-                    f"| {r['g']:g} | {r['eta']:g} | {r['photons']:,} | {r['walk_s']:.0f} | {r['bytes'] / 1024:.0f} | "
-                    f"{r['truncated_fraction']:.1e} |"
+                    f"| {r['g']:g} | {r['eta']:g} | {r.get('incidence_cosine', 1.0):g} | {rung} | {r['photons']:,} | "
+                    f"{r['walk_s']:.0f} | {r['bytes'] / 1024:.0f} | {r['truncated_fraction']:.1e} |"
                 )
             lines.append("")
     lines += _calibration_section()
@@ -1392,6 +1393,8 @@ def readme_figures() -> list:
         groups = {}
         for r in rows:
             rung = "deep walk" if r.get("ladder_top") is None else f"ladder walk at {r['ladder_top']:g}"
+            if r.get("incidence_cosine", 1.0) != 1.0:
+                rung += f", incidence cosine {r['incidence_cosine']:g}"
             groups.setdefault((r["g"], rung), []).append(r)
 
         def etas(rs):
@@ -1409,7 +1412,8 @@ def readme_figures() -> list:
         # deep walks alone, are left out)
         walks, on_demand = {}, {}
         for r in cache["tables"] if cache else []:
-            walks.setdefault((r["g"], r["eta"]), []).append(r)
+            if r.get("incidence_cosine", 1.0) == 1.0:
+                walks.setdefault((r["g"], r["eta"]), []).append(r)
         for key, rs in walks.items():
             if any(r.get("ladder_top") is None for r in rs) and any(r.get("ladder_top") for r in rs):
                 on_demand[key] = sum(r["walk_s"] for r in rs)

@@ -62,7 +62,7 @@ def _model(name: str, own_shape: bool = False):
     try:
         return bj.models.resolve_model(name)
     except ValueError:
-        choices = list(bj.models.MODELS) + ([OWN_SHAPE] if own_shape else [])
+        choices = list(bj.models.MODELS + bj.models.OPT_IN_MODELS) + ([OWN_SHAPE] if own_shape else [])
         raise UsageError(f"--model must be one of {', '.join(choices)}, got {name!r}") from None
 
 
@@ -238,7 +238,12 @@ def _render(args) -> int:
     else:
         terms = bj.rendering.resolve_terms(terms, model)  # before the expensive prepare
         prepared = bj.prepare(
-            scene, eta=float(material.eta), n_samples=args.samples, seed=args.seed, n_bins=args.bins
+            scene,
+            eta=float(material.eta),
+            n_samples=args.samples,
+            seed=args.seed,
+            n_bins=args.bins,
+            incidence_nodes=model.incidence_nodes,
         )
         t1 = time.perf_counter()
         image = np.asarray(bj.render(prepared, material, terms=terms, mode=args.mode, model=model))
@@ -409,9 +414,9 @@ def _read_target(args):
     return io.read_image(path)[..., :3], None
 
 
-def _load_for_fit(args, prepare: bool = True):
+def _load_for_fit(args, prepare: bool = True, incidence_nodes=None):
     """(target, prepared) from a saved target or a plain image plus --scene; with
-    ``prepare=False``, (target, scene, eta)."""
+    ``prepare=False``, (target, scene, eta).  ``incidence_nodes``: the model's (prepare's)."""
     import bssrdf_jax as bj
 
     target, spec = _read_target(args)
@@ -433,7 +438,12 @@ def _load_for_fit(args, prepare: bool = True):
     if not prepare:
         return target, scene, float(eta)
     prepared = bj.prepare(
-        scene, eta=float(eta), n_samples=args.samples, n_single_nodes=args.single_nodes, seed=args.seed
+        scene,
+        eta=float(eta),
+        n_samples=args.samples,
+        n_single_nodes=args.single_nodes,
+        seed=args.seed,
+        incidence_nodes=incidence_nodes,
     )
     return target, prepared
 
@@ -554,7 +564,7 @@ def _fit(args) -> int:
         )
     else:
         _refuse_table_error(args)
-        target, prepared = _load_for_fit(args)
+        target, prepared = _load_for_fit(args, incidence_nodes=model.incidence_nodes)
         model = _layer_model(args, prepared.eta) or model
         result = fitting.fit(target, prepared, solver=args.solver, model=model)
         summary = result.summary()
@@ -601,7 +611,7 @@ def _mcmc(args) -> int:
         result, prepared, name = out.result, out.tables[0], OWN_SHAPE
     else:
         _refuse_table_error(args)
-        target, prepared = _load_for_fit(args)
+        target, prepared = _load_for_fit(args, incidence_nodes=model.incidence_nodes)
         model = _layer_model(args, prepared.eta) or model
         result = fitting.fit(target, prepared, model=model)
         name = result.model.name

@@ -232,7 +232,12 @@ def make_target(
         model = bj.models.resolve_model(model)
         sample_seed = 1_000_003 + seed
         prepared = bj.prepare(
-            scene, eta=float(material.eta), n_samples=n_samples, seed=sample_seed, progress=progress
+            scene,
+            eta=float(material.eta),
+            n_samples=n_samples,
+            seed=sample_seed,
+            progress=progress,
+            incidence_nodes=model.incidence_nodes,
         )
         clean = np.asarray(bj.render(prepared, material, model=model), dtype=np.float64)
         mask = prepared.mask

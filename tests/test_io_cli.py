@@ -131,7 +131,7 @@ def test_cli_models_are_the_library_models(capsys):
 
     assert main(["models"]) == 0
     listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
-    assert listed == list(bj.models.MODELS)
+    assert listed == list(bj.models.MODELS + bj.models.OPT_IN_MODELS)
     assert main(["render", "--model", "dipole2", "--out", "x.exr"]) == 2
     assert "--model must be one of jensen2001, better_dipole, pbd" in capsys.readouterr().err
 

@@ -286,6 +286,11 @@ def test_incidence_tables_render_light_at_its_entry_angle():
         0.0, 1.0, settings, cosines=(1.0, mu), progress=False
     )
     assert model.incidence_nodes == (1.0, mu)
+    from bssrdf_jax.scene._prepare import incidence_hats
+
+    hats = incidence_hats(np.array([1.0, 0.85, 0.55, 0.4, 0.05]), (1.0, 0.7, 0.4, 0.1))
+    expected = [[1, 0, 0, 0], [0.5, 0.5, 0, 0], [0, 0.5, 0.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    np.testing.assert_allclose(hats, expected, atol=1e-12)  # linear between nodes, constant beyond
     with pytest.raises(ValueError, match="prepare the scene with incidence_nodes"):
         bj.render_pixels(
             bj.prepare(scene, eta=1.0, n_samples=1024, progress=False), bj.Material(1, 1, 0, 1), model=model

@@ -7,8 +7,9 @@ from ._better_dipole import BetterDipole
 from ._dipole import Jensen2001
 from ._pbd import PhotonBeamDiffusion
 from ._tabulated import TabulatedHalfSpace
+from ._tabulated_incidence import IncidenceTabulatedHalfSpace
 
-__all__ = ["DEFAULT_MODEL", "MODELS", "describe_models", "resolve_model"]
+__all__ = ["DEFAULT_MODEL", "MODELS", "OPT_IN_MODELS", "describe_models", "resolve_model"]
 
 _REGISTRY = {
     "jensen2001": (Jensen2001, "the seed's classical dipole + exact single scattering (counts it twice)"),
@@ -18,13 +19,21 @@ _REGISTRY = {
         TabulatedHalfSpace,
         "exact half-space transport, Monte Carlo table per (g, eta) + exact single scattering",
     ),
+    "tabulated_incidence": (
+        IncidenceTabulatedHalfSpace,
+        "the tabulated model per entry angle of the light (scenes prepared with its incidence_nodes)",
+    ),
 }
-MODELS = tuple(_REGISTRY)
+# the models every scene and comparison takes; the opt-in ones need their own preparation
+# (prepare(..., incidence_nodes=model.incidence_nodes)) and walk their oblique tables on first use
+OPT_IN_MODELS = ("tabulated_incidence",)
+MODELS = tuple(name for name in _REGISTRY if name not in OPT_IN_MODELS)
 DEFAULT_MODEL = "pbd"
 
 
 def resolve_model(model) -> ProfileModel:
-    """A :class:`ProfileModel` from a name in :data:`MODELS` (default settings) or a model object.
+    """A :class:`ProfileModel` from a name in :data:`MODELS` or :data:`OPT_IN_MODELS` (default
+    settings) or a model object.
 
     Raises:
         ValueError: an unknown name or an object that is not a ProfileModel (before any work).
@@ -34,7 +43,7 @@ def resolve_model(model) -> ProfileModel:
     if isinstance(model, str) and model in _REGISTRY:
         return _REGISTRY[model][0]()
     raise ValueError(
-        f"model must be one of {MODELS} or a bssrdf_jax.models.ProfileModel instance, got {model!r}"
+        f"model must be one of {MODELS + OPT_IN_MODELS} or a bssrdf_jax.models.ProfileModel instance, got {model!r}"
     )
 
 
