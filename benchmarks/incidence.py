@@ -9,7 +9,9 @@
    (``tabulated``, what every profile model uses for light from any direction) and
    ``IncidenceTabulatedHalfSpace``'s hat interpolation of its node tables (nodes
    bssrdf_jax.models.INCIDENCE_NODES; the normal node is the shipped table, the oblique nodes are
-   walked here with ``--photons`` deep photons and the default ladder, then cached).
+   walked here with ``--photons`` deep photons and the default ladder, then cached; shipped
+   tables, where they exist, are used instead).  Also: how far the oblique nodes' own exit shapes
+   lie from the normal node's, which the renderer gives every node (exit cosines >= 0.2).
 2. Cost.  The 128 px marble cube (eta 1.5, its directional light, 16,384 samples): binned forward
    and value + Jacobian (6 coefficients), tabulated vs tabulated_incidence vs pbd, interleaved,
    best of 30 (compile separately); prepare with and without the incidence split.
@@ -60,12 +62,29 @@ def totals(settings, tracer_photons):
         t0 = time.perf_counter()
         normal, oblique = models_for(eta, settings)
         walk_s = time.perf_counter() - t0
+        photons = [
+            int(
+                tab.half_space_table(
+                    0.0, eta, dataclasses.replace(settings, incidence_cosine=c), progress=False
+                )["n_photons"]
+            )
+            for c in oblique.cosines[1:]
+        ]
         for albedo in ALBEDOS:
             medium = bj.Material(1.0 - albedo, albedo, 0.0, eta)
             node_totals = np.array(
                 [float(oblique.at_incidence(k).total(medium)[0]) for k in range(len(oblique.cosines))]
             )
             normal_total = float(normal.total(medium)[0])
+            # the renderer gives every node the normal node's exit shape: how far the nodes' own are
+            shapes = np.array(
+                [
+                    np.asarray(oblique.at_incidence(k).exit_shape(medium))[0]
+                    for k in range(len(oblique.cosines))
+                ]
+            )
+            seen = bj.models.EXIT_NODES >= 0.2
+            exit_change = float(np.max(np.abs(shapes[1:, seen] / shapes[0, seen] - 1)))
             for mu in COSINES:
                 _, tot = photon_tracer.trace(albedo, 0.0, eta, tracer_photons, rng, cos_incidence=mu)
                 reference = tot[1] / tracer_photons
@@ -79,7 +98,9 @@ def totals(settings, tracer_photons):
                         "tracer_stderr_rel": float(np.sqrt(tot[1]) / tot[1]),
                         "normal_table_error": normal_total / reference - 1,
                         "incidence_model_error": interpolated / reference - 1,
+                        "exit_shape_change_oblique_nodes": exit_change,
                         "oblique_walks_s": walk_s,
+                        "oblique_deep_photons": photons,
                     }
                 )
                 print({k: round(v, 4) if isinstance(v, float) else v for k, v in out[-1].items()}, flush=True)

@@ -558,13 +558,15 @@ def _incidence_model_section():
         {r["incidence_cosine"] for r in inc["totals"] if r["incidence_cosine"] < 1.0}, reverse=True
     )
     head = " | ".join(f"{np.degrees(np.arccos(c)):.0f} deg: normal table / per angle" for c in cosines)
+    counts = {n for r in inc["totals"] for n in r.get("oblique_deep_photons", [inc["settings"]["photons"]])}
+    photons = "/".join(f"{n:,}" for n in sorted(counts))
     lines = [
         "",
         "### Tabulated over the entry angle",
         "",
         "`bssrdf_jax.models.IncidenceTabulatedHalfSpace` walks a table per outside cosine of the beam (nodes "
         f"{', '.join(f'{c:g}' for c in inc['settings']['incidence_nodes'])}; the oblique ones with "
-        f"{inc['settings']['photons']:,} deep photons and the ladder) and the renderer splits each sample's "
+        f"{photons} deep photons and the ladder) and the renderer splits each sample's "
         "irradiance among them by its arrival cosine (`prepare(..., incidence_nodes=...)`). Error of the multiply "
         "scattered total (orders >= 2, per unit entering flux) against the photon tracer "
         f"({inc['settings']['tracer_photons']:,} photons per point), g = 0, for the normal-incidence table and for "
@@ -586,6 +588,14 @@ def _incidence_model_section():
             lines.append(f"| {eta} | {albedo} | {cells} | {100 * worst_se:.2f}% |")
     model, normal = _incidence_worst(inc)
     lines += ["", f"Worst: {_pct(model)} per angle, {_pct(normal)} with the normal-incidence table."]
+    change = [
+        r["exit_shape_change_oblique_nodes"] for r in inc["totals"] if "exit_shape_change_oblique_nodes" in r
+    ]
+    if change:
+        lines[-1] += (
+            " Every node's light leaves with the normal node's exit shape; the oblique nodes' own shapes lie within "
+            f"{100 * max(change):.1f}% of it (exit cosines >= 0.2, the albedos above)."
+        )
     cost = inc.get("cost")
     if cost:
         t = cost["models"]
@@ -622,6 +632,35 @@ def _incidence_model_section():
                 f"{fmt(b['mean_radiance_ratio_ours_over_mitsuba'])} | {fmt(a['mean_relative_error'])} | "
                 f"{fmt(b['mean_relative_error'])} |"
             )
+    path = ROOT / "benchmarks" / "results" / "recover_mitsuba_incidence.json"
+    if path.exists():
+        import json
+
+        rec = json.loads(path.read_text())
+        st = rec["settings"]
+        lines += [
+            "",
+            "Recovery from Mitsuba 3 targets (`python -m benchmarks.recover_mitsuba --models "
+            f"{st['models']} --out recover_mitsuba_incidence.json`, commit {str(rec['machine'].get('commit'))[:8]}; "
+            f"the cube under its directional light, eta 1, {st['size']} px, {st['spp']} spp x {st['passes']}): "
+            "least-squares bias per channel, and whether the MCMC 68% interval covers the truth:",
+            "",
+            "| material | model | sigma_a bias | sigma_s bias | 68% covers (sigma_a; sigma_s) | reduced chi2 |",
+            "|---|---|---|---|---|---|",
+        ]
+        for material, entry in rec["materials"].items():
+            for model, r in entry["models"].items():
+
+                def bias(key, r=r):
+                    return ", ".join(_pct(x, 0) for x in r[key]["relative_bias"])
+
+                def covers(key, r=r):
+                    return sum(r[key]["mcmc_68_covers_truth"])
+
+                lines.append(
+                    f"| {material} | {model} | {bias('sigma_a')} | {bias('sigma_s')} | "
+                    f"{covers('sigma_a')}/3; {covers('sigma_s')}/3 | {r['reduced_chi2']:.1f} |"
+                )
     return lines
 
 

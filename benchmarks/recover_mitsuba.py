@@ -1,7 +1,7 @@
 """Recovery of sigma_a, sigma_s from Mitsuba 3 targets (the full radiative transfer), by this model.
 
     python -m benchmarks.recover_mitsuba [--size 64] [--spp 1024] [--passes 4] [--steps 3000]
-                                         [--models pbd,better_dipole,jensen2001]
+                                         [--models pbd,better_dipole,jensen2001] [--out NAME.json]
 
 The cube of data_synth under its directional light, index-matched (eta = 1: Mitsuba cannot render
 a delta light through a smooth dielectric), for marble and skin1.  The target's noise std is the
@@ -11,7 +11,9 @@ interval covers it; then the same with a model discrepancy (fitting.model_discre
 multiplicative field over the surface, polynomials of degree ``--discrepancy-degree`` per
 channel, prior RMS ``--discrepancy-std``, marginalised; built at the plain fit, refitted, rebuilt
 and refitted once more), with its verdict and whether its MCMC 68% intervals cover the truth.
-Writes benchmarks/results/recover_mitsuba.json.
+A model of bssrdf_jax.models.OPT_IN_MODELS (tabulated_incidence) has the scene prepared with its
+incidence split (the other models render the same totals from it).
+Writes benchmarks/results/recover_mitsuba.json (or ``--out``).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ def main(argv=None):
     parser.add_argument("--materials", default="marble,skin1")
     parser.add_argument("--discrepancy-std", type=float, default=0.2)
     parser.add_argument("--discrepancy-degree", type=int, default=2)
+    parser.add_argument("--out", default="recover_mitsuba.json", help="results file name")
     args = parser.parse_args(argv)
 
     import bssrdf_jax as bj
@@ -76,7 +79,11 @@ def main(argv=None):
             progress=False,
         )
         synth_s = time.perf_counter() - t0
-        prepared = bj.prepare(scene, eta=1.0, n_samples=args.samples, n_single_nodes=16, progress=False)
+        nodes = [bj.models.resolve_model(m).incidence_nodes for m in args.models.split(",")]
+        nodes = next((n for n in nodes if n is not None), None)
+        prepared = bj.prepare(
+            scene, eta=1.0, n_samples=args.samples, n_single_nodes=16, progress=False, incidence_nodes=nodes
+        )
         per_model = {}
         for model in args.models.split(","):
             with warnings.catch_warnings(record=True) as caught:
@@ -122,7 +129,7 @@ def main(argv=None):
             }
             print(name, model, per_model[model], flush=True)
         report["materials"][name] = {"synth_s": synth_s, "models": per_model}
-    print(f"wrote {write_json('recover_mitsuba.json', report)}")
+    print(f"wrote {write_json(args.out, report)}")
     return 0
 
 

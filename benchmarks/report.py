@@ -1236,7 +1236,19 @@ def readme_figures() -> list:
                 + ".",
             ]
         inc = profiles.get("incidence")
-        if inc:
+        per_angle, _ = _load("incidence.json")
+        if per_angle:
+            rows = [r for r in per_angle["totals"] if r["incidence_cosine"] < 1.0]
+            normal = max((r["normal_table_error"] for r in rows), key=abs)
+            model = max((r["incidence_model_error"] for r in rows), key=abs)
+            out += [
+                "",
+                f"The incidence angle ({_stamp(per_angle, 'incidence.json')}): the multiply scattered light of a beam "
+                f"at 46-80 degrees differs from a normally incident one's by up to {_spct(normal)} (g = 0, eta 1-1.5, "
+                f"albedo 0.5-0.99, photon tracer); `tabulated_incidence` is within {_spct(model)} of it "
+                "([docs/profiles.md](docs/profiles.md)). Not modelled by any profile: the object's shape.",
+            ]
+        elif inc:
             worst60 = max(inc, key=lambda e: abs(e["rel_change_60"]))
             out += [
                 "",

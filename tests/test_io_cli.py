@@ -272,3 +272,25 @@ def test_cli_planar_layer_render_and_fit(tmp_path, capsys):
         assert message in capsys.readouterr().err
     assert main(["fit", str(target), "--layer", "skin1:1", "--free", "core", "--out", str(out)]) == 2
     assert "--layers/--free are exact regions" in capsys.readouterr().err
+
+
+def test_cli_synth_and_render_with_the_incidence_model(tmp_path):
+    """--model tabulated_incidence: synth and render prepare its incidence split themselves
+    (shipped tables, g = 0, eta 1.3), and the render records the model."""
+    target = tmp_path / "skin"
+    common = ["--model", "tabulated_incidence", "--samples", "2048", "--size", "12"]
+    assert main(["synth", "--scene", "sphere", "--material", "skin1", *common, "--out", str(target)]) == 0
+    meta = json.loads((tmp_path / "skin.json").read_text())["metadata"]
+    assert meta["settings"]["model"] == "tabulated_incidence"
+    assert meta["settings"]["incidence_nodes"] == list(bj_nodes())
+    out = tmp_path / "r.exr"
+    assert main(["render", "--mesh", "sphere", "--material", "skin1", *common, "--out", str(out)]) == 0
+    settings = json.loads(io.read_attributes(out)["bssrdf_settings"])
+    assert settings["model"] == "tabulated_incidence" and settings["incidence_nodes"] == list(bj_nodes())
+    assert io.read_image(out).max() > 0
+
+
+def bj_nodes():
+    import bssrdf_jax as bj
+
+    return bj.models.INCIDENCE_NODES
