@@ -588,13 +588,16 @@ def _incidence_model_section():
             lines.append(f"| {eta} | {albedo} | {cells} | {100 * worst_se:.2f}% |")
     model, normal = _incidence_worst(inc)
     lines += ["", f"Worst: {_pct(model)} per angle, {_pct(normal)} with the normal-incidence table."]
-    change = [
-        r["exit_shape_change_oblique_nodes"] for r in inc["totals"] if "exit_shape_change_oblique_nodes" in r
-    ]
+    change = {}
+    for r in inc["totals"]:
+        if "exit_shape_change_oblique_nodes" in r:
+            change[r["eta"]] = max(change.get(r["eta"], 0.0), r["exit_shape_change_oblique_nodes"])
     if change:
         lines[-1] += (
-            " Every node's light leaves with the normal node's exit shape; the oblique nodes' own shapes lie within "
-            f"{100 * max(change):.1f}% of it (exit cosines >= 0.2, the albedos above)."
+            " Every node's light leaves with the normal node's exit shape (not yet its own); the oblique nodes' own "
+            "shapes lie within "
+            + ", ".join(f"{100 * v:.1f}% at eta {eta:g}" for eta, v in sorted(change.items()))
+            + " of it (exit cosines >= 0.2, the albedos above)."
         )
     cost = inc.get("cost")
     if cost:
