@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from reference import photon_tracer  # tests/ is on sys.path (rootdir conftest)
 
 import bssrdf_jax as bj
 from bssrdf_jax.models import _tabulated as tab
@@ -234,11 +235,6 @@ def test_albedo_ladder_averages_cheaper_walks_in(tmp_path, monkeypatch):
 def test_oblique_walk_against_the_photon_tracer():
     """A beam entering at outside cosine 0.5 (60 degrees): the walk's single and multiple totals
     against the independent test tracer's (their difference within 4 combined standard errors)."""
-    import sys
-
-    sys.path.insert(0, str(REFERENCE.parent))
-    from reference import photon_tracer
-
     n = 200_000
     for eta, albedo in ((1.0, 0.9), (1.3, 0.5)):
         walk = trace_half_space(
@@ -267,12 +263,7 @@ def test_incidence_tables_render_light_at_its_entry_angle():
     total.  Its ratio to the normal-incidence table's render equals the independent photon
     tracer's ratio of the multiply scattered totals at 0.7 and at normal incidence (three albedos
     as the channels); exact = binned, the linear form = binned, and bad preparation refused."""
-    import sys
-
     import trimesh
-
-    sys.path.insert(0, str(REFERENCE.parent))
-    from reference import photon_tracer
 
     mu = 0.7
     mesh = trimesh.creation.box(extents=(60.0, 60.0, 20.0))

@@ -99,9 +99,10 @@ def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material,
         def one_chunk(chunk_positions):
             d2 = jnp.sum((chunk_positions[:, None, :] - sample_position[None, :, :]) ** 2, axis=-1)
             d = jnp.sqrt(d2)
+            in_disk = (d < radius)[..., None]  # the disk's samples: integrated exactly below
             out = 0.0
             for sample_power, evaluator in zip(sample_powers, evaluators, strict=True):
-                rd = jnp.where((d < radius)[..., None], 0.0, evaluator(d))  # (C, N, 3)
+                rd = jnp.where(in_disk, 0.0, evaluator(d))  # (C, N, 3)
                 out = out + jnp.einsum("pnc,nc->pc", rd, sample_power)
             return out
 

@@ -67,12 +67,13 @@ def linear_form(prepared: Prepared, model=DEFAULT_MODEL, terms=None, single_tabl
     columns = []
     bin_edges = path_nodes = g = None
     if "diffusion" in terms:
+        # the shape's hat functions at each pixel's exit cosine (once, for every incidence node)
+        hats = None if model.exit_shape(probe) is None else exit_hats(prepared.exit_cosine)  # (P, M)
         for histogram, _, _ in by_incidence(prepared, model):
             block = prepared.diffuse_exit[None, :, None] * histogram  # (3, P, B)
-            if model.exit_shape(probe) is None:
+            if hats is None:
                 columns.append(block)
-            else:  # one block per exit node: the shape's hat functions at each pixel's exit cosine
-                hats = exit_hats(prepared.exit_cosine)  # (P, M)
+            else:  # one block per exit node
                 columns += [block * hats[None, :, m, None] for m in range(hats.shape[-1])]
         bin_edges = prepared.bin_edges
     if "single" in terms and prepared.has_single:
