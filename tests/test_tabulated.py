@@ -168,6 +168,27 @@ def test_bad_table_files_are_refused_and_regenerated(tmp_path, monkeypatch):
         tab.load_table(path, settings.key(0.3, 1.25))  # another key
 
 
+def test_renderer_bins_in_one_evaluation_and_exit_interpolation(matched):
+    """The renderer's disk-and-bins call (one evaluation of C, its continuations as branches)
+    equals the separate disk and bins, inside the grid, above its top albedo (sigma_a = 0) and
+    beyond its last radius; the exit-shape gather equals numpy's linear interpolation."""
+    edges = jnp.asarray(np.concatenate([[0.3], np.geomspace(0.5, 3e3, 40)]))  # mm: past 1e3 mfp
+    for sigma_a in ((0.02, 0.2, 0.6), (0.0, 1e-6, 0.3), (0.0, 0.0, 0.0)):
+        material = bj.Material(sigma_a, (1.0, 1.0, 1.0), 0.0, 1.0)
+        fused = np.asarray(matched.disk_and_bins(0.3, edges, material))
+        separate = np.concatenate(
+            [np.asarray(matched.disk(0.3, material))[None], np.asarray(matched.bins(edges, material))]
+        )
+        np.testing.assert_allclose(fused, separate, rtol=1e-6, atol=1e-12)
+        assert np.all(np.isfinite(fused)) and np.all(fused >= -1e-9)
+    shape = jnp.asarray(np.random.default_rng(3).uniform(0.5, 1.5, (3, len(bj.models.EXIT_NODES))))
+    cosines = np.concatenate([[0.0, 1.0], bj.models.EXIT_NODES, np.random.default_rng(4).uniform(0, 1, 50)])
+    got = np.asarray(bj.models._base.exit_interpolate(jnp.asarray(cosines), shape))
+    for c in range(3):
+        expected = np.interp(cosines, bj.models.EXIT_NODES, np.asarray(shape[c]))
+        np.testing.assert_allclose(got[c], expected, rtol=1e-6)
+
+
 def test_renders_linearises_and_fits_like_the_other_models():
     """The model through the renderer (binned = exact), its linear form (exit-shape blocks
     included) and a fit of an own-model target of the index-matched cube."""

@@ -18,7 +18,7 @@ from ..physics import optics
 from ..physics._material import Material
 from ..physics._numerics import gauss_legendre
 
-__all__ = ["EXIT_NODES", "ProfileModel", "diffusion_length", "exit_hats"]
+__all__ = ["EXIT_NODES", "ProfileModel", "diffusion_length", "exit_hats", "exit_interpolate"]
 
 # outside exit cosines at which a model may give its exit radiance's angular shape
 EXIT_NODES = np.linspace(0.0, 1.0, 9)
@@ -31,6 +31,17 @@ def exit_hats(cosine):
     nodes = jnp.asarray(EXIT_NODES, cosine.dtype)
     step = float(EXIT_NODES[1] - EXIT_NODES[0])
     return jnp.maximum(0.0, 1.0 - jnp.abs(cosine[..., None] - nodes) / step)
+
+
+def exit_interpolate(cosine, shape):
+    """(3, ...): a shape given at :data:`EXIT_NODES` ((3, M)), linear between them, at outside
+    cosines (...) in [0, 1], channel first; equal to ``(exit_hats(cosine) @ shape.T)`` moved to
+    channel first, but a gather of the two neighbouring nodes instead of M hats per point."""
+    cosine = jnp.asarray(cosine)
+    scaled = cosine * (len(EXIT_NODES) - 1)
+    lower = jnp.clip(jnp.floor(scaled).astype(jnp.int32), 0, len(EXIT_NODES) - 2)
+    frac = scaled - lower
+    return shape[:, lower] * (1.0 - frac) + shape[:, lower + 1] * frac
 
 
 # nodes of the default annulus quadrature (in r = inner + (outer - inner) u^2)
@@ -112,6 +123,13 @@ class ProfileModel(eqx.Module):
         renderer's radial bins).  Default: :meth:`disk` of each annulus."""
         edges = jnp.asarray(edges)
         return self.disk(edges[1:], material, inner=edges[:-1])
+
+    def disk_and_bins(self, near_radius, edges, material: Material) -> jax.Array:
+        """(B, 3): the renderer's radial bins: the disk ``[0, near_radius]`` (mm, a scalar), then
+        the annuli of ``edges`` (B,) mm, ``edges[0] = near_radius``.  Default: :meth:`disk` and
+        :meth:`bins` (a model whose bins are differences of one cumulative evaluates it once)."""
+        disk = self.disk(jnp.asarray(near_radius, edges.dtype), material)
+        return jnp.concatenate([disk[None, :], self.bins(edges, material)])
 
     def total(self, material: Material) -> jax.Array:
         """(3,): ``int_0^inf R(r) 2 pi r dr``.  Default: a disk of 0.01 reduced mean free paths,

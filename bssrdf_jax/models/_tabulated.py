@@ -429,13 +429,18 @@ class TabulatedHalfSpace(ProfileModel):
                 even_spacing=True,  # both axes are log-spaced: the cell by arithmetic, no search
             ),
             totals=interpax.Interpolator1D(
-                jnp.asarray(log_u, dtype), jnp.asarray(table["total"], dtype), method="cubic2", extrap=True
+                jnp.asarray(log_u, dtype),
+                jnp.asarray(table["total"], dtype),
+                method="cubic2",
+                extrap=True,
+                even_spacing=True,
             ),
             exit_shapes=interpax.Interpolator1D(
                 jnp.asarray(log_u, dtype),
                 jnp.asarray(exit_shape_nodes(table, eta), dtype),
                 method="cubic2",
                 extrap=True,
+                even_spacing=True,
             ),
             log_u_range=(float(log_u[0]), float(log_u[-1])),
             log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
@@ -507,27 +512,38 @@ class TabulatedHalfSpace(ProfileModel):
         x = jnp.broadcast_to(jnp.log(u_in), rho.shape).reshape(-1)
         y = jnp.log(rho_in).reshape(-1)
         values = self.interpolant(x, y).reshape(rho.shape)
-        # albedo above the top node (sigma_a -> 0): a cubic in u matching value, slope and
-        # curvature at the node (C^2) and flat at u = 0 (C is smooth in the albedo at every radius)
-        edge = jnp.full_like(x, self.log_u_range[0])
-        c_x = self.interpolant(edge, y, dx=1).reshape(rho.shape)  # d/d log u
-        c_xx = self.interpolant(edge, y, dx=2).reshape(rho.shape)
-        slope, curvature = c_x / u_lo, (c_xx - c_x) / u_lo**2
-        cubic = (curvature * u_lo - slope) / (3.0 * u_lo**2)
-        du = jnp.minimum(u, u_lo) - u_lo
-        above = values + du * (slope + du * (0.5 * curvature + du * cubic))
-        values = jnp.where(u < u_lo, above, values)
-        total_edge = jnp.where(
-            u < u_lo, self._total_above_top(material, jnp.minimum(u, u_lo)), self.totals(jnp.log(u_in))
-        )
-        # radii beyond the last node: what is left to leave falls off like the better dipole's
-        inside = self._optical(material, u_in * u_in)
-        proxy_total = BetterDipole().total(inside)
-        left = proxy_total - self._proxy_disk(inside, jnp.maximum(rho, rho_hi))
-        left_edge = proxy_total - self._proxy_disk(inside, jnp.full_like(rho, rho_hi))
-        values = jnp.where(
-            rho > rho_hi, total_edge - (total_edge - values) * _safe_ratio(left, left_edge), values
-        )
+
+        # the two continuations below are branches (lax.cond), evaluated only when some point
+        # needs them: most renders need neither, and they cost two spline and two dipole
+        # evaluations per point (under vmap they become selects, as the wheres inside them are)
+        def above_top(values):
+            # albedo above the top node (sigma_a -> 0): a cubic in u matching value, slope and
+            # curvature at the node (C^2) and flat at u = 0 (C is smooth in the albedo at every radius)
+            edge = jnp.full_like(x, self.log_u_range[0])
+            c_x = self.interpolant(edge, y, dx=1).reshape(rho.shape)  # d/d log u
+            c_xx = self.interpolant(edge, y, dx=2).reshape(rho.shape)
+            slope, curvature = c_x / u_lo, (c_xx - c_x) / u_lo**2
+            cubic = (curvature * u_lo - slope) / (3.0 * u_lo**2)
+            du = jnp.minimum(u, u_lo) - u_lo
+            above = values + du * (slope + du * (0.5 * curvature + du * cubic))
+            return jnp.where(u < u_lo, above, values)
+
+        values = jax.lax.cond(jnp.any(u < u_lo), above_top, lambda values: values, values)
+
+        def beyond_last(values):
+            # radii beyond the last node: what is left to leave falls off like the better dipole's
+            total_edge = jnp.where(
+                u < u_lo, self._total_above_top(material, jnp.minimum(u, u_lo)), self.totals(jnp.log(u_in))
+            )
+            inside = self._optical(material, u_in * u_in)
+            proxy_total = BetterDipole().total(inside)
+            left = proxy_total - self._proxy_disk(inside, jnp.maximum(rho, rho_hi))
+            left_edge = proxy_total - self._proxy_disk(inside, jnp.full_like(rho, rho_hi))
+            return jnp.where(
+                rho > rho_hi, total_edge - (total_edge - values) * _safe_ratio(left, left_edge), values
+            )
+
+        values = jax.lax.cond(jnp.any(rho > rho_hi), beyond_last, lambda values: values, values)
         # radii below the first node: C ~ rho^2
         values = jnp.where(rho < rho_lo, values * (jnp.minimum(rho, rho_lo) / rho_lo) ** 2, values)
         # albedo below the lowest node: orders >= 2 scale as albedo^2
@@ -575,6 +591,11 @@ class TabulatedHalfSpace(ProfileModel):
         edges = jnp.asarray(edges, material.sigma_a.dtype)
         cumulative = self._cumulative_optical(material, edges[:, None] * material.sigma_t)  # (B + 1, 3)
         return cumulative[1:] - cumulative[:-1]
+
+    def disk_and_bins(self, near_radius, edges, material: Material):
+        # one evaluation of C at 0 (exactly 0) and every edge, not one for the disk and one for the bins
+        edges = jnp.asarray(edges, material.sigma_a.dtype)
+        return self.bins(jnp.concatenate([jnp.zeros_like(edges[:1]), edges]), material)
 
     def total(self, material: Material):
         return self._total_optical(self._check(material))

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from ..models import ProfileModel
-from ..models._base import exit_hats
+from ..models._base import exit_interpolate
 from ..physics._material import Material
 from ..scene._prepare import Prepared, pixel_mesh
 
@@ -60,22 +60,22 @@ def by_incidence(prepared: Prepared, model: ProfileModel):
 
 
 def exit_factor(prepared: Prepared, model: ProfileModel, material: Material):
-    """(P, 3) per-pixel factor of the model's exit shape at the pixel's exit cosine, or 1."""
+    """(3, P) per-pixel factor of the model's exit shape at the pixel's exit cosine (channel
+    first, as the histogram product), or 1."""
     shape = model.exit_shape(material)
     if shape is None:
         return 1.0
-    return exit_hats(prepared.exit_cosine) @ shape.T
+    return exit_interpolate(prepared.exit_cosine, shape)
 
 
 def diffusion_weights(model: ProfileModel, material: Material, bin_edges, near_radius):
     """(3, B): per channel, the profile averaged over each radial bin (mm^-2; column 0 over the
     near-field disk, whose integral is exact), times the exit scale."""
     radius = jnp.asarray(near_radius, bin_edges.dtype)
-    disk = model.disk(radius, material) / (jnp.pi * radius**2)  # (3,)
     edges = bin_edges[1:]
-    areas = jnp.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
-    averages = model.bins(edges, material) / areas[:, None]  # (B - 1, 3)
-    return model.exit_scale(material) * jnp.concatenate([disk[None, :], averages]).T
+    areas = jnp.concatenate([(jnp.pi * radius**2)[None], jnp.pi * (edges[1:] ** 2 - edges[:-1] ** 2)])
+    averages = model.disk_and_bins(radius, edges, material) / areas[:, None]  # (B, 3)
+    return model.exit_scale(material) * averages.T
 
 
 def diffusion_binned(prepared: Prepared, model: ProfileModel, material: Material):
@@ -83,8 +83,10 @@ def diffusion_binned(prepared: Prepared, model: ProfileModel, material: Material
     summed = 0.0
     for histogram, _, node_model in by_incidence(prepared, model):
         weights = diffusion_weights(node_model, material, prepared.bin_edges, prepared.near_radius)
-        summed = summed + jnp.einsum("cpb,cb->pc", histogram, weights)
-    return prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material) * summed
+        summed = summed + jnp.einsum("cpb,cb->cp", histogram, weights)
+    # channel first until the end: a (P, 3) product with the exit factor cost 0.1 ms more per
+    # 6,400-pixel render (the transposes around it), more than the factor itself
+    return (prepared.diffuse_exit[None, :] * exit_factor(prepared, model, material) * summed).T
 
 
 def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material, chunk: int):
@@ -123,5 +125,5 @@ def diffusion_exact(prepared: Prepared, model: ProfileModel, material: Material,
     for histogram, _, node_model in nodes:
         disk = node_model.disk(jnp.asarray(radius, prepared.position.dtype), material) / (jnp.pi * radius**2)
         near = near + histogram[:, :, 0].T * disk
-    exit_ = prepared.diffuse_exit[:, None] * exit_factor(prepared, model, material)
-    return model.exit_scale(material) * exit_ * (summed + near)
+    exit_ = prepared.diffuse_exit[None, :] * exit_factor(prepared, model, material)  # (3, P)
+    return model.exit_scale(material) * exit_.T * (summed + near)
