@@ -165,6 +165,12 @@ class ProfileModel(eqx.Module):
         del material
         return None
 
+    def exit_shape_basis(self):
+        """(R, M) with orthonormal rows spanning every :meth:`exit_shape` of the model (so a shape
+        is ``(shape @ basis.T) @ basis``), or None: the M hat functions themselves (the default).
+        The linear form then has R blocks of columns per incidence node instead of M."""
+        return None
+
     def for_material(self, material: Material) -> ProfileModel:
         """This model ready for ``material`` (called with concrete values, before tracing).
 

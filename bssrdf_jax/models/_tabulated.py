@@ -53,6 +53,8 @@ __all__ = ["TableSettings", "TabulatedHalfSpace", "half_space_table", "table_pat
 TABLE_FORMAT = "bssrdf-halfspace-table/1"
 LADDER_FORMAT = "bssrdf-halfspace-ladder/1"
 SHIPPED_ETAS = (1.0, 1.3, 1.33, 1.4, 1.5)
+# the exit shape's relative error allowed in its reduced basis (TabulatedHalfSpace.exit_tolerance)
+EXIT_TOLERANCE = 2e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -367,6 +369,21 @@ def exit_shape_nodes(table: dict, eta: float) -> np.ndarray:
     return shape / ((shape @ hats.T) @ assumed)[:, None]
 
 
+def exit_shape_basis(shapes: np.ndarray, tolerance: float):
+    """(basis (R, M) with orthonormal rows, coefficients (K, R), error): the fewest right singular
+    vectors of the exit shapes (K, M) (:func:`exit_shape_nodes`) that reproduce every albedo
+    node's shape within ``tolerance`` (relative, at every exit node); ``error`` is the largest
+    relative difference left.  The shapes of a table have numerical rank 3-5, so the linear form
+    needs R blocks of columns per incidence node instead of M = 9."""
+    _, values, vt = np.linalg.svd(shapes, full_matrices=False)
+    for rank in range(1, len(values) + 1):
+        coefficients = shapes @ vt[:rank].T
+        error = float(np.max(np.abs(coefficients @ vt[:rank] / shapes - 1.0)))
+        if error <= tolerance:
+            break
+    return vt[:rank], coefficients, error
+
+
 def _multiple_at_albedo_one(g: float, eta: float) -> float:
     """Orders >= 2 per unit entering flux of a conservative half-space: 1 - single (exact: a
     conservative half-space returns all the light that entered)."""
@@ -393,31 +410,51 @@ class TabulatedHalfSpace(ProfileModel):
 
     Args:
         settings: the table's settings (:class:`TableSettings`).
+        exit_tolerance: the exit shape is kept in the fewest singular vectors of the table's
+            shapes that reproduce each albedo node's within this relative error
+            (:func:`exit_shape_basis`; 0 keeps them all): fewer columns in the linear form, so
+            cheaper MCMC.  The error left is ``exit_shape_error``.
     """
 
     settings: TableSettings = eqx.field(static=True, default=TableSettings())
+    exit_tolerance: float = eqx.field(static=True, default=EXIT_TOLERANCE)
     g: float | None = eqx.field(static=True, default=None)
     eta: float | None = eqx.field(static=True, default=None)
     interpolant: interpax.Interpolator2D | None = None
     totals: interpax.Interpolator1D | None = None
-    exit_shapes: interpax.Interpolator1D | None = None
+    exit_shapes: interpax.Interpolator1D | None = None  # the shape's coefficients in the basis
+    shape_basis: jax.Array | None = None  # (R, M), orthonormal rows
     log_u_range: tuple | None = eqx.field(static=True, default=None)
     log_rho_range: tuple | None = eqx.field(static=True, default=None)
     # orders >= 2 of a conservative half-space: all the entering light but the single-scattered
     # (depends on g and eta only: computed once at binding, a 64 x 64 quadrature)
     multiple_at_albedo_one: float | None = eqx.field(static=True, default=None)
+    exit_shape_error: float | None = eqx.field(static=True, default=None)
     name: ClassVar[str] = "tabulated"
     separates_single: ClassVar[bool] = True
 
     @classmethod
-    def for_medium(cls, g: float, eta: float, settings: TableSettings | None = None, progress: bool = True):
+    def for_medium(
+        cls,
+        g: float,
+        eta: float,
+        settings: TableSettings | None = None,
+        progress: bool = True,
+        exit_tolerance: float = EXIT_TOLERANCE,
+    ):
+        if not 0.0 <= float(exit_tolerance) < 1.0:
+            raise ValueError(f"exit_tolerance must lie in [0, 1), got {exit_tolerance}")
         settings = settings or TableSettings()
         table = half_space_table(g, eta, settings, progress=progress)
         log_u = np.log(table["u_nodes"])
         log_rho = np.log(table["radius_edges"])
         dtype = jnp.result_type(float)
+        basis, coefficients, shape_error = exit_shape_basis(
+            exit_shape_nodes(table, eta), float(exit_tolerance)
+        )
         return cls(
             settings=settings,
+            exit_tolerance=float(exit_tolerance),
             g=float(g),
             eta=float(eta),
             interpolant=interpax.Interpolator2D(
@@ -437,14 +474,16 @@ class TabulatedHalfSpace(ProfileModel):
             ),
             exit_shapes=interpax.Interpolator1D(
                 jnp.asarray(log_u, dtype),
-                jnp.asarray(exit_shape_nodes(table, eta), dtype),
+                jnp.asarray(coefficients, dtype),
                 method="cubic2",
                 extrap=True,
                 even_spacing=True,
             ),
+            shape_basis=jnp.asarray(basis, dtype),
             log_u_range=(float(log_u[0]), float(log_u[-1])),
             log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
             multiple_at_albedo_one=_multiple_at_albedo_one(g, eta),
+            exit_shape_error=shape_error,
         )
 
     def for_material(self, material: Material) -> TabulatedHalfSpace:
@@ -465,7 +504,9 @@ class TabulatedHalfSpace(ProfileModel):
                     f"this table is for g = {self.g}, eta = {self.eta}; the material has g = {g[0]}, eta = {eta}"
                 )
             return self
-        return TabulatedHalfSpace.for_medium(float(g[0]), eta, self.settings)
+        return TabulatedHalfSpace.for_medium(
+            float(g[0]), eta, self.settings, exit_tolerance=self.exit_tolerance
+        )
 
     # --- evaluation -----------------------------------------------------------------------
 
@@ -576,7 +617,11 @@ class TabulatedHalfSpace(ProfileModel):
         material = self._check(material)
         u_lo, u_hi, _, _ = self._ranges()
         u = sqrt0(material.sigma_a / material.sigma_t)
-        return self.exit_shapes(jnp.log(jnp.where(u < u_lo, u_lo, jnp.where(u > u_hi, u_hi, u))))
+        coefficients = self.exit_shapes(jnp.log(jnp.where(u < u_lo, u_lo, jnp.where(u > u_hi, u_hi, u))))
+        return coefficients @ self.shape_basis
+
+    def exit_shape_basis(self):
+        return self.shape_basis
 
     def disk(self, radius, material: Material, inner=0.0):
         material = self._check(material)

@@ -145,5 +145,8 @@ class IncidenceTabulatedHalfSpace(ProfileModel):
     def exit_shape(self, material: Material):
         return self._normal().exit_shape(material)
 
+    def exit_shape_basis(self):
+        return self._normal().exit_shape_basis()
+
     def pointwise(self, material: Material, r_min, r_max):
         return self._normal().pointwise(material, r_min, r_max)

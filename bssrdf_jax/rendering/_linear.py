@@ -7,7 +7,8 @@ vector of material-dependent weights (K = B + 2 J per channel):
   near-field disk, then over each radial bin, times the model's exit scale); operator
   ``diffuse_exit x`` the radial histogram (bin 0: the near field's control-variate power); for
   a model with an exit shape, M such blocks, each times one hat function of the pixels' exit
-  cosines; for a model tabulated over the light's entry angle, such blocks per incidence node
+  cosines (R blocks, one per vector of the model's ``exit_shape_basis`` where it has one);
+  for a model tabulated over the light's entry angle, such blocks per incidence node
   (each node's share of the histogram, each with its own profile);
 - columns B .. B+2J-1: single scattering through a :class:`SingleScatteringTable` (g fixed).
 
@@ -67,13 +68,19 @@ def linear_form(prepared: Prepared, model=DEFAULT_MODEL, terms=None, single_tabl
     columns = []
     bin_edges = path_nodes = g = None
     if "diffusion" in terms:
-        # the shape's hat functions at each pixel's exit cosine (once, for every incidence node)
-        hats = None if model.exit_shape(probe) is None else exit_hats(prepared.exit_cosine)  # (P, M)
+        # the shape's basis at each pixel's exit cosine (once, for every incidence node): the hat
+        # functions, or the model's reduced basis of its shapes
+        hats = None
+        if model.exit_shape(probe) is not None:
+            hats = exit_hats(prepared.exit_cosine)  # (P, M)
+            basis = model.exit_shape_basis()
+            if basis is not None:
+                hats = hats @ basis.T  # (P, R)
         for histogram, _, _ in by_incidence(prepared, model):
             block = prepared.diffuse_exit[None, :, None] * histogram  # (3, P, B)
             if hats is None:
                 columns.append(block)
-            else:  # one block per exit node
+            else:  # one block per exit node (or basis vector)
                 columns += [block * hats[None, :, m, None] for m in range(hats.shape[-1])]
         bin_edges = prepared.bin_edges
     if "single" in terms and prepared.has_single:
@@ -109,13 +116,16 @@ def linear_weights(form: LinearForm, material: Material):
     parts = []
     if form.bin_edges is not None:
         nodes = form.model.incidence_nodes
-        shape = form.model.exit_shape(material)
+        shape = form.model.exit_shape(material)  # (3, M)
+        basis = form.model.exit_shape_basis()
+        if shape is not None and basis is not None:
+            shape = shape @ basis.T  # (3, R): the shape's coefficients
         for k in range(1 if nodes is None else len(nodes)):
             node_model = form.model.at_incidence(k)
             weights = diffusion_weights(node_model, material, form.bin_edges, form.near_radius)  # (3, B)
             if shape is None:
                 parts.append(weights)
-            else:  # (3, M x B): the blocks of linear_form, node by node
+            else:  # (3, M x B) or (3, R x B): the blocks of linear_form, node by node
                 parts.append((shape[:, :, None] * weights[:, None, :]).reshape(3, -1))
     if form.path_nodes is not None:
         material = check_g(material, np.asarray(form.g), "the linear form")
