@@ -1,8 +1,9 @@
 """Time the main job end to end: ``bssrdf demo`` as a user runs it (a fresh process, imports included).
 
-    python -m benchmarks.demo
+    python -m benchmarks.demo [--model pbd]
 
-Writes benchmarks/results/demo.json: wall time, the demo's own stage times (synthesising the target,
+Writes benchmarks/results/demo.json (demo_<model>.json with ``--model``, the same job with
+another profile model, for the side-by-side cost): wall time, the demo's own stage times (synthesising the target,
 preparing the fit's geometry, least squares and MCMC with their compiles, the report), the
 recovered coefficients' errors, interval coverage and the goodness-of-fit verdict.
 """
@@ -23,12 +24,14 @@ from benchmarks._common import machine, write_json
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.parse_args(argv)
+    parser.add_argument("--model", default=None, help="another profile model than the demo's default")
+    args = parser.parse_args(argv)
     out = Path(tempfile.mkdtemp(prefix="bssrdf-demo-"))
+    command = ["demo", "--out", str(out)] + ([] if args.model is None else ["--model", args.model])
     try:
         t0 = time.perf_counter()
         bssrdf = Path(sys.executable).with_name("bssrdf")
-        subprocess.run([str(bssrdf), "demo", "--out", str(out)], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run([str(bssrdf), *command], check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
         report = json.loads((out / "report.json").read_text())
     finally:
@@ -43,9 +46,11 @@ def main(argv=None) -> int:
         "covered_68": sum(r["covered_68"] for r in report["table"]),
         "coefficients": len(report["table"]),
         "adequacy": report["fit"].get("adequacy"),
+        "model": report["fit"].get("model"),
     }
     print(json.dumps({k: v for k, v in result.items() if k != "machine"}, indent=1))
-    print(f"wrote {write_json('demo.json', result)}")
+    name = "demo.json" if args.model is None else f"demo_{args.model}.json"
+    print(f"wrote {write_json(name, result)}")
     return 0
 
 

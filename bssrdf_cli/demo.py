@@ -53,14 +53,14 @@ def run_demo(
     walkers: int = 32,
     fit_samples: int = 262144,
     target_samples: int = 1048576,
-    model="pbd",
+    model=None,
 ) -> dict:
     import bssrdf_jax as bj
     import data_synth
     import fitting
     from bssrdf_jax import io
 
-    model = bj.models.resolve_model(model)
+    model = bj.models.resolve_model(bj.models.DEFAULT_MODEL if model is None else model)
 
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()

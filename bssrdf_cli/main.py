@@ -60,7 +60,7 @@ def _model(name: str, own_shape: bool = False):
     if own_shape and name == OWN_SHAPE:
         return OWN_SHAPE
     try:
-        return bj.models.resolve_model(name)
+        return bj.models.resolve_model(bj.models.DEFAULT_MODEL if name is None else name)
     except ValueError:
         choices = list(bj.models.MODELS + bj.models.OPT_IN_MODELS) + ([OWN_SHAPE] if own_shape else [])
         raise UsageError(f"--model must be one of {', '.join(choices)}, got {name!r}") from None
@@ -74,7 +74,7 @@ def _layer_model(args, eta: float):
         return None
     import bssrdf_jax as bj
 
-    if args.model != "pbd":
+    if args.model is not None:
         raise UsageError("--layer selects the two-layer diffusion model; leave out --model")
     if getattr(args, "layers", None) or getattr(args, "free", None):
         raise UsageError(
@@ -175,7 +175,7 @@ def _render_layers(args) -> int:
             raise UsageError(
                 f"{flag} does not apply with --layers (the scene file gives every region's mesh and medium)"
             )
-    if args.model not in ("pbd", OWN_SHAPE):
+    if args.model not in (None, OWN_SHAPE):
         raise UsageError(
             "with --layers the render is exact transport through the regions (--model own-shape)"
         )
@@ -650,9 +650,10 @@ def _demo(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bssrdf", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    model_help = "profile model (see `bssrdf models`; default pbd)"
+    # the library's DEFAULT_MODEL (not imported here: --help stays fast without jax)
+    model_help = "profile model (see `bssrdf models`; default tabulated)"
     own_help = (
-        "profile model (see `bssrdf models`; default pbd), or own-shape: exact transport in the "
+        "profile model (see `bssrdf models`; default tabulated), or own-shape: exact transport in the "
         "object's own mesh (path tables; eta = 1 with any light, eta != 1 with --light env only)"
     )
     paths_help = "--model own-shape: camera paths per pixel and extinction node"
@@ -689,7 +690,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.add_argument("--mode", default="binned", choices=("binned", "exact"))
     render.add_argument("--out", required=True, help="output EXR (linear radiance)")
-    render.add_argument("--model", default="pbd", help=own_help)
+    render.add_argument("--model", default=None, help=own_help)
     render.add_argument(
         "--layer",
         help="a planar layer MATERIAL:THICKNESS_MM over the medium (the two-layer diffusion model, the layer known)",
@@ -729,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", required=True, help="output path (without extension), or a folder with --suite"
     )
     synth.add_argument("--png", help="also write an sRGB PNG of the target")
-    synth.add_argument("--model", default="pbd", help="profile model of the bssrdf backend")
+    synth.add_argument("--model", default=None, help="profile model of the bssrdf backend")
     synth.set_defaults(run=_synth)
 
     for name, runner, help_text in (
@@ -748,7 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--seed", type=_positive_int(0), default=0)
         p.add_argument("--out", required=True)
-        p.add_argument("--model", default="pbd", help=own_help)
+        p.add_argument("--model", default=None, help=own_help)
         p.add_argument(
             "--layer",
             help="a planar layer MATERIAL:THICKNESS_MM over the medium (the two-layer diffusion model, the layer known)"
@@ -782,7 +783,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo_out")
     demo.add_argument("--size", type=_positive_int(16, 1024), default=96)
     demo.add_argument("--steps", type=_positive_int(10), default=4000)
-    demo.add_argument("--model", default="pbd", help=model_help)
+    demo.add_argument("--model", default=None, help=model_help)
     demo.set_defaults(run=_demo)
 
     materials = sub.add_parser("materials", help="list the measured material presets (mm^-1)")

@@ -22,6 +22,7 @@ from ._problem import (
     Problem,
     as_list,
     build_problem,
+    check_free_g,
     check_single_intervals,
     default_initial_material,
     floored_mask,
@@ -381,7 +382,7 @@ def fit(
             to non-finite residuals raises ``FloatingPointError``.
         free: which of ``"sigma_a"``, ``"sigma_s"``, ``"g"`` to fit.
         mode, terms, model: passed to :func:`bssrdf_jax.render_pixels` (``model``: a profile
-            model name or :class:`bssrdf_jax.models.ProfileModel`, default ``"pbd"``;
+            model name or :class:`bssrdf_jax.models.ProfileModel`, default ``"tabulated"``;
             ``terms=None``: every term of the model).
         g: HG g of the default initial material.
         rtol, atol: the solver's convergence tolerances (None: :func:`default_tolerances`, by
@@ -420,7 +421,10 @@ def fit(
     if any(p.eta != eta for p in prepared_list):
         raise ValueError("all prepared scenes of one fit must share one eta")
     # validate everything (shapes, masks, NaN, noise) before any rendering
-    model = bj.models.resolve_model(model).for_material(bj.Material(1.0, 1.0, g, eta))
+    model = bj.models.resolve_model(model)
+    if not tables:  # a path table refuses free g itself (below)
+        check_free_g(model, free)
+    model = model.for_material(bj.Material(1.0, 1.0, g, eta))
     build_problem(
         targets,
         prepared,

@@ -86,7 +86,7 @@ def fit_own_shape(
     spp: int = 256,
     spread: float = 2.0,
     max_rounds: int = 3,
-    fast_model: str = bj.models.DEFAULT_MODEL,
+    fast_model: str = "pbd",
     n_samples: int = 65536,
     seed: int = 0,
     progress: bool = True,

@@ -214,6 +214,17 @@ def as_list(values, what: str, kind) -> list:
     return items
 
 
+def check_free_g(model, free):
+    """``model``, or a ValueError when ``free`` includes g and the model's data fix g (before its
+    table is loaded or walked)."""
+    if "g" in tuple(free) and model.fixed_g:
+        raise ValueError(
+            f"free includes 'g', but model {model.name!r} is tabulated at one g (its table's): "
+            "fit g with model='pbd' (or another model without a table)"
+        )
+    return model
+
+
 def build_problem(
     targets,
     prepared,
@@ -256,7 +267,7 @@ def build_problem(
         raise ValueError("at least one parameter must be free")
     if "g" in free and any(isinstance(p, PathTable) for p in prepared):
         raise ValueError("a path table is traced for one g: free may not include 'g' with a PathTable")
-    model = bj.models.resolve_model(model).for_material(base)
+    model = check_free_g(bj.models.resolve_model(model), free).for_material(base)
     if terms is not None:
         terms = bj.rendering.resolve_terms(terms, model)
     selects, data, weights, known = [], [], [], []

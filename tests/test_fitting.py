@@ -274,7 +274,10 @@ def test_mcmc_outputs(cube, tmp_path):
             clean, prepared, fitting.fit(clean, prepared), n_walkers=16, n_steps=40, progress=False
         )
     assert chain.likelihood == "compressed"
-    with_g = fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3)
+    # g free: a model without a table (the default tabulated model fixes g, and says so)
+    with pytest.raises(ValueError, match="fit g with model='pbd'"):
+        fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3)
+    with_g = fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3, model="pbd")
     with pytest.raises(ValueError, match="compress=True needs"):
         fitting.mcmc(clean, prepared, with_g, compress=True, progress=False)
     assert chain.chain.shape == (40, 16, 6)

@@ -159,12 +159,14 @@ def test_pbd_radial_profile_against_monte_carlo(mc):
         assert error < 0.40, (mc["configs"][i], error)
 
 
-def test_pbd_is_the_most_accurate_profile(mc):
-    """The default model: its worst profile error at albedo >= 0.9 beats the other models'."""
+def test_the_default_is_the_most_accurate_profile(mc):
+    """The default model, the exact half-space table: its worst profile error at albedo >= 0.9
+    beats pbd's, the best diffusion model, whose own beats the dipoles'."""
     worst = {}
     for model in profiles.MODELS:
         worst[model] = max(profile_errors(mc, i, model, "all", (0.1, 10.0))[0] for i in configs(mc, 0.9))
-    assert profiles.DEFAULT_MODEL == "pbd"
+    assert profiles.DEFAULT_MODEL == "tabulated"
+    assert worst["tabulated"] < 0.5 * worst["pbd"], worst
     assert worst["pbd"] < 0.5 * min(worst["jensen2001"], worst["better_dipole"])
 
 

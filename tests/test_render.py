@@ -196,8 +196,8 @@ def test_pixel_gradients_match_finite_differences(mode, x64):
     sigma_s = np.array([2.0, 1.5, 1.0])
 
     def pixel_sum(sa, ss):
-        m = bj.Material(sa, ss, g=0.2, eta=1.3)
-        img = bj.render(prep, m, mode=mode, chunk=16)
+        m = bj.Material(sa, ss, g=0.2, eta=1.3)  # a g without a shipped table: pbd
+        img = bj.render(prep, m, mode=mode, chunk=16, model="pbd")
         weights = jnp.linspace(0.5, 1.5, img.size).reshape(img.shape)
         return jnp.sum(weights * img)
 

@@ -69,7 +69,7 @@ def test_table_gradients_match_finite_differences(x64):
     sigma_s = np.array([2.0, 1.5, 1.0])
 
     def pixel_sum(sa, ss):
-        img = bj.render(prep, bj.Material(sa, ss, g=0.2, eta=1.3), single_table=table)
+        img = bj.render(prep, bj.Material(sa, ss, g=0.2, eta=1.3), single_table=table, model="pbd")
         weights = jnp.linspace(0.5, 1.5, img.size).reshape(img.shape)
         return jnp.sum(weights * img)
 

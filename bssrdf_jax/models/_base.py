@@ -8,6 +8,7 @@ internals.  A new model is one subclass in one file: implement :meth:`ProfileMod
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -101,10 +102,13 @@ class ProfileModel(eqx.Module):
     Class variables a subclass sets:
         name: a short identifier (reports, file metadata).
         separates_single: see above.
+        fixed_g: True for a model whose data fix g (default False): fits refuse ``free`` with g.
     """
 
     name: eqx.AbstractClassVar[str]
     separates_single: eqx.AbstractClassVar[bool]
+    # True where g is fixed by the model's data (a table walked at one g): g cannot be fitted
+    fixed_g: ClassVar[bool] = False
 
     @abc.abstractmethod
     def profile(self, r, material: Material) -> jax.Array:

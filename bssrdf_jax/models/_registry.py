@@ -28,7 +28,9 @@ _REGISTRY = {
 # (prepare(..., incidence_nodes=model.incidence_nodes)) and walk their oblique tables on first use
 OPT_IN_MODELS = ("tabulated_incidence",)
 MODELS = tuple(name for name in _REGISTRY if name not in OPT_IN_MODELS)
-DEFAULT_MODEL = "pbd"
+# the exact half-space table: as fast as pbd in a render, exact where pbd errs by up to 23%
+# (docs/profiles.md); pbd stays the default choice where g is fitted (a table has one g)
+DEFAULT_MODEL = "tabulated"
 
 
 def resolve_model(model) -> ProfileModel:

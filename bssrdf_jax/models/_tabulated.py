@@ -432,6 +432,7 @@ class TabulatedHalfSpace(ProfileModel):
     exit_shape_error: float | None = eqx.field(static=True, default=None)
     name: ClassVar[str] = "tabulated"
     separates_single: ClassVar[bool] = True
+    fixed_g: ClassVar[bool] = True
 
     @classmethod
     def for_medium(
@@ -497,7 +498,10 @@ class TabulatedHalfSpace(ProfileModel):
         g = np.asarray(material.g, np.float64)
         eta = float(material.eta)
         if np.ptp(g) > 1e-9:
-            raise ValueError(f"the tabulated model needs one g for all channels, got {g.tolist()}")
+            raise ValueError(
+                f"the tabulated model needs one g for all channels, got {g.tolist()}: use model='pbd' "
+                "for a g per channel"
+            )
         if self.interpolant is not None:
             if abs(g[0] - self.g) > 1e-6 or abs(eta - self.eta) > 1e-6:
                 raise ValueError(

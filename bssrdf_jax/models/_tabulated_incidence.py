@@ -71,6 +71,7 @@ class IncidenceTabulatedHalfSpace(ProfileModel):
     tables: tuple | None = None
     name: ClassVar[str] = "tabulated_incidence"
     separates_single: ClassVar[bool] = True
+    fixed_g: ClassVar[bool] = True
 
     def __check_init__(self):
         check_incidence_nodes(self.cosines)
@@ -114,7 +115,10 @@ class IncidenceTabulatedHalfSpace(ProfileModel):
             return self
         g = np.asarray(material.g, np.float64)
         if np.ptp(g) > 1e-9:
-            raise ValueError(f"the tabulated_incidence model needs one g for all channels, got {g.tolist()}")
+            raise ValueError(
+                f"the tabulated_incidence model needs one g for all channels, got {g.tolist()}: use "
+                "model='pbd' for a g per channel"
+            )
         return IncidenceTabulatedHalfSpace.for_medium(
             float(g[0]), float(material.eta), self.settings, self.cosines
         )

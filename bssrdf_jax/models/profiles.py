@@ -12,7 +12,9 @@ integrals dimensionless.  Channels are the last axis (RGB, size 3).
                      term, no separate single scattering;
   ``"pbd"``          photon beam diffusion (Habel, Christensen & Jarosz 2013; pbrt-v3 sec. 15.5):
                      better-dipole sources integrated along the refracted beam for multiple
-                     scattering, with exact single scattering kept separate.
+                     scattering, with exact single scattering kept separate;
+  ``"tabulated"``    exact half-space transport (the default): a Monte Carlo table per (g, eta)
+                     of every order >= 2, with exact single scattering kept separate.
 
 ``orders="all"`` is every order the model describes (for a model that separates single
 scattering, its diffusion term plus :func:`single_scattering_profile`); ``"multiple"`` is the

@@ -113,6 +113,8 @@ def linear_weights(form: LinearForm, material: Material):
     A material whose eta (or, with single scattering, g) differs from the form's raises: a
     ValueError when concrete, a runtime error under jit."""
     material = check_eta(material, form.eta, "the linear form was made for")
+    if form.path_nodes is not None:  # before the profile's own checks: the form's g first
+        material = check_g(material, np.asarray(form.g), "the linear form")
     parts = []
     if form.bin_edges is not None:
         nodes = form.model.incidence_nodes
@@ -128,7 +130,6 @@ def linear_weights(form: LinearForm, material: Material):
             else:  # (3, M x B) or (3, R x B): the blocks of linear_form, node by node
                 parts.append((shape[:, :, None] * weights[:, None, :]).reshape(3, -1))
     if form.path_nodes is not None:
-        material = check_g(material, np.asarray(form.g), "the linear form")
         parts.append(table_weights(form.path_nodes, material))
     return jnp.concatenate(parts, axis=-1)
 

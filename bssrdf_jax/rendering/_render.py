@@ -88,15 +88,16 @@ def check_render(prepared, material, terms, mode, model, single_table=None):
         raise TypeError(f"prepared must come from bssrdf_jax.prepare, got {type(prepared).__name__}")
     if not isinstance(material, Material):
         raise TypeError(f"material must be a bssrdf_jax.Material, got {type(material).__name__}")
-    model = resolve_model(model).for_material(material)
+    model = resolve_model(model)
     terms = resolve_terms(terms, model)
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     check_eta(material, prepared.eta, "the scene was prepared with")
-    if "diffusion" in terms:
-        check_incidence(prepared, model)
     if single_table is not None:
         check_table(single_table, prepared, material)
+    if "diffusion" in terms:  # bound (a table loaded or walked) only where its profile is used
+        model = model.for_material(material)
+        check_incidence(prepared, model)
     return terms, model
 
 
@@ -166,7 +167,8 @@ def render(
             profile) or ``"exact"`` (the full pixels x samples sum, the reference).
         chunk: pixels per chunk of the exact sum (memory bound under autodiff).
         model: the profile model: a name from :data:`bssrdf_jax.models.MODELS` (default
-            ``"pbd"``, photon beam diffusion; ``"jensen2001"`` is the seed's model) or a
+            ``"tabulated"``, exact half-space transport; ``"pbd"``, photon beam diffusion;
+            ``"jensen2001"`` is the seed's model) or a
             :class:`bssrdf_jax.models.ProfileModel` object (e.g.
             ``PhotonBeamDiffusion(n_depth=64)``, or a model of your own).
         single_table: a :class:`SingleScatteringTable` of this scene for the material's g
