@@ -22,9 +22,27 @@ def _load(*names):
     return None, None
 
 
+def _demo_other_models(demo):
+    """The same job with another profile model (``python -m benchmarks.demo --model NAME``:
+    demo_NAME.json), beside the default's."""
+    out = []
+    for path in sorted(RESULTS.glob("demo_*.json")):
+        other = json.loads(path.read_text())
+        st, own = other["stages_s"], demo["stages_s"]
+        out += [
+            f"With `--model {other.get('model')}` ({_stamp(other, path.name)}): {other['wall_s']:.0f} s end to end "
+            f"(least squares {st['least_squares_incl_compile']:.1f} s and MCMC {st['mcmc_incl_compile']:.1f} s, "
+            f"against {own['least_squares_incl_compile']:.1f} s and {own['mcmc_incl_compile']:.1f} s with "
+            f"`{demo.get('model')}`); worst coefficient {_pct(other['max_abs_relative_error'])} off.",
+            "",
+        ]
+    return out
+
+
 def _script(name):
     """The script that writes a results file (``fit_quick.json`` and ``fit.json``: ``fit``)."""
-    return name.replace(".json", "").replace("_quick", "").replace("_cache", "")
+    script = name.replace(".json", "").replace("_quick", "").replace("_cache", "")
+    return "demo" if script.startswith("demo_") else script  # demo_<model>.json: benchmarks.demo --model
 
 
 def _machine_line(report, name):
@@ -695,6 +713,7 @@ def write_report(quick: bool = False) -> Path:
             f"{demo['coefficients']} 68% intervals contain the truth.",
             "",
         ]
+        lines += _demo_other_models(demo)
     path = DOCS / "benchmarks.md"
     path.write_text("\n".join(lines) + "\n")
     write_readme_figures()
@@ -1326,6 +1345,7 @@ def readme_figures() -> list:
             f"{_pct(demo['max_abs_relative_error'])} off.",
             "",
         ]
+        out += _demo_other_models(demo)
     calib, _ = _load("calibration.json")
     if calib:
         cover = [c for e in calib["sbc"] for c in e["covered_68"]]
