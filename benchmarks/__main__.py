@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # (module, arguments in quick mode, arguments in full mode)
 SCRIPTS = [
     ("benchmarks.profiles", ["--quick"], []),
+    ("benchmarks.exit_basis", [], []),
     ("benchmarks.render", ["--quick"], []),
     ("benchmarks.prepare", ["--quick"], []),
     ("benchmarks.tradeoff", ["--quick"], []),

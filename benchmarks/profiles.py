@@ -501,6 +501,7 @@ def write_docs(report):
             f"{_pct(e['rel_change_80'])} | {100 * e['stderr_rel']:.2f}% |"
         )
     lines += _incidence_model_section()
+    lines += _exit_basis_section()
     cost = report["render_cost"]
     lines += [
         "",
@@ -554,6 +555,36 @@ def _incidence_check():
         return (what, False, "not tabulated")
     model, normal = _incidence_worst(inc)
     return (what, abs(model) <= 0.03, f"{_pct(model)} per angle ({_pct(normal)} normal-incidence table)")
+
+
+def _exit_basis_section():
+    """From benchmarks/results/exit_basis.json (python -m benchmarks.exit_basis), when present."""
+    path = ROOT / "benchmarks" / "results" / "exit_basis.json"
+    if not path.exists():
+        return []
+    import json
+
+    basis = json.loads(path.read_text())
+    commit = str(basis["machine"].get("commit", "?"))[:8]
+    settings = basis["settings"]
+    lines = [
+        "",
+        "### The exit shape's reduced basis",
+        "",
+        f"(`exit_basis.json`, commit {commit}.) The tabulated model keeps each table's exit shapes "
+        f"(48 albedo nodes x {settings['exit_nodes']} exit cosines) in the fewest singular vectors that "
+        "reproduce every node's shape within `exit_tolerance` (default "
+        f"{settings['default_tolerance']:g}); the shape multiplies the diffusion radiance, so the error left is "
+        "the radiance error it adds, and the linear form (MCMC) has one block of histogram columns per vector "
+        f"instead of {settings['exit_nodes']}. Vectors kept (largest error left), per shipped table:",
+        "",
+        "| g | eta | " + " | ".join(f"tolerance {t:g}" for t in settings["tolerances"]) + " |",
+        "|---|---|" + "---|" * len(settings["tolerances"]),
+    ]
+    for row in basis["tables"]:
+        cells = " | ".join(f"{r['rank']} ({100 * r['error']:.2f}%)" for r in row["by_tolerance"])
+        lines.append(f"| {row['g']:g} | {row['eta']:g} | {cells} |")
+    return lines
 
 
 def _incidence_model_section():
