@@ -47,10 +47,14 @@ def test_material_refuses_bad_values_concrete_and_traced():
 
 def test_traced_eta_mismatch_is_a_runtime_error(sphere):
     _, prepared, truth, _ = sphere
-    render = eqx.filter_jit(lambda m: bj.render_pixels(prepared, m))
-    jax.block_until_ready(render(truth))
-    with pytest.raises(Exception, match="differs from the eta the scene was prepared with"):
-        jax.block_until_ready(render(bj.Material(truth.sigma_a, truth.sigma_s, 0.0, 1.5)))
+    # the default (tabulated) model cannot load a table for a traced g and eta: it says how to bind it
+    with pytest.raises(ValueError, match="bind it before tracing"):
+        eqx.filter_jit(lambda m: bj.render_pixels(prepared, m))(truth)
+    for model in (bj.models.resolve_model("tabulated").for_material(truth), "pbd"):
+        render = eqx.filter_jit(lambda m, model=model: bj.render_pixels(prepared, m, model=model))
+        jax.block_until_ready(render(truth))
+        with pytest.raises(Exception, match="differs from the eta the scene was prepared with"):
+            jax.block_until_ready(render(bj.Material(truth.sigma_a, truth.sigma_s, 0.0, 1.5)))
 
 
 def test_linear_form_refuses_other_materials(sphere):

@@ -491,8 +491,9 @@ class TabulatedHalfSpace(ProfileModel):
         if isinstance(material.g, jax.core.Tracer) or isinstance(material.eta, jax.core.Tracer):
             if self.interpolant is None:
                 raise ValueError(
-                    "the tabulated model must be bound to its medium before tracing: "
-                    "bssrdf_jax.models.TabulatedHalfSpace.for_medium(g, eta)"
+                    "the tabulated model loads a table for the material's g and eta, which are traced "
+                    "here: bind it before tracing, model = bssrdf_jax.models.resolve_model('tabulated')"
+                    ".for_material(material) (or TabulatedHalfSpace.for_medium(g, eta)), or use model='pbd'"
                 )
             return self
         g = np.asarray(material.g, np.float64)

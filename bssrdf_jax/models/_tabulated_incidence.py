@@ -106,8 +106,10 @@ class IncidenceTabulatedHalfSpace(ProfileModel):
         if isinstance(material.g, jax.core.Tracer) or isinstance(material.eta, jax.core.Tracer):
             if self.tables is None:
                 raise ValueError(
-                    "the tabulated_incidence model must be bound to its medium before tracing: "
-                    "bssrdf_jax.models.IncidenceTabulatedHalfSpace.for_medium(g, eta)"
+                    "the tabulated_incidence model loads tables for the material's g and eta, which are "
+                    "traced here: bind it before tracing, model = bssrdf_jax.models.resolve_model("
+                    "'tabulated_incidence').for_material(material) (or IncidenceTabulatedHalfSpace.for_medium"
+                    "(g, eta))"
                 )
             return self
         if self.tables is not None:
