@@ -443,49 +443,52 @@ class TabulatedHalfSpace(ProfileModel):
         progress: bool = True,
         exit_tolerance: float = EXIT_TOLERANCE,
     ):
-        if not 0.0 <= float(exit_tolerance) < 1.0:
-            raise ValueError(f"exit_tolerance must lie in [0, 1), got {exit_tolerance}")
-        settings = settings or TableSettings()
-        table = half_space_table(g, eta, settings, progress=progress)
-        log_u = np.log(table["u_nodes"])
-        log_rho = np.log(table["radius_edges"])
-        dtype = jnp.result_type(float)
-        basis, coefficients, shape_error = exit_shape_basis(
-            exit_shape_nodes(table, eta), float(exit_tolerance)
-        )
-        return cls(
-            settings=settings,
-            exit_tolerance=float(exit_tolerance),
-            g=float(g),
-            eta=float(eta),
-            interpolant=interpax.Interpolator2D(
-                jnp.asarray(log_u, dtype),
-                jnp.asarray(log_rho, dtype),
-                jnp.asarray(table["cumulative"], dtype),
-                method="cubic2",
-                extrap=True,
-                even_spacing=True,  # both axes are log-spaced: the cell by arithmetic, no search
-            ),
-            totals=interpax.Interpolator1D(
-                jnp.asarray(log_u, dtype),
-                jnp.asarray(table["total"], dtype),
-                method="cubic2",
-                extrap=True,
-                even_spacing=True,
-            ),
-            exit_shapes=interpax.Interpolator1D(
-                jnp.asarray(log_u, dtype),
-                jnp.asarray(coefficients, dtype),
-                method="cubic2",
-                extrap=True,
-                even_spacing=True,
-            ),
-            shape_basis=jnp.asarray(basis, dtype),
-            log_u_range=(float(log_u[0]), float(log_u[-1])),
-            log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
-            multiple_at_albedo_one=_multiple_at_albedo_one(g, eta),
-            exit_shape_error=shape_error,
-        )
+        # eagerly even when called while jax traces a function (a render under jit that binds
+        # the default model): the table's arrays are constants, never tracers
+        with jax.ensure_compile_time_eval():
+            if not 0.0 <= float(exit_tolerance) < 1.0:
+                raise ValueError(f"exit_tolerance must lie in [0, 1), got {exit_tolerance}")
+            settings = settings or TableSettings()
+            table = half_space_table(g, eta, settings, progress=progress)
+            log_u = np.log(table["u_nodes"])
+            log_rho = np.log(table["radius_edges"])
+            dtype = jnp.result_type(float)
+            basis, coefficients, shape_error = exit_shape_basis(
+                exit_shape_nodes(table, eta), float(exit_tolerance)
+            )
+            return cls(
+                settings=settings,
+                exit_tolerance=float(exit_tolerance),
+                g=float(g),
+                eta=float(eta),
+                interpolant=interpax.Interpolator2D(
+                    jnp.asarray(log_u, dtype),
+                    jnp.asarray(log_rho, dtype),
+                    jnp.asarray(table["cumulative"], dtype),
+                    method="cubic2",
+                    extrap=True,
+                    even_spacing=True,  # both axes are log-spaced: the cell by arithmetic, no search
+                ),
+                totals=interpax.Interpolator1D(
+                    jnp.asarray(log_u, dtype),
+                    jnp.asarray(table["total"], dtype),
+                    method="cubic2",
+                    extrap=True,
+                    even_spacing=True,
+                ),
+                exit_shapes=interpax.Interpolator1D(
+                    jnp.asarray(log_u, dtype),
+                    jnp.asarray(coefficients, dtype),
+                    method="cubic2",
+                    extrap=True,
+                    even_spacing=True,
+                ),
+                shape_basis=jnp.asarray(basis, dtype),
+                log_u_range=(float(log_u[0]), float(log_u[-1])),
+                log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
+                multiple_at_albedo_one=_multiple_at_albedo_one(g, eta),
+                exit_shape_error=shape_error,
+            )
 
     def for_material(self, material: Material) -> TabulatedHalfSpace:
         if isinstance(material.g, jax.core.Tracer) or isinstance(material.eta, jax.core.Tracer):
