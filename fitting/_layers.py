@@ -37,13 +37,14 @@ from ._least_squares import (
     TABLE_RELATIVE_STD,
     IdentifiabilityWarning,
     OutsideTableError,
+    _solve_corrected,
     _solver,
     assess,
     residual_resolution,
 )
-from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, check_prior_bounds, sample, start_ball
-from ._problem import CHANNELS, _as_target, floored_mask, whitening_of
-from ._renderer_error import psd_root, shift_covariance
+from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, _recentring_shift, check_prior_bounds, sample, start_ball
+from ._problem import CHANNELS, _as_target, draws_variance, floored_mask, whitening_of
+from ._renderer_error import NOISE_CORRECTIONS, _jackknife_covariance, psd_root, shift_covariance
 
 __all__ = ["LayeredFit", "fit_layers", "mcmc_layers"]
 
@@ -63,6 +64,9 @@ class _LayeredProblem(eqx.Module):
     noise_known: bool = eqx.field(static=True)
     # the tables' correlated error (fit_layers' table_error): (basis, shrink) as Problem.whiten
     whiten: tuple | None = None
+    # per target, the N tables pooled into its table, when the estimate is the noise-corrected
+    # one (as Problem.draws); None otherwise
+    draws: tuple | None = None
 
     @property
     def names(self) -> list[str]:
@@ -89,6 +93,16 @@ class _LayeredProblem(eqx.Module):
             basis, shrink = self.whiten
             r = r + basis @ (shrink * (basis.T @ r))
         return r
+
+    def noise_correction(self, theta):
+        """What the pooled tables' own noise adds to |residuals|^2, estimated without bias from
+        their draws (as ``fitting.Problem.noise_correction``; 0.0 without draws)."""
+        if self.draws is None:
+            return jnp.zeros((), jnp.result_type(float))
+        materials = self.materials(theta)
+        return draws_variance(
+            self.draws, self.select, self.weight, self.whiten, lambda t: _render(t, materials)
+        )
 
 
 def _render(table, materials, check=False):
@@ -189,7 +203,13 @@ class LayeredFit:
         table_error: with ``table_error`` tables, the (p, p) covariance their correlated
             Monte Carlo error adds to the estimate (already in ``covariance`` and ``problem``:
             C, or C / N + b b^T when pooled); None without.
-        table_bias: when pooled, b (p,), the pooled estimate's estimated bias (log units).
+        table_bias: when pooled, b (p,), the pooled least-squares estimate's estimated bias
+            (log units).
+        pooled_estimates: when pooled, both estimates and the choice between them:
+            ``"uncorrected"`` (the pooled least squares), ``"corrected"`` (the noise-corrected
+            objective's optimum, unless ``noise_correction="never"`` or it failed),
+            ``"uncorrected_squared_bias"``, ``"correction_added_variance"`` and ``"chosen"``
+            (see :func:`fitting.pool_table_error`).
     """
 
     materials: dict
@@ -214,6 +234,7 @@ class LayeredFit:
     problem: object
     table_error: np.ndarray | None = None
     table_bias: np.ndarray | None = None
+    pooled_estimates: dict | None = None
 
     def summary(self) -> dict:
         out = {
@@ -240,6 +261,13 @@ class LayeredFit:
                 if self.table_bias is None
                 else np.asarray(self.table_bias).tolist(),
             }
+            if self.pooled_estimates is not None:
+                out["table_error"].update(
+                    {
+                        k: v.tolist() if isinstance(v, np.ndarray) else v
+                        for k, v in self.pooled_estimates.items()
+                    }
+                )
         return out
 
 
@@ -309,6 +337,7 @@ def fit_layers(
     progress: bool = True,
     table_error: int = 0,
     pool: bool = True,
+    noise_correction: str = "auto",
 ) -> LayeredFit:
     """Fit the sigma_a, sigma_s (mm^-1) of one or two regions of a layered object, the others known.
 
@@ -341,6 +370,12 @@ def fit_layers(
             the likelihood (b: the estimated bias of the pooled estimate, see
             :func:`fitting.pool_table_error`); ``tables`` are then the pooled ones.  False: the
             first table's fit, with C.
+        noise_correction: with ``pool``, ``"auto"``, ``"always"`` or ``"never"``: whether the
+            pooled estimate minimises |r|^2 less the pooled tables' own noise (its N draws'
+            spread), which removes the bias the tables' noise gives a weakly constrained fit,
+            at the cost of that estimate's own noise (a leave-one-draw-out jackknife widens its
+            covariance); ``"auto"`` keeps the estimate of the smaller estimated mean square
+            error, as :func:`fitting.pool_table_error` does.
     Raises:
         ValueError: naming the argument, before any tracing.
     """
@@ -396,6 +431,8 @@ def fit_layers(
         raise ValueError(f"max_table_relative_std must be > 0 or None, got {max_table_relative_std}")
     if int(table_error) != table_error or table_error < 0 or table_error in (1, 2):
         raise ValueError(f"table_error must be 0 or an integer >= 3, got {table_error}")
+    if noise_correction not in NOISE_CORRECTIONS:
+        raise ValueError(f"noise_correction must be one of {NOISE_CORRECTIONS}, got {noise_correction!r}")
     if table_error and not all(
         (std := _as_target(t)[2]) is not None and np.any(std > 0) for t in target_list
     ):
@@ -438,7 +475,7 @@ def fit_layers(
             break
         around = [bj.Material(m.sigma_a, m.sigma_s, b.g, b.eta) for m, b in zip(optimum, base, strict=True)]
         print(f"fit_layers: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
-    extra, bias = None, None
+    extra, bias, pooled_estimates = None, None, None
     if table_error:
         t0 = time.perf_counter()
         extra, whiten, estimates, retraced = _table_error(
@@ -451,12 +488,14 @@ def fit_layers(
             t0 = time.perf_counter()
             pooled = _pooled_fit(
                 target_list, scene_list, tables, retraced, estimates, extra, regions, base, theta,
-                max_table_relative_std, solve_with, max_steps,
+                max_table_relative_std, solve_with, max_steps, noise_correction,
             )  # fmt: skip
             seconds += time.perf_counter() - t0
         if pooled is not None:
-            theta, converged, more, problem, at, extra, bias, table_list, whiten = pooled
-            steps += more
+            theta, converged, problem, at = pooled.theta, pooled.converged, pooled.problem, pooled.at
+            extra, bias, table_list, whiten = pooled.table_error, pooled.bias, pooled.tables, pooled.whiten
+            steps += pooled.steps
+            pooled_estimates = pooled.estimates
             optimum = _materials_of(theta, base)
         problem = eqx.tree_at(lambda p: p.whiten, problem, whiten, is_leaf=lambda x: x is None)
     r, jac, cov, s, vt, scale, notes, cond, verdict = assess(
@@ -480,7 +519,7 @@ def fit_layers(
     return LayeredFit(
         materials, fitted_scene, theta, names, cov, stderr, s, cond, notes, verdict, float(np.linalg.norm(r)),
         steps, bool(converged), seconds, trace_seconds, round_, table_list, problem.noise_known, scale, problem,
-        extra, bias,
+        extra, bias, pooled_estimates,
     )  # fmt: skip
 
 
@@ -550,18 +589,41 @@ def _pool(tables):
     return pool_tables(tables)
 
 
+@dataclasses.dataclass(frozen=True)
+class _PooledFit:
+    """The estimate on the pooled tables: its parameters, solver outcome, problem (weighed at
+    ``at``), the tables' error C_pooled, the uncorrected estimate's estimated bias, the pooled
+    tables, the low-rank whitening of C_pooled, and both estimates with the choice."""
+
+    theta: np.ndarray
+    converged: bool
+    steps: int
+    problem: _LayeredProblem
+    at: list
+    table_error: np.ndarray
+    bias: np.ndarray
+    tables: list
+    whiten: tuple
+    estimates: dict
+
+
 def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance, regions, base, theta, screen,
-                solve_with, max_steps):  # fmt: skip
-    """Least squares on each table pooled with its re-traces (N times the paths), with the
-    pooled error in the likelihood: (theta, converged, steps, problem, at, C_pooled, bias), or
-    None (with a warning) where the pooled optimum leaves the tables or the solve fails.
+                solve_with, max_steps, noise_correction="auto"):  # fmt: skip
+    """The fit on each table pooled with its re-traces (N times the paths), with the pooled
+    error in the likelihood (a :class:`_PooledFit`), or None (with a warning) where the pooled
+    least squares leaves the tables or fails.
 
     A table's noise biases a weakly constrained fit by an amount that falls as 1 / paths
-    (:func:`fitting.pool_table_error`), so pooling divides it by N.  C_pooled = C / N + b b^T:
-    the single tables' correlated error scaled to N times the paths, and the estimated bias
-    b = (mean single-table estimate - pooled estimate) / (N - 1) counted as error."""
+    (:func:`fitting.pool_table_error`), so pooling divides it by N.  The uncorrected estimate
+    (pooled least squares) has C_pooled = C / N + b b^T: the single tables' correlated error
+    scaled to N times the paths, and its estimated bias b = (mean single-table estimate -
+    pooled estimate) / (N - 1) counted as error.  The corrected estimate minimises |r|^2 less
+    the draws' noise (weights and pixels as the least squares chose them), C_pooled = C / N
+    widened where a leave-one-draw-out jackknife says more.  ``noise_correction`` chooses as
+    :func:`fitting.pool_table_error` does: ``"auto"`` the smaller estimated mean square error."""
     n = len(estimates)
-    pooled = {k: _pool([t, *(again[k] for again in retraced)]) for k, t in tables.items()}
+    draws = {k: (t, *(again[k] for again in retraced)) for k, t in tables.items()}
+    pooled = {k: _pool(list(d)) for k, d in draws.items()}
     pooled_list = [pooled[id(s)] for s in scene_list]
     try:
         theta_p, converged, steps, problem, at = _irls(
@@ -581,10 +643,77 @@ def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance
         )
         return None
     bias = (estimates.mean(axis=0) - theta_p) / (n - 1)
-    c_pooled = covariance / n + np.outer(bias, bias)
-    jac = np.asarray(jax.jacfwd(problem.residuals)(jnp.asarray(theta_p, jnp.result_type(float))), np.float64)
-    root = psd_root(c_pooled)
-    return theta_p, converged, steps, problem, at, root @ root.T, bias, pooled_list, whitening_of(jac @ root)
+    scaled = covariance / n
+
+    def with_error(at_theta, at_problem, error, done, more, info):
+        jac = np.asarray(
+            jax.jacfwd(at_problem.residuals)(jnp.asarray(at_theta, jnp.result_type(float))), np.float64
+        )
+        root = psd_root(error)
+        return _PooledFit(
+            at_theta,
+            done,
+            more,
+            at_problem,
+            at,
+            root @ root.T,
+            bias,
+            pooled_list,
+            whitening_of(jac @ root),
+            info,
+        )
+
+    info = {"uncorrected": theta_p, "chosen": "uncorrected"}
+    uncorrected_error = scaled + np.outer(bias, bias)
+    if noise_correction == "never":
+        return with_error(theta_p, problem, uncorrected_error, converged, steps, info)
+
+    def outside_of(at_theta, at_tables):
+        return _outside(_materials_of(at_theta, base), at_tables)
+
+    carrier = eqx.tree_at(
+        lambda p: p.draws, problem, tuple(draws[id(s)] for s in scene_list), is_leaf=lambda x: x is None
+    )
+    try:
+        theta_c, corrected_converged, more = _solve_corrected(theta_p, carrier, max_steps)
+        if not np.all(np.isfinite(theta_c)):
+            raise FloatingPointError("the noise-corrected fit produced non-finite parameters")
+        why = outside_of(theta_c, pooled_list)
+        if why:
+            raise OutsideTableError(why, _materials_of(theta_c, base))
+        jackknife = _jackknife_covariance(carrier, theta_c, max_steps, pool=_pool, outside=outside_of)
+    except (OutsideTableError, FloatingPointError) as failure:
+        # |r|^2 less a variance that grows with the image is not bounded below
+        if noise_correction == "always":
+            raise
+        warnings.warn(
+            f"fit_layers: the noise-corrected objective has no minimum inside the tables ({failure}); "
+            "the pooled least squares is reported",
+            stacklevel=3,
+        )
+        return with_error(theta_p, problem, uncorrected_error, converged, steps, info)
+    root = psd_root(jackknife - scaled)  # what C / N does not already hold, its PSD part
+    added = root @ root.T
+    corrected_error = scaled + added
+    # estimated mean square errors against each other, in the corrected estimate's metric
+    # (J^T J)^-1 + C_pooled (its Laplace covariance with the low-rank term, by Woodbury)
+    jac = np.asarray(jax.jacfwd(carrier.residuals)(jnp.asarray(theta_c, jnp.result_type(float))), np.float64)
+    metric = np.linalg.pinv(np.linalg.pinv(jac.T @ jac) + corrected_error)
+    squared_bias = float(bias @ metric @ bias)
+    added_variance = float(np.trace(metric @ added))
+    use_corrected = noise_correction == "always" or squared_bias >= added_variance
+    info = {
+        "uncorrected": theta_p,
+        "corrected": np.asarray(theta_c, np.float64),
+        "uncorrected_squared_bias": squared_bias,
+        "correction_added_variance": added_variance,
+        "chosen": "corrected" if use_corrected else "uncorrected",
+    }
+    if use_corrected:
+        return with_error(
+            np.asarray(theta_c, np.float64), carrier, corrected_error, corrected_converged, steps + more, info
+        )
+    return with_error(theta_p, problem, uncorrected_error, converged, steps, info)
 
 
 def _materials_of(theta, base):
@@ -617,15 +746,28 @@ def mcmc_layers(
     prior_bounds=DEFAULT_PRIOR_BOUNDS,
 ) -> MCMCResult:
     """Sample the posterior of :func:`fit_layers`'s coefficients with emcee (:func:`fitting.sample`)
-    under the same likelihood (the targets' noise and the tables' variance at the optimum) and a
-    log-uniform prior over ``prior_bounds`` (mm^-1).  The result's ``samples`` and ``summary``
-    are keyed ``<region>.sigma_a`` and ``<region>.sigma_s`` ((n, 3) mm^-1)."""
+    and a log-uniform prior over ``prior_bounds`` (mm^-1).  The result's ``samples`` and
+    ``summary`` are keyed ``<region>.sigma_a`` and ``<region>.sigma_s`` ((n, 3) mm^-1).
+
+    The chain samples chi^2 of the targets' noise and the tables' per-pixel variance at the
+    optimum (recentred on the estimate when that is the noise-corrected one, as
+    :func:`fitting.sample` does).  The tables' correlated error (``table_error``: an offset C of
+    the estimate in the parameters) is then added to every sample, a draw of N(0, C): the
+    posterior of the truth is the noise's posterior widened by the estimate's offset over
+    tables.  In the likelihood instead, as the low-rank covariance of the fit's residuals, it
+    flattens chi^2 along the directions it widens so far that chi^2's own curvature beyond the
+    Laplace approximation decides where the walkers go (measured: a 16 px core fit, sigma_s
+    1.41 +- 0.18 mm^-1 by least squares and the Laplace covariance; the chain's median 2.0).
+    ``chain`` is the raw chain before that widening."""
     if not isinstance(layered_fit, LayeredFit):
         raise TypeError(f"layered_fit must be a fitting.LayeredFit, got {type(layered_fit).__name__}")
     low, high = check_prior_bounds(prior_bounds)
-    problem = layered_fit.problem
+    problem = eqx.tree_at(lambda p: p.whiten, layered_fit.problem, None, is_leaf=lambda x: x is None)
     scale = 1.0 if problem.noise_known else layered_fit.residual_scale
-    batch = jax.jit(jax.vmap(lambda t: -0.5 * jnp.sum(problem.residuals(t) ** 2)))
+    shift = 0.0
+    if problem.draws is not None:  # the noise-corrected estimate: chi^2 recentred on it
+        shift = jnp.asarray(_recentring_shift(problem, layered_fit.params), jnp.result_type(float))
+    batch = jax.jit(jax.vmap(lambda t: -0.5 * jnp.sum((problem.residuals(t) - shift) ** 2)))
     log_low, log_high = np.log(low), np.log(high)
 
     def log_prob(thetas):
@@ -648,6 +790,8 @@ def mcmc_layers(
         likelihood="direct",
     )
     flat = result.chain[result.burn_in :: result.thin].reshape(-1, ndim)
+    if layered_fit.table_error is not None:
+        flat = flat + rng.standard_normal(flat.shape) @ psd_root(layered_fit.table_error).T
     samples, summary = {}, {}
     for i, name in enumerate(problem.regions):
         for j, key in enumerate(("sigma_a", "sigma_s")):

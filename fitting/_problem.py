@@ -155,16 +155,13 @@ class Problem(eqx.Module):
         if self.draws is None:
             return jnp.zeros((), jnp.result_type(float))
         material = self.material(theta)
-        parts = []
-        for draws, select, weight in zip(self.draws, self.select, self.weight, strict=True):
-            values = jnp.stack([table.render_pixels(material, check=False)[select] for table in draws])
-            parts.append(((values - values.mean(axis=0)) * weight).reshape(len(draws), -1))
-        deviations = jnp.concatenate(parts, axis=1)  # (N, n_residuals), weighted
-        if self.whiten is not None:
-            basis, shrink = self.whiten
-            deviations = deviations + ((deviations @ basis) * shrink) @ basis.T
-        n = deviations.shape[0]
-        return jnp.sum(deviations**2) / (n * (n - 1))
+        return draws_variance(
+            self.draws,
+            self.select,
+            self.weight,
+            self.whiten,
+            lambda t: t.render_pixels(material, check=False),
+        )
 
     def sigma_units(self, theta: np.ndarray, cov: np.ndarray | None):
         """(values, standard errors) of sigma_a, sigma_s (mm^-1) and g from theta and its covariance."""
@@ -184,6 +181,27 @@ class Problem(eqx.Module):
         if "g" in self.free:
             errors["g"] = np.full(3, (1 - values["g"][0] ** 2) * np.sqrt(var[i]))
         return values, errors
+
+
+def draws_variance(draws, select, weight, whiten, render):
+    """sum_i |r_i - r_mean|^2 / (N (N - 1)): the variance the N draws' noise adds to the squared
+    norm of the residuals on their mean (``Problem.noise_correction``), unbiased.
+
+    Args:
+        draws: per target, the N tables pooled into its table; select, weight: per target, the
+            fitted rows and their weights; whiten: ``Problem.whiten`` or None; render: a table
+            -> its (n_pixels, 3) radiance at the current coefficients (traceable).
+    """
+    parts = []
+    for tables, rows, w in zip(draws, select, weight, strict=True):
+        values = jnp.stack([render(table)[rows] for table in tables])
+        parts.append(((values - values.mean(axis=0)) * w).reshape(len(tables), -1))
+    deviations = jnp.concatenate(parts, axis=1)  # (N, n_residuals), weighted
+    if whiten is not None:
+        basis, shrink = whiten
+        deviations = deviations + ((deviations @ basis) * shrink) @ basis.T
+    n = deviations.shape[0]
+    return jnp.sum(deviations**2) / (n * (n - 1))
 
 
 # path-length intervals of the tabulated single scattering fits use by default (benchmarks/tradeoff.py)

@@ -461,13 +461,30 @@ def pool_table_error(
     return finish(first, chosen), pooled, chosen
 
 
-def _jackknife_covariance(problem, theta, max_steps: int) -> np.ndarray:
+def _jackknife_covariance(problem, theta, max_steps: int, pool=None, outside=None) -> np.ndarray:
     """(p, p) the jackknife covariance of the noise-corrected estimate over the N pooled draws:
     refit with each draw left out (the others pooled, the weights held), (N - 1) / N times the
     scatter of those estimates.  It holds what C / N cannot: the noise of the correction itself
-    (its N draws' spread is an estimate, not the variance)."""
+    (its N draws' spread is an estimate, not the variance).
+
+    ``problem`` has ``prepared`` and ``draws`` (a :class:`Problem`, or fitting._layers' layered
+    problem); ``pool`` pools a list of draws (default :func:`bssrdf_jax.transport.pool_tables`);
+    ``outside(theta, tables)`` says why ``theta`` lies outside the tables, or None (default: the
+    problem's material checked against each table)."""
     from bssrdf_jax.transport import pool_tables
 
+    pool = pool or pool_tables
+
+    def outside_material(theta_left, tables):
+        material = problem.material(jnp.asarray(theta_left))
+        for table in tables:
+            try:
+                table.check_material(material)
+            except ValueError as error:
+                return str(error)
+        return None
+
+    outside = outside or outside_material
     n = len(problem.draws[0])
     estimates = []
     for left in range(n):
@@ -476,18 +493,16 @@ def _jackknife_covariance(problem, theta, max_steps: int) -> np.ndarray:
         loo = []
         for d in rest:
             if id(d[0]) not in cache:
-                cache[id(d[0])] = pool_tables(list(d))
+                cache[id(d[0])] = pool(list(d))
             loo.append(cache[id(d[0])])
         sub = eqx.tree_at(lambda p: (p.prepared, p.draws), problem, (tuple(loo), rest))
         theta_left, _, _ = _solve_corrected(theta, sub, max_steps)
         if not np.all(np.isfinite(theta_left)):
             raise FloatingPointError(f"the fit without draw {left} produced non-finite parameters")
-        material = sub.material(jnp.asarray(theta_left))
-        for table in loo:
-            try:
-                table.check_material(material)
-            except ValueError as outside:
-                raise OutsideTableError(f"the fit without draw {left}: {outside}", material) from None
+        why = outside(theta_left, loo)
+        if why:
+            where = problem.material(jnp.asarray(theta_left)) if hasattr(problem, "material") else theta_left
+            raise OutsideTableError(f"the fit without draw {left}: {why}", where)
         estimates.append(theta_left)
     estimates = np.array(estimates)
     deviations = estimates - estimates.mean(axis=0)

@@ -257,11 +257,14 @@ def test_fit_layers_refuses_bad_arguments_before_tracing(sphere_pair):
 @pytest.mark.slow
 def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
     """A core fitted behind a known outer layer, from an independent walk's image (other random
-    numbers, 4x the table's paths) with shot noise: every coefficient within 4 of its standard
-    errors, and those informative.  Grey layers: one table serves the three channels (a third of
-    the walks); benchmarks/layered.py measures coloured layers and fewer paths, where the table's
-    noise pulls the fit further than its error bars say."""
+    numbers, 4x the table's paths) with shot noise, on three tables pooled, by the noise-corrected
+    objective: every coefficient within 4 of its standard errors, and those informative.  Grey
+    layers: one table serves the three channels (a third of the walks); benchmarks/layered.py
+    measures coloured layers and fewer paths, where the table's noise pulls the fit further than
+    its error bars say."""
     import warnings
+
+    import equinox as eqx
 
     import fitting
 
@@ -272,25 +275,46 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
         scene, None, backend="paths", noise="shot:1e5", spp=2048, seed=11, progress=False
     )
     start = bj.Material(np.asarray(core.sigma_a) * 1.3, np.asarray(core.sigma_s) / 1.3, 0.0, 1.0)
+    with pytest.raises(ValueError, match="noise_correction must be one of"):
+        fitting.fit_layers(target, scene, "core", table_error=3, noise_correction="sometimes")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         out = fitting.fit_layers(
-            target, scene, "core", init={"core": start}, spp=512, max_spp=None, progress=False, table_error=3
-        )
+            target, scene, "core", init={"core": start}, spp=512, max_spp=None, progress=False,
+            table_error=3, noise_correction="always",
+        )  # fmt: skip
+    dtype = jnp.result_type(float)
+    theta = jnp.asarray(out.params, dtype)
     # the tables' error joins as I + V V^T with V in the span of J: the covariance is exactly the
     # noise's (J^T J)^-1 plus the estimate's spread over tables (Woodbury)
-    import equinox as eqx
-    import jax
-
-    plain = eqx.tree_at(lambda p: p.whiten, out.problem, None)
-    jac = np.asarray(jax.jacfwd(plain.residuals)(jax.numpy.asarray(out.params, jax.numpy.result_type(float))))
-    np.testing.assert_allclose(
-        out.covariance, np.linalg.inv(jac.T @ jac) + out.table_error, rtol=0.05, atol=1e-7
-    )
-    # fitted on the three tables pooled; the estimated bias counted in the error
+    plain = eqx.tree_at(lambda p: (p.whiten, p.draws), out.problem, (None, None))
+    jac = np.asarray(jax.jacfwd(plain.residuals)(theta), np.float64)
+    plain_cov = np.linalg.inv(jac.T @ jac)
+    np.testing.assert_allclose(out.covariance, plain_cov + out.table_error, rtol=0.05, atol=1e-7)
+    # fitted on the three tables pooled, by the noise-corrected objective; both estimates kept
     assert out.tables[0].stats_dict()["pooled_seeds"] == (0, 1_000_004, 1_000_005)
-    assert out.table_bias is not None and out.summary()["table_error"]["pooled"]
-    assert np.all(np.linalg.eigvalsh(out.table_error - np.outer(out.table_bias, out.table_bias)) > -1e-12)
+    te = out.summary()["table_error"]
+    assert te["pooled"] and te["chosen"] == "corrected"
+    np.testing.assert_array_equal(out.pooled_estimates["corrected"], out.params)
+    assert te["uncorrected_squared_bias"] >= 0 and te["correction_added_variance"] >= 0
+    draws = out.problem.draws[0]
+    assert len(draws) == 3
+    # the correction, against numpy: the weighted variance of the draws' mean, summed
+    material = out.materials["core"]
+    rows = np.asarray(out.problem.select[0])
+    values = np.stack([np.asarray(t.render_pixels(material), np.float64)[rows] for t in draws])
+    weight = np.asarray(out.problem.weight[0], np.float64)
+    expected = np.sum(values.var(axis=0, ddof=1) / 3 * weight**2)
+    bare = eqx.tree_at(lambda p: p.whiten, out.problem, None)
+    np.testing.assert_allclose(float(bare.noise_correction(theta)), expected, rtol=1e-4)
+    # the estimate is the corrected objective's stationary point: the Gauss-Newton step from it
+    # is a small fraction of a sigma
+    gradient = np.asarray(
+        jax.grad(lambda t: jnp.sum(bare.residuals(t) ** 2) - bare.noise_correction(t))(theta), np.float64
+    )
+    step = np.linalg.solve(jac.T @ jac, gradient) / 2
+    assert np.max(np.abs(step) / np.sqrt(np.diag(out.covariance))) < 0.05, step
+    # its covariance holds at least C / 3 (the jackknife widens it, never narrows)
     fitted = out.materials["core"]
     for key in ("sigma_a", "sigma_s"):
         value, truth, error = (
@@ -300,6 +324,17 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
         )
         assert np.all(np.abs(value - truth) < 4 * error), (key, value, truth, error)
     assert np.all(out.stderr["core"]["sigma_s"] < 0.3 * np.asarray(core.sigma_s)), out.stderr["core"]
+    # MCMC: centred on the estimate, as wide as the Laplace covariance (noise and tables' error;
+    # measured with seed 0: sigma_s medians within 0.06 sigma, half-widths 1.00-1.05 of the
+    # stderr).  With the tables' error in the likelihood instead, the median sigma_s was 2.0 for
+    # an estimate of 1.41 +- 0.18.
+    chain = fitting.mcmc_layers(out, n_steps=3000, progress=False, seed=1)
+    for key in ("sigma_a", "sigma_s"):
+        s = chain.summary[f"core.{key}"]
+        value, error = np.asarray(getattr(fitted, key)), out.stderr["core"][key]
+        assert np.all(np.abs(np.asarray(s["q50"]) - value) < 0.5 * error), (key, s, value, error)
+        width = (np.asarray(s["q84"]) - np.asarray(s["q16"])) / 2
+        assert np.all((width > 0.7 * error) & (width < 1.4 * error)), (key, width, error)
 
 
 # ---------------- data_synth: the JSON form, the Mitsuba scene ----------------
