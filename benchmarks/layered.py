@@ -23,9 +23,10 @@ Inverse: Mitsuba targets of the index-matched sphere (shot noise 1e5), fitted by
 outer layer known, the outer layer with the core known (each at every ``fit-spp``), and both
 together (a joint table at ``joint-spp``): bias, Laplace z-score, reduced chi^2, the
 identifiability report, tables traced, seconds; emcee on each (``mcmc-steps``, 32 walkers):
-whether its 68% interval covers the truth.  Calibration: ``calibration`` more targets (other
-Mitsuba seeds), each with its own table (other seeds), per single-region case at the first
-``fit-spp``: the Laplace z-scores and the fraction of 68% intervals covering the truth.
+whether its 68% and 95% intervals cover the truth.  Calibration: ``calibration`` more targets
+(other Mitsuba seeds), each with its own table (other seeds), per single-region case at the first
+``fit-spp``: the Laplace z-scores, the fraction of 68% and 95% intervals covering the truth, and
+the same for emcee's intervals.
 The fits at the first ``fit-spp``, the joint fit and the calibration carry the tables' correlated
 error (``fit_layers(..., table_error=...)``, ``--table-error`` tables; 0: none); their z-scores
 without it are reported beside.
@@ -152,6 +153,12 @@ def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
         "table_error_tables": table_error,
         "table_error_pooled": out.table_bias is not None,
         "table_bias_log": None if out.table_bias is None else np.asarray(out.table_bias).tolist(),
+        "pooled_estimates": None
+        if out.pooled_estimates is None
+        else {
+            k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
+            for k, v in out.pooled_estimates.items()
+        },
     }
     if out.table_error is not None:  # z with the noise and per-pixel table variance only
         plain_var = np.diag(out.covariance) - np.diag(out.table_error)
@@ -174,15 +181,16 @@ def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
             "acceptance": chain.acceptance_fraction,
             "max_autocorr_steps": float(np.nanmax(chain.autocorr_time)),
             "covered_68": {},
+            "covered_95": {},
         }
         for name in free:
             truth = scene.region(name).medium
             for key in ("sigma_a", "sigma_s"):
-                s = chain.summary[f"{name}.{key}"]
+                samples = chain.samples[f"{name}.{key}"]
                 t = np.asarray(getattr(truth, key), np.float64)
-                entry["mcmc"]["covered_68"][f"{name}.{key}"] = (
-                    (np.asarray(s["q16"]) <= t) & (t <= np.asarray(s["q84"]))
-                ).tolist()
+                for level, (lo, hi) in {"68": (0.16, 0.84), "95": (0.025, 0.975)}.items():
+                    q_lo, q_hi = np.quantile(samples, lo, axis=0), np.quantile(samples, hi, axis=0)
+                    entry["mcmc"][f"covered_{level}"][f"{name}.{key}"] = ((q_lo <= t) & (t <= q_hi)).tolist()
     return entry
 
 
@@ -260,7 +268,7 @@ def main(argv=None):
                 free,
                 spp,
                 0,
-                args.mcmc_steps if spp == spps[-1] else 0,
+                args.mcmc_steps,
                 args.table_error if spp == spps[0] else 0,
             )
             report["inverse"].append(entry)
@@ -290,10 +298,15 @@ def main(argv=None):
         )
         print("  notes", entry["notes"], flush=True)
     for free in (("core",), ("outer",)) if spps and args.calibration else ():
-        zs, plain, seconds = [], [], []
+        zs, plain, seconds, chain_68, chain_95 = [], [], [], [], []
         for k in range(args.calibration):
-            entry = _fit_case(target_of(2000 + k), matched, free, spps[0], 1 + k, 0, args.table_error)
+            entry = _fit_case(
+                target_of(2000 + k), matched, free, spps[0], 1 + k, args.mcmc_steps, args.table_error
+            )
             region = entry["regions"][free[0]]
+            if "mcmc" in entry:
+                for level, store in (("68", chain_68), ("95", chain_95)):
+                    store.extend(v for cover in entry["mcmc"][f"covered_{level}"].values() for v in cover)
             zs.append(region["sigma_a"]["z"] + region["sigma_s"]["z"])
             if args.table_error:
                 plain.append(
@@ -311,6 +324,8 @@ def main(argv=None):
             "covered_68": float(np.mean(np.abs(z) <= 1)) if z.size else None,
             "covered_95": float(np.mean(np.abs(z) <= 1.96)) if z.size else None,
             "seconds_per_fit": float(np.mean(seconds)) if seconds else None,
+            "mcmc_covered_68": float(np.mean(chain_68)) if chain_68 else None,
+            "mcmc_covered_95": float(np.mean(chain_95)) if chain_95 else None,
         }
         if plain:
             p = np.asarray(plain)
