@@ -993,23 +993,41 @@ def _layered_section() -> list:
         "σ_s / 1.3 (tables traced around the start; a new one when the optimum lies near a ladder's end). "
         "Bias and Laplace z per channel R / G / B.",
         "",
-        "| free | table spp | result | reduced χ² | verdict | tables | fit s (tracing) | MCMC 68% covers | notes |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| free | table spp | result | reduced χ² | verdict | tables | pooled estimate | fit s (tracing) "
+        "| MCMC 68% covers (95%) | notes |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def marks(values):
+        return "".join("✓" if c else "✗" for c in values)
+
     for e in layered["inverse"]:
         cover = "–"
         if "mcmc" in e:
             cover = "; ".join(
-                f"{k.replace('sigma_a', 'σ_a').replace('sigma_s', 'σ_s')} {''.join('✓' if c else '✗' for c in v)}"
+                f"{k.replace('sigma_a', 'σ_a').replace('sigma_s', 'σ_s')} {marks(v)}"
+                + (f" ({marks(e['mcmc']['covered_95'][k])})" if "covered_95" in e["mcmc"] else "")
                 for k, v in e["mcmc"]["covered_68"].items()
             )
+        pooled = "–"
+        if e.get("pooled_estimates"):
+            pe = e["pooled_estimates"]
+            pooled = "noise-corrected" if pe["chosen"] == "corrected" else "least squares"
+            if "uncorrected_squared_bias" in pe:
+                pooled += (
+                    f" (bias² {pe['uncorrected_squared_bias']:.2f} vs added variance "
+                    f"{pe['correction_added_variance']:.2f})"
+                )
+        elif e.get("table_error_pooled"):
+            pooled = "least squares"
         notes = " ".join(
             n.split(":")[0] + (":" + n.split(":", 1)[1] if "combination" in n else "") for n in e["notes"]
         )
         chi2 = e["reduced_chi2"]
         lines.append(
             f"| {' + '.join(e['free'])} | {e['spp']} | {_fits_line(e)} | {'–' if chi2 is None else f'{chi2:.2f}'} | "
-            f"{e['verdict']} | {e['rounds']} | {e['seconds']:.0f} ({e['trace_seconds']:.0f}) | {cover} | {notes or '–'} |"
+            f"{e['verdict']} | {e['rounds']} | {pooled} | {e['seconds']:.0f} ({e['trace_seconds']:.0f}) | {cover} | "
+            f"{notes or '–'} |"
         )
     cal = layered.get("calibration", {})
     if cal:
@@ -1031,6 +1049,12 @@ def _layered_section() -> list:
                     f"{100 * c['without_table_error']['covered_68']:.0f}%, 95% cover "
                     f"{100 * c['without_table_error']['covered_95']:.0f}%)"
                     if c.get("without_table_error")
+                    else ""
+                )
+                + (
+                    f"; emcee's 68% intervals cover {100 * c['mcmc_covered_68']:.0f}%, 95% cover "
+                    f"{100 * c['mcmc_covered_95']:.0f}%"
+                    if c.get("mcmc_covered_68") is not None
                     else ""
                 )
                 + f", {c['seconds_per_fit']:.0f} s per fit"
