@@ -9,7 +9,10 @@ table's Monte Carlo variance at the current coefficients (re-evaluated at the op
 :func:`fitting.fit`); pixels whose table estimate is unreliable are left out
 (:data:`fitting.TABLE_RELATIVE_STD`).  The result carries the Laplace covariance, the
 identifiability report (the parameter combinations the images constrain poorly, named by region)
-and the adequacy verdict; :func:`mcmc_layers` samples the same likelihood with emcee.
+and the adequacy verdict.  With ``table_error`` the tables are re-traced, pooled and fitted again
+(least squares, or the noise-corrected objective of :func:`fitting.pool_table_error`), their
+correlated error added to the covariance.  :func:`mcmc_layers` samples the noise's likelihood
+with emcee and widens the samples by that error.
 
 Parameters: theta = per free region (log sigma_a[R, G, B], log sigma_s[R, G, B]), log mm^-1,
 named ``<region>.log_sigma_a[R]`` ....
