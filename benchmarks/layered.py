@@ -36,9 +36,11 @@ Writes benchmarks/results/layered.json.
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 import warnings
 
+import jax
 import numpy as np
 
 from benchmarks._common import machine, peak_rss_mb, write_json
@@ -191,6 +193,11 @@ def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
                 for level, (lo, hi) in {"68": (0.16, 0.84), "95": (0.025, 0.975)}.items():
                     q_lo, q_hi = np.quantile(samples, lo, axis=0), np.quantile(samples, hi, axis=0)
                     entry["mcmc"][f"covered_{level}"][f"{name}.{key}"] = ((q_lo <= t) & (t <= q_hi)).tolist()
+    # every fit compiles its own tables' programs: without this the run at 96c1af9 died after
+    # 117 min in its 7th calibration fit (LLVM "Cannot allocate memory" with 20 GB free: the
+    # kernel's limit of 65,530 memory mappings, as tests/conftest.py explains)
+    jax.clear_caches()
+    gc.collect()
     return entry
 
 
