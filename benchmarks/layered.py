@@ -194,7 +194,7 @@ def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
                     q_lo, q_hi = np.quantile(samples, lo, axis=0), np.quantile(samples, hi, axis=0)
                     entry["mcmc"][f"covered_{level}"][f"{name}.{key}"] = ((q_lo <= t) & (t <= q_hi)).tolist()
     # every fit compiles its own tables' programs: without this the run at 96c1af9 died after
-    # 117 min in its 7th calibration fit (LLVM "Cannot allocate memory" with 20 GB free: the
+    # 117 min in its 10th fit, the first outer calibration (LLVM "Cannot allocate memory" with 20 GB free: the
     # kernel's limit of 65,530 memory mappings, as tests/conftest.py explains)
     jax.clear_caches()
     gc.collect()
