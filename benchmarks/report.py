@@ -1030,6 +1030,17 @@ def _layered_section() -> list:
             f"{notes or '–'} |"
         )
     cal = layered.get("calibration", {})
+
+    def _count(fraction, n, nominal):
+        # k of n covered, and the two-sided binomial p of k against the nominal level
+        from scipy import stats
+
+        k = int(round(fraction * n))
+        return f"{k}/{n}, p = {stats.binomtest(k, n, nominal).pvalue:.2f}"
+
+    def _n(c):
+        return len(c["z"]) * len(c["z"][0]) if c.get("z") else 0
+
     if cal:
         lines += [
             "",
@@ -1043,7 +1054,8 @@ def _layered_section() -> list:
             + ": "
             + "; ".join(
                 f"{name} ({c['targets']} targets, {c['spp']} spp): z mean {c['z_mean']:+.2f}, std {c['z_std']:.2f}, "
-                f"68% intervals cover {100 * c['covered_68']:.0f}%, 95% cover {100 * c['covered_95']:.0f}%"
+                f"68% intervals cover {100 * c['covered_68']:.0f}% ({_count(c['covered_68'], _n(c), 0.6827)}), "
+                f"95% cover {100 * c['covered_95']:.0f}% ({_count(c['covered_95'], _n(c), 0.9545)})"
                 + (
                     f" (without the table error: z std {c['without_table_error']['z_std']:.2f}, 68% cover "
                     f"{100 * c['without_table_error']['covered_68']:.0f}%, 95% cover "
@@ -1052,8 +1064,9 @@ def _layered_section() -> list:
                     else ""
                 )
                 + (
-                    f"; emcee's 68% intervals cover {100 * c['mcmc_covered_68']:.0f}%, 95% cover "
-                    f"{100 * c['mcmc_covered_95']:.0f}%"
+                    f"; emcee's 68% intervals cover {100 * c['mcmc_covered_68']:.0f}% "
+                    f"({_count(c['mcmc_covered_68'], _n(c), 0.6827)}), 95% cover "
+                    f"{100 * c['mcmc_covered_95']:.0f}% ({_count(c['mcmc_covered_95'], _n(c), 0.9545)})"
                     if c.get("mcmc_covered_68") is not None
                     else ""
                 )
@@ -1061,7 +1074,9 @@ def _layered_section() -> list:
                 for name, c in cal.items()
                 if c.get("z_mean") is not None
             )
-            + f". Peak memory {layered['peak_rss_mb']:.0f} MiB.",
+            + ". The p values test each count against the nominal 68.27% / 95.45% as if the coefficients were "
+            "independent; the six of one fit are not (they share a target and a table), so a small p is weaker "
+            "evidence than it reads." + f" Peak memory {layered['peak_rss_mb']:.0f} MiB.",
         ]
     return lines + [""]
 

@@ -47,7 +47,13 @@ from ._least_squares import (
 )
 from ._mcmc import DEFAULT_PRIOR_BOUNDS, MCMCResult, _recentring_shift, check_prior_bounds, sample, start_ball
 from ._problem import CHANNELS, _as_target, draws_variance, floored_mask, whitening_of
-from ._renderer_error import NOISE_CORRECTIONS, _jackknife_covariance, psd_root, shift_covariance
+from ._renderer_error import (
+    NOISE_CORRECTIONS,
+    _jackknife_covariance,
+    choose_corrected,
+    psd_root,
+    shift_covariance,
+)
 
 __all__ = ["LayeredFit", "fit_layers", "mcmc_layers"]
 
@@ -445,6 +451,7 @@ def fit_layers(
     unique = {id(s): s for s in scene_list}
     around = start
     trace_seconds = 0.0
+    recorded = []  # warnings the result keeps, besides the identifiability report
     base = [bj.Material(1.0, 1.0, float(np.asarray(m.g)[0]), float(np.asarray(m.eta))) for m in start]
     for round_ in range(1, int(max_rounds) + 1):
         t0 = time.perf_counter()
@@ -474,7 +481,8 @@ def fit_layers(
             outside = _outside(optimum, table_list)
             if outside:
                 raise OutsideTableError(f"after {round_} tables: {outside}", optimum)
-            warnings.warn(f"fit_layers: after {round_} tables, {reason}", stacklevel=2)
+            recorded.append(f"fit_layers: after {round_} tables, {reason}")
+            warnings.warn(recorded[-1], stacklevel=2)
             break
         around = [bj.Material(m.sigma_a, m.sigma_s, b.g, b.eta) for m, b in zip(optimum, base, strict=True)]
         print(f"fit_layers: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
@@ -491,7 +499,7 @@ def fit_layers(
             t0 = time.perf_counter()
             pooled = _pooled_fit(
                 target_list, scene_list, tables, retraced, estimates, extra, regions, base, theta,
-                max_table_relative_std, solve_with, max_steps, noise_correction,
+                max_table_relative_std, solve_with, max_steps, noise_correction, recorded,
             )  # fmt: skip
             seconds += time.perf_counter() - t0
         if pooled is not None:
@@ -516,6 +524,7 @@ def fit_layers(
         }
     for message in notes:
         warnings.warn(message, IdentifiabilityWarning, stacklevel=2)
+    notes = [*notes, *recorded]
     fitted_scene = scene_list[0]
     for name, m in materials.items():
         fitted_scene = fitted_scene.with_medium(name, m)
@@ -611,7 +620,7 @@ class _PooledFit:
 
 
 def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance, regions, base, theta, screen,
-                solve_with, max_steps, noise_correction="auto"):  # fmt: skip
+                solve_with, max_steps, noise_correction="auto", recorded=None):  # fmt: skip
     """The fit on each table pooled with its re-traces (N times the paths), with the pooled
     error in the likelihood (a :class:`_PooledFit`), or None (with a warning) where the pooled
     least squares leaves the tables or fails.
@@ -623,7 +632,14 @@ def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance
     pooled estimate) / (N - 1) counted as error.  The corrected estimate minimises |r|^2 less
     the draws' noise (weights and pixels as the least squares chose them), C_pooled = C / N
     widened where a leave-one-draw-out jackknife says more.  ``noise_correction`` chooses as
-    :func:`fitting.pool_table_error` does: ``"auto"`` the smaller estimated mean square error."""
+    :func:`fitting.pool_table_error` does: ``"auto"`` the smaller estimated mean square error.
+    Each fallback is warned and appended to ``recorded`` (the fit's ``warnings``)."""
+    recorded = [] if recorded is None else recorded
+
+    def fall_back(message):
+        warnings.warn(message, stacklevel=4)
+        recorded.append(message)
+
     n = len(estimates)
     draws = {k: (t, *(again[k] for again in retraced)) for k, t in tables.items()}
     pooled = {k: _pool(list(d)) for k, d in draws.items()}
@@ -633,17 +649,11 @@ def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance
             target_list, pooled_list, regions, base, theta, screen, solve_with, max_steps
         )
     except (FloatingPointError, ValueError) as error:
-        warnings.warn(
-            f"fit_layers: the fit on the pooled tables failed ({error}); kept the single table's",
-            stacklevel=3,
-        )
+        fall_back(f"fit_layers: the fit on the pooled tables failed ({error}); kept the single table's")
         return None
     outside = _outside(_materials_of(theta_p, base), pooled_list)
     if outside:
-        warnings.warn(
-            f"fit_layers: the pooled optimum left the tables ({outside}); kept the single table's",
-            stacklevel=3,
-        )
+        fall_back(f"fit_layers: the pooled optimum left the tables ({outside}); kept the single table's")
         return None
     bias = (estimates.mean(axis=0) - theta_p) / (n - 1)
     scaled = covariance / n
@@ -684,15 +694,21 @@ def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance
         why = outside_of(theta_c, pooled_list)
         if why:
             raise OutsideTableError(why, _materials_of(theta_c, base))
-        jackknife = _jackknife_covariance(carrier, theta_c, max_steps, pool=_pool, outside=outside_of)
+        jackknife = _jackknife_covariance(
+            carrier,
+            theta_c,
+            max_steps,
+            pool=_pool,
+            outside=outside_of,
+            locate=lambda t: _materials_of(t, base),
+        )
     except (OutsideTableError, FloatingPointError) as failure:
         # |r|^2 less a variance that grows with the image is not bounded below
         if noise_correction == "always":
             raise
-        warnings.warn(
+        fall_back(
             f"fit_layers: the noise-corrected objective has no minimum inside the tables ({failure}); "
-            "the pooled least squares is reported",
-            stacklevel=3,
+            "the pooled least squares is reported"
         )
         return with_error(theta_p, problem, uncorrected_error, converged, steps, info)
     root = psd_root(jackknife - scaled)  # what C / N does not already hold, its PSD part
@@ -701,10 +717,9 @@ def _pooled_fit(target_list, scene_list, tables, retraced, estimates, covariance
     # estimated mean square errors against each other, in the corrected estimate's metric
     # (J^T J)^-1 + C_pooled (its Laplace covariance with the low-rank term, by Woodbury)
     jac = np.asarray(jax.jacfwd(carrier.residuals)(jnp.asarray(theta_c, jnp.result_type(float))), np.float64)
-    metric = np.linalg.pinv(np.linalg.pinv(jac.T @ jac) + corrected_error)
-    squared_bias = float(bias @ metric @ bias)
-    added_variance = float(np.trace(metric @ added))
-    use_corrected = noise_correction == "always" or squared_bias >= added_variance
+    squared_bias, added_variance, use_corrected = choose_corrected(
+        np.linalg.pinv(jac.T @ jac) + corrected_error, bias, added, noise_correction
+    )
     info = {
         "uncorrected": theta_p,
         "corrected": np.asarray(theta_c, np.float64),

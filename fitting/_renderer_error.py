@@ -441,10 +441,9 @@ def pool_table_error(
     )
     corrected_result = finish(corrected, corrected_error)
     # estimated mean square errors against each other, in the corrected estimate's metric
-    metric = np.linalg.pinv(corrected_result.covariance)
-    squared_bias = float(bias @ metric @ bias)
-    added_variance = float(np.trace(metric @ added))
-    use_corrected = noise_correction == "always" or squared_bias >= added_variance
+    squared_bias, added_variance, use_corrected = choose_corrected(
+        corrected_result.covariance, bias, added, noise_correction
+    )
     estimates = {
         "uncorrected": first.params,
         "corrected": corrected.params,
@@ -461,7 +460,23 @@ def pool_table_error(
     return finish(first, chosen), pooled, chosen
 
 
-def _jackknife_covariance(problem, theta, max_steps: int, pool=None, outside=None) -> np.ndarray:
+def choose_corrected(covariance, bias, added, noise_correction: str) -> tuple[float, float, bool]:
+    """(b^T S^-1 b, tr(S^-1 A), use the corrected estimate): the uncorrected estimate's squared
+    bias against the variance the correction adds, both in the corrected estimate's metric S^-1.
+
+    Args:
+        covariance: (p, p) S, the corrected estimate's Laplace covariance with its low-rank term.
+        bias: (p,) b, the uncorrected (pooled least squares) estimate's estimated bias.
+        added: (p, p) A, what the jackknife adds to C / N.
+        noise_correction: ``"always"`` takes the corrected estimate; ``"auto"`` the one with the
+            smaller estimated mean square error (ties go to the corrected one)."""
+    metric = np.linalg.pinv(covariance)
+    squared_bias = float(bias @ metric @ bias)
+    added_variance = float(np.trace(metric @ added))
+    return squared_bias, added_variance, noise_correction == "always" or squared_bias >= added_variance
+
+
+def _jackknife_covariance(problem, theta, max_steps: int, pool=None, outside=None, locate=None) -> np.ndarray:
     """(p, p) the jackknife covariance of the noise-corrected estimate over the N pooled draws:
     refit with each draw left out (the others pooled, the weights held), (N - 1) / N times the
     scatter of those estimates.  It holds what C / N cannot: the noise of the correction itself
@@ -470,7 +485,8 @@ def _jackknife_covariance(problem, theta, max_steps: int, pool=None, outside=Non
     ``problem`` has ``prepared`` and ``draws`` (a :class:`Problem`, or fitting._layers' layered
     problem); ``pool`` pools a list of draws (default :func:`bssrdf_jax.transport.pool_tables`);
     ``outside(theta, tables)`` says why ``theta`` lies outside the tables, or None (default: the
-    problem's material checked against each table)."""
+    problem's material checked against each table); ``locate(theta)`` is what the
+    :class:`OutsideTableError` carries (default: the problem's material)."""
     from bssrdf_jax.transport import pool_tables
 
     pool = pool or pool_tables
@@ -485,6 +501,7 @@ def _jackknife_covariance(problem, theta, max_steps: int, pool=None, outside=Non
         return None
 
     outside = outside or outside_material
+    locate = locate or (lambda theta_left: problem.material(jnp.asarray(theta_left)))
     n = len(problem.draws[0])
     estimates = []
     for left in range(n):
@@ -501,8 +518,7 @@ def _jackknife_covariance(problem, theta, max_steps: int, pool=None, outside=Non
             raise FloatingPointError(f"the fit without draw {left} produced non-finite parameters")
         why = outside(theta_left, loo)
         if why:
-            where = problem.material(jnp.asarray(theta_left)) if hasattr(problem, "material") else theta_left
-            raise OutsideTableError(f"the fit without draw {left}: {why}", where)
+            raise OutsideTableError(f"the fit without draw {left}: {why}", locate(theta_left))
         estimates.append(theta_left)
     estimates = np.array(estimates)
     deviations = estimates - estimates.mean(axis=0)
