@@ -241,6 +241,24 @@ def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
     assert posterior.likelihood == "compressed" and posterior.problem.whiten is not None
 
 
+def test_noise_correction_rule_compares_squared_bias_with_added_variance():
+    """The "auto" rule of pool_table_error and fit_layers against hand algebra: with
+    S = diag(1, 4), b^T S^-1 b = b1^2 + b2^2 / 4 and tr(S^-1 A) = A11 + A22 / 4."""
+    from fitting._renderer_error import choose_corrected
+
+    covariance = np.diag([1.0, 4.0])
+    added = np.diag([0.5, 2.0])  # tr(S^-1 A) = 1.0
+    squared_bias, added_variance, use = choose_corrected(covariance, np.array([1.0, 2.0]), added, "auto")
+    assert (squared_bias, added_variance, use) == pytest.approx((2.0, 1.0, True))
+    squared_bias, _, use = choose_corrected(covariance, np.array([0.5, 1.0]), added, "auto")
+    assert squared_bias == pytest.approx(0.5) and not use
+    assert choose_corrected(covariance, np.zeros(2), added, "always")[2]
+    # off-diagonal S: the metric is S^-1, not 1 / diag(S)
+    covariance = np.array([[2.0, 1.0], [1.0, 2.0]])  # S^-1 = [[2, -1], [-1, 2]] / 3
+    squared_bias, added_variance, _ = choose_corrected(covariance, np.array([1.0, 1.0]), np.eye(2), "auto")
+    assert (squared_bias, added_variance) == pytest.approx((2.0 / 3.0, 4.0 / 3.0))
+
+
 def test_model_discrepancy_absorbs_a_smooth_misfit_the_plain_fit_hides(cube):
     """A target 5%/-4%/+3% off in scale per channel (a calibration or model error the noise
     hides: the plain fit's chi^2 stays ~1) pulls the plain fit's sigma_a[R] ~16% (z ~ -8); a
