@@ -37,6 +37,7 @@ SCRIPTS = [
         ["--size", "24", "--spp", "256", "--fit-spp", "256", "--joint-spp", "0", "--calibration", "2"],
         [],
     ),
+    ("benchmarks.layered_seeds", ["--size", "24", "--spp", "256", "--seeds", "10,30"], []),
     ("benchmarks.layered_fast", ["--size", "16", "--spp", "128"], []),
     ("benchmarks.calibration", ["--quick"], []),
     ("benchmarks.demo", [], []),
