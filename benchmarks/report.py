@@ -986,6 +986,24 @@ def _layered_section() -> list:
             "other seeds; z over each image's own variance estimate is biased where pixels are heavy-tailed, "
             "see the z-score test above): " + "; ".join(independent) + ".",
         ]
+    seeds, _ = _load("layered_seeds.json")
+    if seeds:
+        over = seeds["over_seeds"]
+        lines += [
+            "",
+            _machine_line(seeds, "layered_seeds.json"),
+            "",
+            f"The {seeds['case']} at {over['seeds']} seeds ({', '.join(seeds['seeds'])}; the same renders and "
+            f"settings, {seeds['settings']['size']} px), for whether one seed's z mean beside the goal is chance: "
+            f"per seed the z mean lies in {' / '.join(f'{a:+.2f}…{b:+.2f}' for a, b in zip(over['z_mean_min'], over['z_mean_max'], strict=True))} "
+            f"(R / G / B), averaged over the seeds {' / '.join(f'{z:+.3f}' for z in over['z_mean'])}; z std "
+            f"{over['z_std_min']:.2f}–{over['z_std_max']:.2f}; the mean radiance ratio over the seeds is "
+            + " / ".join(
+                f"{r:.4f} ± {e:.4f}"
+                for r, e in zip(over["mean_ratio"], over["mean_ratio_error"], strict=True)
+            )
+            + ".",
+        ]
     lines += [
         "",
         "Inverse: a Mitsuba target of the index-matched two-layer sphere (skin1 1 mm over skin2) under the "
