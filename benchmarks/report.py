@@ -14,6 +14,13 @@ RESULTS = ROOT / "benchmarks" / "results"
 DOCS = ROOT / "docs"
 
 
+def _binomial_p(fraction, n, nominal):
+    """The two-sided binomial p of covering ``fraction`` of ``n`` against the ``nominal`` level."""
+    from scipy import stats
+
+    return float(stats.binomtest(int(round(fraction * n)), n, nominal).pvalue)
+
+
 def _load(*names):
     for name in names:
         path = RESULTS / name
@@ -1050,11 +1057,7 @@ def _layered_section() -> list:
     cal = layered.get("calibration", {})
 
     def _count(fraction, n, nominal):
-        # k of n covered, and the two-sided binomial p of k against the nominal level
-        from scipy import stats
-
-        k = int(round(fraction * n))
-        return f"{k}/{n}, p = {stats.binomtest(k, n, nominal).pvalue:.2f}"
+        return f"{int(round(fraction * n))}/{n}, p = {_binomial_p(fraction, n, nominal):.2f}"
 
     def _n(c):
         return len(c["z"]) * len(c["z"][0]) if c.get("z") else 0
@@ -1147,9 +1150,6 @@ def _calibration_section() -> list:
         "|---|---|---|---|---|---|---|---|",
     ]
     from scipy import stats
-
-    def _binomial_p(fraction, n, nominal):
-        return float(stats.binomtest(int(round(fraction * n)), n, nominal).pvalue)
 
     for entry in calib["sbc"]:
         n = entry["targets"]
