@@ -38,6 +38,11 @@ SCRIPTS = [
         [],
     ),
     ("benchmarks.layered_seeds", ["--size", "24", "--spp", "256", "--seeds", "10,30"], []),
+    (
+        "benchmarks.layered_tables",
+        ["--size", "24", "--passes", "8", "--targets", "1", "--tables", "3", "--mcmc-steps", "200"],
+        [],
+    ),
     ("benchmarks.layered_fast", ["--size", "16", "--spp", "128"], []),
     ("benchmarks.calibration", ["--quick"], []),
     ("benchmarks.demo", [], []),

@@ -1,0 +1,130 @@
+"""The core's calibration in benchmarks.layered against the number of tables that estimate the
+tables' own error: are its narrow 95% intervals the few tables' noisy covariance, or a bias?
+
+    python -m benchmarks.layered_tables [--tables 4,8] [--targets 4] [--spp 256] [--mcmc-steps 3000]
+
+benchmarks.layered's calibration of the core (the index-matched two-layer sphere, the outer layer
+known; the same Mitsuba targets, seeds 2000 + k, and table seeds 1 + k), fitted with
+``fit_layers(..., table_error=N)`` at each N of ``tables``.  Per N: the Laplace z of every
+coefficient with and without the tables' error, the share of each coefficient's variance that is
+the tables' error (1 - (z / z_without)^2), the z of the pooled estimate less its estimated bias
+(b, a Richardson step: the bias falls as 1 / paths), and emcee's coverage.  The table covariance
+is estimated from N tables, so it has N - 1 degrees of freedom: where it dominates a coefficient's
+variance, normal intervals over it are too narrow (a Student t with 3 degrees of freedom lies
+outside ±1.96 14% of the time, not 5%).  Writes benchmarks/results/layered_tables.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from benchmarks._common import machine, peak_rss_mb, write_json
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--tables", default="4,8", help="numbers of tables for the tables' error")
+    parser.add_argument("--targets", type=int, default=4)
+    parser.add_argument("--size", type=int, default=32)
+    parser.add_argument("--spp", type=int, default=256, help="table paths per pixel and node")
+    parser.add_argument("--mitsuba-spp", type=int, default=32)
+    parser.add_argument("--passes", type=int, default=64)
+    parser.add_argument("--mcmc-steps", type=int, default=3000)
+    args = parser.parse_args(argv)
+    import bssrdf_jax as bj
+    import data_synth
+    from benchmarks.layered import _fit_case
+
+    skin1, skin2 = bj.materials.get("Skin1"), bj.materials.get("Skin2")
+    scene = data_synth.scenes.two_layer_sphere(
+        size=args.size,
+        outer=bj.Material(skin1.sigma_a, skin1.sigma_s, 0.0, 1.0),
+        core=bj.Material(skin2.sigma_a, skin2.sigma_s, 0.0, 1.0),
+    )
+    truth = scene.region("core").medium
+    true = np.concatenate([np.asarray(truth.sigma_a, np.float64), np.asarray(truth.sigma_s, np.float64)])
+    targets = [
+        data_synth.make_target(
+            scene,
+            None,
+            backend="mitsuba",
+            noise="shot:1e5",
+            spp=args.mitsuba_spp,
+            passes=args.passes,
+            seed=2000 + k,
+            progress=False,
+        )
+        for k in range(args.targets)
+    ]
+    report = {"machine": machine(), "settings": vars(args), "free": "core", "by_tables": {}}
+    for n in [int(v) for v in args.tables.split(",")]:
+        fits = []
+        for k, target in enumerate(targets):
+            entry = _fit_case(target, scene, ("core",), args.spp, 1 + k, args.mcmc_steps, n)
+            region = entry["regions"]["core"]
+            fitted = np.array(region["sigma_a"]["fitted"] + region["sigma_s"]["fitted"])
+            z = np.array(region["sigma_a"]["z"] + region["sigma_s"]["z"])
+            plain = np.array(
+                region["sigma_a"]["z_without_table_error"] + region["sigma_s"]["z_without_table_error"]
+            )
+            stderr = (fitted - true) / z
+            fit = {
+                "z": z.tolist(),
+                "z_without_table_error": plain.tolist(),
+                "table_share": (1 - (z / plain) ** 2).tolist(),
+                "pooled": entry["pooled_estimates"]["chosen"] if entry["pooled_estimates"] else None,
+                "notes": entry["notes"],
+                "seconds": entry["seconds"],
+            }
+            if entry["table_bias_log"] is not None:
+                fit["z_bias_removed"] = (
+                    (fitted * np.exp(-np.array(entry["table_bias_log"])) - true) / stderr
+                ).tolist()
+            if "mcmc" in entry:
+                for level in ("68", "95"):
+                    fit[f"mcmc_covered_{level}"] = [
+                        v
+                        for key in ("core.sigma_a", "core.sigma_s")
+                        for v in entry["mcmc"][f"covered_{level}"][key]
+                    ]
+            fits.append(fit)
+            print(
+                n,
+                "tables, target",
+                k,
+                "z",
+                np.round(z, 2),
+                "table share",
+                np.round(fit["table_share"], 2),
+                flush=True,
+            )
+        z = np.array([f["z"] for f in fits])
+        summary = {
+            "fits": fits,
+            "z_mean": float(z.mean()),
+            "z_std": float(z.std()),
+            "covered_68": float(np.mean(np.abs(z) <= 1)),
+            "covered_95": float(np.mean(np.abs(z) <= 1.96)),
+            "table_share_median": float(np.median([f["table_share"] for f in fits])),
+            "seconds_per_fit": float(np.mean([f["seconds"] for f in fits])),
+        }
+        if all("z_bias_removed" in f for f in fits):
+            zb = np.array([f["z_bias_removed"] for f in fits])
+            summary.update(
+                z_bias_removed_mean=float(zb.mean()),
+                covered_68_bias_removed=float(np.mean(np.abs(zb) <= 1)),
+                covered_95_bias_removed=float(np.mean(np.abs(zb) <= 1.96)),
+            )
+        if all("mcmc_covered_68" in f for f in fits):
+            for level in ("68", "95"):
+                summary[f"mcmc_covered_{level}"] = float(np.mean([f[f"mcmc_covered_{level}"] for f in fits]))
+        report["by_tables"][str(n)] = summary
+        print(n, "tables", {k: v for k, v in summary.items() if k != "fits"}, flush=True)
+    report["peak_rss_mb"] = peak_rss_mb()
+    print(f"wrote {write_json('layered_tables.json', report)}")
+
+
+if __name__ == "__main__":
+    main()
