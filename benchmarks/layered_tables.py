@@ -1,22 +1,31 @@
-"""The core's calibration in benchmarks.layered against the number of tables that estimate the
-tables' own error: are its narrow 95% intervals the few tables' noisy covariance, or a bias?
+"""The core's calibration in benchmarks.layered, taken apart: are its narrow 95% intervals and
+low estimates (z mean -0.74) the few tables behind the tables' error, or the targets' own
+variance estimate?
 
-    python -m benchmarks.layered_tables [--tables 4,8] [--targets 4] [--spp 256] [--mcmc-steps 3000]
+    python -m benchmarks.layered_tables [--arms independent:4,own:4,own:8] [--targets 4]
+                                        [--spp 256] [--mcmc-steps 3000]
 
 benchmarks.layered's calibration of the core (the index-matched two-layer sphere, the outer layer
 known; the same Mitsuba targets, seeds 2000 + k, and table seeds 1 + k), fitted with
-``fit_layers(..., table_error=N)`` at each N of ``tables``.  Per N: the Laplace z of every
-coefficient with and without the tables' error, the share of each coefficient's variance that is
-the tables' error (1 - (z / z_without)^2), the z of the pooled estimate less its estimated bias
-(b, a Richardson step: the bias falls as 1 / paths), and emcee's coverage.  The table covariance
-is estimated from N tables, so it has N - 1 degrees of freedom: where it dominates a coefficient's
-variance, normal intervals over it are too narrow (a Student t with 3 degrees of freedom lies
-outside ±1.96 14% of the time, not 5%).  Writes benchmarks/results/layered_tables.json.
+``fit_layers(..., table_error=N)``, one arm per ``<variance>:<N>``:
+- ``own``: the target's noise std as data_synth.make_target gives it, shot noise and the
+  Mitsuba render's own pass-spread std.  A pixel's own variance estimate rises and falls with its
+  value (heavy-tailed paths), so a weighted fit leans on the pixels that came out low;
+- ``independent``: the same image with the std of another Mitsuba render (seed 3000 + k, the
+  same settings), which does not know the image's noise.
+Per arm: the Laplace z of every coefficient with and without the tables' error, the share of each
+coefficient's variance that is the tables' error (1 - (z / z_without)^2), the z of the pooled
+estimate less its estimated bias b (a Richardson step: the bias falls as 1 / paths), and emcee's
+coverage.  The tables' covariance is estimated from N tables (N - 1 degrees of freedom): where it
+dominates a coefficient's variance, normal intervals over it are too narrow (a Student t with 3
+degrees of freedom lies outside ±1.96 14% of the time, not 5%).  Writes
+benchmarks/results/layered_tables.json after every arm (``"complete": false`` until the last).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 
@@ -25,7 +34,7 @@ from benchmarks._common import machine, peak_rss_mb, write_json
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--tables", default="4,8", help="numbers of tables for the tables' error")
+    parser.add_argument("--arms", default="independent:4,own:4,own:8", help="<own|independent>:<tables>, ...")
     parser.add_argument("--targets", type=int, default=4)
     parser.add_argument("--size", type=int, default=32)
     parser.add_argument("--spp", type=int, default=256, help="table paths per pixel and node")
@@ -45,23 +54,32 @@ def main(argv=None):
     )
     truth = scene.region("core").medium
     true = np.concatenate([np.asarray(truth.sigma_a, np.float64), np.asarray(truth.sigma_s, np.float64)])
-    targets = [
-        data_synth.make_target(
+    arms = [(v.split(":")[0], int(v.split(":")[1])) for v in args.arms.split(",")]
+    if any(variance not in ("own", "independent") for variance, _ in arms):
+        raise SystemExit(f"--arms: each arm is own:<tables> or independent:<tables>, got {args.arms!r}")
+
+    def target_of(seed):
+        return data_synth.make_target(
             scene,
             None,
             backend="mitsuba",
             noise="shot:1e5",
             spp=args.mitsuba_spp,
             passes=args.passes,
-            seed=2000 + k,
+            seed=seed,
             progress=False,
         )
-        for k in range(args.targets)
-    ]
-    report = {"machine": machine(), "settings": vars(args), "free": "core", "by_tables": {}}
-    for n in [int(v) for v in args.tables.split(",")]:
+
+    targets = {"own": [target_of(2000 + k) for k in range(args.targets)]}
+    if any(variance == "independent" for variance, _ in arms):
+        targets["independent"] = [
+            dataclasses.replace(t, noise_std=target_of(3000 + k).noise_std)
+            for k, t in enumerate(targets["own"])
+        ]
+    report = {"machine": machine(), "settings": vars(args), "free": "core", "arms": {}, "complete": False}
+    for variance, n in arms:
         fits = []
-        for k, target in enumerate(targets):
+        for k, target in enumerate(targets[variance]):
             entry = _fit_case(target, scene, ("core",), args.spp, 1 + k, args.mcmc_steps, n)
             region = entry["regions"]["core"]
             fitted = np.array(region["sigma_a"]["fitted"] + region["sigma_s"]["fitted"])
@@ -91,6 +109,7 @@ def main(argv=None):
                     ]
             fits.append(fit)
             print(
+                variance,
                 n,
                 "tables, target",
                 k,
@@ -120,10 +139,12 @@ def main(argv=None):
         if all("mcmc_covered_68" in f for f in fits):
             for level in ("68", "95"):
                 summary[f"mcmc_covered_{level}"] = float(np.mean([f[f"mcmc_covered_{level}"] for f in fits]))
-        report["by_tables"][str(n)] = summary
-        print(n, "tables", {k: v for k, v in summary.items() if k != "fits"}, flush=True)
-    report["peak_rss_mb"] = peak_rss_mb()
-    print(f"wrote {write_json('layered_tables.json', report)}")
+        summary.update(variance=variance, tables=n)
+        report["arms"][f"{variance}:{n}"] = summary
+        print(variance, n, "tables", {k: v for k, v in summary.items() if k != "fits"}, flush=True)
+        report["complete"] = len(report["arms"]) == len(arms)
+        report["peak_rss_mb"] = peak_rss_mb()
+        print(f"wrote {write_json('layered_tables.json', report)}", flush=True)
 
 
 if __name__ == "__main__":
