@@ -337,6 +337,42 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
         assert np.all((width > 0.7 * error) & (width < 1.4 * error)), (key, width, error)
 
 
+@pytest.mark.slow
+def test_fit_layers_records_its_fallback_when_the_corrected_objective_fails(monkeypatch):
+    """When the noise-corrected objective fails (as it did for benchmarks/layered.py's core, a
+    jackknife refit leaving the tables), the fit reports the pooled least squares, with C / N + b b^T
+    as the tables' error, and says so in ``warnings`` (what the CLI prints), not only to Python's
+    warnings.  The failure is forced: whether real images make it fail is layered.json's
+    business."""
+    import fitting
+    import fitting._layers
+
+    def failing(*args, **kwargs):
+        raise FloatingPointError("forced by the test")
+
+    monkeypatch.setattr(fitting._layers, "_solve_corrected", failing)
+    outer = bj.Material(0.05, 0.9, 0.0, 1.0)
+    core = bj.Material(0.04, 1.3, 0.0, 1.0)
+    scene = _two_spheres(outer, core, size=12, lights=[bj.DirectionalLight((0.3, -1.0, -0.5), 1.0)])
+    target = data_synth.make_target(
+        scene, None, backend="paths", noise="shot:1e5", spp=1024, seed=12, progress=False
+    )
+    with pytest.warns(UserWarning, match="no minimum inside the tables"):
+        out = fitting.fit_layers(
+            target, scene, "core", spp=256, max_spp=None, progress=False, table_error=3
+        )  # fmt: skip
+    recorded = [w for w in out.warnings if "noise-corrected objective has no minimum" in w]
+    assert len(recorded) == 1 and "forced by the test" in recorded[0], out.warnings
+    assert out.pooled_estimates["chosen"] == "uncorrected" and "corrected" not in out.pooled_estimates
+    np.testing.assert_array_equal(out.params, out.pooled_estimates["uncorrected"])
+    # the least squares' error holds its bias: C / N + b b^T less b b^T is still a covariance
+    b = np.asarray(out.table_bias, np.float64)
+    assert np.any(b != 0)
+    rest = np.linalg.eigvalsh(np.asarray(out.table_error, np.float64) - np.outer(b, b))
+    assert rest.min() > -1e-6 * np.abs(rest).max(), rest
+    assert out.summary()["table_error"]["chosen"] == "uncorrected"
+
+
 # ---------------- data_synth: the JSON form, the Mitsuba scene ----------------
 
 
