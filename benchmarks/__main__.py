@@ -54,6 +54,7 @@ SCRIPTS = [
         ],
         [],
     ),
+    ("benchmarks.layered_interpolation", ["--size", "16", "--seeds", "2,3", "--configs", "1.25:smooth"], []),
     ("benchmarks.layered_fast", ["--size", "16", "--spp", "128"], []),
     ("benchmarks.calibration", ["--quick"], []),
     ("benchmarks.demo", [], []),
