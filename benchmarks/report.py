@@ -1099,7 +1099,52 @@ def _layered_section() -> list:
             "independent; the six of one fit are not (they share a target and a table), so a small p is weaker "
             "evidence than it reads." + f" Peak memory {layered['peak_rss_mb']:.0f} MiB.",
         ]
-    return lines + [""]
+    return lines + _layered_tables_lines() + [""]
+
+
+def _layered_tables_lines() -> list:
+    tables, _ = _load("layered_tables.json")
+    if not tables or not tables.get("arms"):
+        return []
+    st = tables["settings"]
+    lines = [
+        "",
+        _machine_line(tables, "layered_tables.json"),
+        "",
+        f"The core's calibration taken apart (`benchmarks.layered_tables`): the same {st['targets']} targets and "
+        "table seeds, fitted with the targets' own noise std (Mitsuba's pass spread, which rises and falls with "
+        "each heavy-tailed pixel's value, so a weighted fit leans on the pixels that came out low) or with another "
+        "Mitsuba render's std (independent of the image's noise), and with N tables behind the tables' error "
+        "(N - 1 degrees of freedom in its covariance). 'Table share': the median share of a coefficient's variance "
+        "that is the tables' error; 'bias removed': the pooled estimate less its estimated bias b."
+        + (
+            ""
+            if tables.get("complete")
+            else " **The run did not finish: the arms below are those it completed.**"
+        ),
+        "",
+        "| std | tables | z mean | z mean per coefficient (σ_a R/G/B, σ_s R/G/B) | z std | Laplace 68% | "
+        "Laplace 95% | z mean, bias removed | emcee 68% | emcee 95% | table share | s per fit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for arm in tables["arms"].values():
+        z = [f["z"] for f in arm["fits"]]
+        n = len(z) * len(z[0])
+        per = [sum(col) / len(col) for col in zip(*z, strict=True)]
+
+        def count(key, nominal, arm=arm, n=n):
+            if arm.get(key) is None:
+                return "–"
+            return f"{int(round(arm[key] * n))}/{n} (p {_binomial_p(arm[key], n, nominal):.2f})"
+
+        removed = arm.get("z_bias_removed_mean")
+        lines.append(
+            f"| {arm['variance']} | {arm['tables']} | {arm['z_mean']:+.2f} | {' / '.join(f'{v:+.2f}' for v in per)} "
+            f"| {arm['z_std']:.2f} | {count('covered_68', 0.6827)} | {count('covered_95', 0.9545)} | "
+            f"{'–' if removed is None else f'{removed:+.2f}'} | {count('mcmc_covered_68', 0.6827)} | "
+            f"{count('mcmc_covered_95', 0.9545)} | {arm['table_share_median']:.2f} | {arm['seconds_per_fit']:.0f} |"
+        )
+    return lines
 
 
 def _calibration_section() -> list:
