@@ -1099,10 +1099,10 @@ def _layered_section() -> list:
             "independent; the six of one fit are not (they share a target and a table), so a small p is weaker "
             "evidence than it reads." + f" Peak memory {layered['peak_rss_mb']:.0f} MiB.",
         ]
-    return lines + _layered_tables_lines() + [""]
+    return lines + _layered_tables_lines(cal.get("core")) + _layered_interpolation_lines() + [""]
 
 
-def _layered_tables_lines() -> list:
+def _layered_tables_lines(core_calibration) -> list:
     tables, _ = _load("layered_tables.json")
     if not tables or not tables.get("arms"):
         return []
@@ -1120,7 +1120,7 @@ def _layered_tables_lines() -> list:
         + (
             ""
             if tables.get("complete")
-            else " **The run did not finish: the arms below are those it completed.**"
+            else f" **The run was stopped before its end: of its arms ({st['arms']}) only those below completed.**"
         ),
         "",
         "| std | tables | z mean | z mean per coefficient (σ_a R/G/B, σ_s R/G/B) | z std | Laplace 68% | "
@@ -1135,7 +1135,7 @@ def _layered_tables_lines() -> list:
         def count(key, nominal, arm=arm, n=n):
             if arm.get(key) is None:
                 return "–"
-            return f"{int(round(arm[key] * n))}/{n} (p {_binomial_p(arm[key], n, nominal):.2f})"
+            return f"{int(round(arm[key] * n))}/{n} (p {_binomial_p(arm[key], n, nominal):.2g})"
 
         removed = arm.get("z_bias_removed_mean")
         lines.append(
@@ -1143,6 +1143,55 @@ def _layered_tables_lines() -> list:
             f"| {arm['z_std']:.2f} | {count('covered_68', 0.6827)} | {count('covered_95', 0.9545)} | "
             f"{'–' if removed is None else f'{removed:+.2f}'} | {count('mcmc_covered_68', 0.6827)} | "
             f"{count('mcmc_covered_95', 0.9545)} | {arm['table_share_median']:.2f} | {arm['seconds_per_fit']:.0f} |"
+        )
+    if core_calibration and core_calibration.get("z") and "own:4" not in tables["arms"]:
+        z = core_calibration["z"]
+        per = [sum(col) / len(col) for col in zip(*z, strict=True)]
+        lines += [
+            "",
+            f"The own-std, {core_calibration['table_error_tables']}-table arm is layered.json's core calibration "
+            f"above (the same targets, tables and code): z mean {core_calibration['z_mean']:+.2f}, per coefficient "
+            + " / ".join(f"{v:+.2f}" for v in per)
+            + f", z std {core_calibration['z_std']:.2f}.",
+        ]
+    return lines
+
+
+def _layered_interpolation_lines() -> list:
+    interp, _ = _load("layered_interpolation.json")
+    if not interp or not interp.get("configs"):
+        return []
+    st = interp["settings"]
+    lines = [
+        "",
+        _machine_line(interp, "layered_interpolation.json"),
+        "",
+        f"The core's table against the exact walk with the same random numbers, at the truth "
+        f"(`benchmarks.layered_interpolation`, {st['size']} px, {st['spp']} spp, seeds {st['seeds']}): the "
+        "table's bias common to every seed (ladder interpolation, spline smoothing in σ_t, albedo nodes), "
+        "which `table_error` (the spread over seeds) cannot see. 'Shift': the fit's shift the table-minus-walk "
+        "difference gives, linearised at the truth, in a calibration target's noise standard errors (not the "
+        "fit's, which also hold the tables' error); mean over seeds ± its standard error.",
+        "",
+        "| σ_t ratio | σ_t smoothing | nodes | mean radiance error (R/G/B) | shift (σ_a R/G/B, σ_s R/G/B) "
+        "| shift spread over seeds |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, c in interp["configs"].items():
+        ratio, mode = key.split(":")
+        lines.append(
+            f"| {ratio} | {'cubic spline' if mode == 'smooth' else 'none'} | {c['runs'][0]['sigma_t_nodes']} | "
+            + " / ".join(
+                f"{100 * m:+.3f} ± {100 * e:.3f}%"
+                for m, e in zip(c["mean_relative_error_mean"], c["mean_relative_error_stderr"], strict=True)
+            )
+            + " | "
+            + " / ".join(
+                f"{m:+.2f} ± {e:.2f}" for m, e in zip(c["shift_mean"], c["shift_mean_stderr"], strict=True)
+            )
+            + " | "
+            + " / ".join(f"{v:.2f}" for v in c["shift_std"])
+            + " |"
         )
     return lines
 
