@@ -21,6 +21,16 @@ def _binomial_p(fraction, n, nominal):
     return float(stats.binomtest(int(round(fraction * n)), n, nominal).pvalue)
 
 
+def _coverage_count(fraction, n, nominal):
+    """``k/n, p = ...``: the intervals covering the truth and their binomial p (:func:`_binomial_p`)."""
+    return f"{int(round(fraction * n))}/{n}, p = {_binomial_p(fraction, n, nominal):.2g}"
+
+
+def _column_means(rows):
+    """Per-column means of a list of equal-length rows, as ``+a / +b / ...``."""
+    return " / ".join(f"{sum(col) / len(col):+.2f}" for col in zip(*rows, strict=True))
+
+
 def _load(*names):
     for name in names:
         path = RESULTS / name
@@ -1056,9 +1066,6 @@ def _layered_section() -> list:
         )
     cal = layered.get("calibration", {})
 
-    def _count(fraction, n, nominal):
-        return f"{int(round(fraction * n))}/{n}, p = {_binomial_p(fraction, n, nominal):.2f}"
-
     def _n(c):
         return len(c["z"]) * len(c["z"][0]) if c.get("z") else 0
 
@@ -1075,8 +1082,8 @@ def _layered_section() -> list:
             + ": "
             + "; ".join(
                 f"{name} ({c['targets']} targets, {c['spp']} spp): z mean {c['z_mean']:+.2f}, std {c['z_std']:.2f}, "
-                f"68% intervals cover {100 * c['covered_68']:.0f}% ({_count(c['covered_68'], _n(c), 0.6827)}), "
-                f"95% cover {100 * c['covered_95']:.0f}% ({_count(c['covered_95'], _n(c), 0.9545)})"
+                f"68% intervals cover {100 * c['covered_68']:.0f}% ({_coverage_count(c['covered_68'], _n(c), 0.6827)}), "
+                f"95% cover {100 * c['covered_95']:.0f}% ({_coverage_count(c['covered_95'], _n(c), 0.9545)})"
                 + (
                     f" (without the table error: z std {c['without_table_error']['z_std']:.2f}, 68% cover "
                     f"{100 * c['without_table_error']['covered_68']:.0f}%, 95% cover "
@@ -1086,8 +1093,8 @@ def _layered_section() -> list:
                 )
                 + (
                     f"; emcee's 68% intervals cover {100 * c['mcmc_covered_68']:.0f}% "
-                    f"({_count(c['mcmc_covered_68'], _n(c), 0.6827)}), 95% cover "
-                    f"{100 * c['mcmc_covered_95']:.0f}% ({_count(c['mcmc_covered_95'], _n(c), 0.9545)})"
+                    f"({_coverage_count(c['mcmc_covered_68'], _n(c), 0.6827)}), 95% cover "
+                    f"{100 * c['mcmc_covered_95']:.0f}% ({_coverage_count(c['mcmc_covered_95'], _n(c), 0.9545)})"
                     if c.get("mcmc_covered_68") is not None
                     else ""
                 )
@@ -1130,28 +1137,27 @@ def _layered_tables_lines(core_calibration) -> list:
     for arm in tables["arms"].values():
         z = [f["z"] for f in arm["fits"]]
         n = len(z) * len(z[0])
-        per = [sum(col) / len(col) for col in zip(*z, strict=True)]
 
         def count(key, nominal, arm=arm, n=n):
-            if arm.get(key) is None:
-                return "–"
-            return f"{int(round(arm[key] * n))}/{n} (p {_binomial_p(arm[key], n, nominal):.2g})"
+            return "–" if arm.get(key) is None else _coverage_count(arm[key], n, nominal)
 
         removed = arm.get("z_bias_removed_mean")
         lines.append(
-            f"| {arm['variance']} | {arm['tables']} | {arm['z_mean']:+.2f} | {' / '.join(f'{v:+.2f}' for v in per)} "
+            f"| {arm['variance']} | {arm['tables']} | {arm['z_mean']:+.2f} | {_column_means(z)} "
             f"| {arm['z_std']:.2f} | {count('covered_68', 0.6827)} | {count('covered_95', 0.9545)} | "
             f"{'–' if removed is None else f'{removed:+.2f}'} | {count('mcmc_covered_68', 0.6827)} | "
             f"{count('mcmc_covered_95', 0.9545)} | {arm['table_share_median']:.2f} | {arm['seconds_per_fit']:.0f} |"
         )
-    if core_calibration and core_calibration.get("z") and "own:4" not in tables["arms"]:
-        z = core_calibration["z"]
-        per = [sum(col) / len(col) for col in zip(*z, strict=True)]
+    if (
+        core_calibration
+        and core_calibration.get("z")
+        and f"own:{core_calibration['table_error_tables']}" not in tables["arms"]
+    ):
         lines += [
             "",
             f"The own-std, {core_calibration['table_error_tables']}-table arm is layered.json's core calibration "
             f"above (the same targets, tables and code): z mean {core_calibration['z_mean']:+.2f}, per coefficient "
-            + " / ".join(f"{v:+.2f}" for v in per)
+            + _column_means(core_calibration["z"])
             + f", z std {core_calibration['z_std']:.2f}.",
         ]
     return lines
