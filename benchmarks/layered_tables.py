@@ -3,7 +3,7 @@ low estimates (z mean -0.74) the few tables behind the tables' error, or the tar
 variance estimate?
 
     python -m benchmarks.layered_tables [--arms independent:4,own:4,own:8] [--targets 4]
-                                        [--spp 256] [--mcmc-steps 3000]
+                                        [--spp 256] [--mcmc-steps 3000] [--keep]
 
 benchmarks.layered's calibration of the core (the index-matched two-layer sphere, the outer layer
 known; the same Mitsuba targets, seeds 2000 + k, and table seeds 1 + k), fitted with
@@ -20,16 +20,21 @@ coverage.  The tables' covariance is estimated from N tables (N - 1 degrees of f
 dominates a coefficient's variance, normal intervals over it are too narrow (a Student t with 3
 degrees of freedom lies outside ±1.96 14% of the time, not 5%).  Writes
 benchmarks/results/layered_tables.json after every arm (``"complete": false`` until the last).
+``--keep``: keep the arms of the existing file that this run does not redo, where its settings
+are these and the package's sources (bssrdf_jax, fitting, data_synth, benchmarks/_common.py,
+pyproject.toml) are unchanged since the commit that made them; each arm records its own machine
+and commit.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 
 import numpy as np
 
-from benchmarks._common import machine, peak_rss_mb, write_json
+from benchmarks._common import RESULTS, SOURCES, _git, machine, peak_rss_mb, write_json
 
 
 def main(argv=None):
@@ -41,6 +46,7 @@ def main(argv=None):
     parser.add_argument("--mitsuba-spp", type=int, default=32)
     parser.add_argument("--passes", type=int, default=64)
     parser.add_argument("--mcmc-steps", type=int, default=3000)
+    parser.add_argument("--keep", action="store_true", help="keep the existing file's other arms")
     args = parser.parse_args(argv)
     import bssrdf_jax as bj
     import data_synth
@@ -77,6 +83,7 @@ def main(argv=None):
             for k, t in enumerate(targets["own"])
         ]
     report = {"machine": machine(), "settings": vars(args), "free": "core", "arms": {}, "complete": False}
+    kept = _kept_arms(args, {f"{v}:{n}" for v, n in arms}) if args.keep else {}
     for variance, n in arms:
         fits = []
         for k, target in enumerate(targets[variance]):
@@ -89,6 +96,7 @@ def main(argv=None):
             )
             stderr = (fitted - true) / z
             fit = {
+                "fitted": fitted.tolist(),
                 "z": z.tolist(),
                 "z_without_table_error": plain.tolist(),
                 "table_share": (1 - (z / plain) ** 2).tolist(),
@@ -139,12 +147,40 @@ def main(argv=None):
         if all("mcmc_covered_68" in f for f in fits):
             for level in ("68", "95"):
                 summary[f"mcmc_covered_{level}"] = float(np.mean([f[f"mcmc_covered_{level}"] for f in fits]))
-        summary.update(variance=variance, tables=n)
+        summary.update(variance=variance, tables=n, machine=machine())
         report["arms"][f"{variance}:{n}"] = summary
         print(variance, n, "tables", {k: v for k, v in summary.items() if k != "fits"}, flush=True)
         report["complete"] = len(report["arms"]) == len(arms)
+        report["arms"].update({k: v for k, v in kept.items() if k not in report["arms"]})
+        report["settings"]["arms"] = ",".join(report["arms"])
         report["peak_rss_mb"] = peak_rss_mb()
         print(f"wrote {write_json('layered_tables.json', report)}", flush=True)
+
+
+def _kept_arms(args, redone) -> dict:
+    """The existing file's arms that this run does not redo, each with the machine that made it,
+    or {} (saying why) where its settings differ or the package changed since its commit."""
+    path = RESULTS / "layered_tables.json"
+    if not path.exists():
+        return {}
+    old = json.loads(path.read_text())
+    ours = {k: v for k, v in vars(args).items() if k not in ("arms", "keep")}
+    theirs = {k: v for k, v in old.get("settings", {}).items() if k not in ("arms", "keep")}
+    if ours != theirs:
+        print(f"--keep: not keeping {path.name}'s arms: its settings {theirs} are not {ours}", flush=True)
+        return {}
+    kept = {}
+    for key, arm in old.get("arms", {}).items():
+        made = arm.get("machine", old.get("machine", {}))
+        commit = made.get("commit")
+        changed = (
+            commit is None or made.get("dirty") or _git("diff", "--name-only", commit, "HEAD", "--", *SOURCES)
+        )
+        if key in redone or changed:
+            continue
+        kept[key] = {**arm, "machine": made}
+    print(f"--keep: keeping {sorted(kept)} from {path.name}", flush=True)
+    return kept
 
 
 if __name__ == "__main__":
