@@ -1,8 +1,8 @@
 """The core's calibration in benchmarks.layered, taken apart: are its narrow 95% intervals and
-low estimates (z mean -0.74) the few tables behind the tables' error, or the targets' own
-variance estimate?
+low estimates (z mean -0.74) the few tables behind the tables' error, the targets' own
+variance estimate, or the screen on the tables' own noise?
 
-    python -m benchmarks.layered_tables [--arms independent:4,own:4,own:8] [--targets 4]
+    python -m benchmarks.layered_tables [--arms independent:4,own:4,own:8,own:4:noscreen] [--targets 4]
                                         [--spp 256] [--mcmc-steps 3000] [--keep]
 
 benchmarks.layered's calibration of the core (the index-matched two-layer sphere, the outer layer
@@ -20,6 +20,10 @@ coverage.  The tables' covariance is estimated from N tables (N - 1 degrees of f
 dominates a coefficient's variance, normal intervals over it are too narrow (a Student t with 3
 degrees of freedom lies outside ±1.96 14% of the time, not 5%).  Writes
 benchmarks/results/layered_tables.json after every arm (``"complete": false`` until the last).
+An arm ``...:noscreen`` fits with ``max_table_relative_std=None``: every pixel of the object,
+where the default leaves out those whose table estimate's relative std exceeds 0.1.  That std is
+estimated from the table's own paths, so it rises with a pixel's value where a rare bright path
+was caught: the screen drops the pixels whose table came out high.
 ``--keep``: keep the arms of the existing file that this run does not redo, where its settings
 are these and the package's sources (bssrdf_jax, fitting, data_synth, benchmarks/_common.py,
 pyproject.toml) are unchanged since the commit that made them; each arm records its own machine
@@ -30,7 +34,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
+from unittest import mock
 
 import numpy as np
 
@@ -39,7 +45,11 @@ from benchmarks._common import RESULTS, SOURCES, _git, machine, peak_rss_mb, wri
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--arms", default="independent:4,own:4,own:8", help="<own|independent>:<tables>, ...")
+    parser.add_argument(
+        "--arms",
+        default="independent:4,own:4,own:8,own:4:noscreen",
+        help="<own|independent>:<tables>[:noscreen], ...",
+    )
     parser.add_argument("--targets", type=int, default=4)
     parser.add_argument("--size", type=int, default=32)
     parser.add_argument("--spp", type=int, default=256, help="table paths per pixel and node")
@@ -50,7 +60,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     import bssrdf_jax as bj
     import data_synth
+    import fitting
     from benchmarks.layered import _fit_case
+    from fitting import fit_layers
 
     skin1, skin2 = bj.materials.get("Skin1"), bj.materials.get("Skin2")
     scene = data_synth.scenes.two_layer_sphere(
@@ -60,9 +72,7 @@ def main(argv=None):
     )
     truth = scene.region("core").medium
     true = np.concatenate([np.asarray(truth.sigma_a, np.float64), np.asarray(truth.sigma_s, np.float64)])
-    arms = [(v.split(":")[0], int(v.split(":")[1])) for v in args.arms.split(",")]
-    if any(variance not in ("own", "independent") for variance, _ in arms):
-        raise SystemExit(f"--arms: each arm is own:<tables> or independent:<tables>, got {args.arms!r}")
+    arms = [_arm(v) for v in args.arms.split(",")]
 
     def target_of(seed):
         return data_synth.make_target(
@@ -83,11 +93,16 @@ def main(argv=None):
             for k, t in enumerate(targets["own"])
         ]
     report = {"machine": machine(), "settings": vars(args), "free": "core", "arms": {}, "complete": False}
-    kept = _kept_arms(args, {f"{v}:{n}" for v, n in arms}) if args.keep else {}
-    for variance, n in arms:
+    kept = _kept_arms(args, {key for key, *_ in arms}) if args.keep else {}
+    for key, variance, n, screen in arms:
         fits = []
         for k, target in enumerate(targets[variance]):
-            entry = _fit_case(target, scene, ("core",), args.spp, 1 + k, args.mcmc_steps, n)
+            # _fit_case takes no fit options (editing it would mark layered.json stale): the
+            # screen reaches fit_layers through a partial for the arm's fits only
+            with mock.patch.object(
+                fitting, "fit_layers", functools.partial(fit_layers, max_table_relative_std=screen)
+            ):
+                entry = _fit_case(target, scene, ("core",), args.spp, 1 + k, args.mcmc_steps, n)
             region = entry["regions"]["core"]
             fitted = np.array(region["sigma_a"]["fitted"] + region["sigma_s"]["fitted"])
             z = np.array(region["sigma_a"]["z"] + region["sigma_s"]["z"])
@@ -117,9 +132,8 @@ def main(argv=None):
                     ]
             fits.append(fit)
             print(
-                variance,
-                n,
-                "tables, target",
+                key,
+                "target",
                 k,
                 "z",
                 np.round(z, 2),
@@ -147,14 +161,26 @@ def main(argv=None):
         if all("mcmc_covered_68" in f for f in fits):
             for level in ("68", "95"):
                 summary[f"mcmc_covered_{level}"] = float(np.mean([f[f"mcmc_covered_{level}"] for f in fits]))
-        summary.update(variance=variance, tables=n, machine=machine())
-        report["arms"][f"{variance}:{n}"] = summary
-        print(variance, n, "tables", {k: v for k, v in summary.items() if k != "fits"}, flush=True)
+        summary.update(variance=variance, tables=n, max_table_relative_std=screen, machine=machine())
+        report["arms"][key] = summary
+        print(key, {k: v for k, v in summary.items() if k != "fits"}, flush=True)
         report["complete"] = len(report["arms"]) == len(arms)
         report["arms"].update({k: v for k, v in kept.items() if k not in report["arms"]})
         report["settings"]["arms"] = ",".join(report["arms"])
         report["peak_rss_mb"] = peak_rss_mb()
         print(f"wrote {write_json('layered_tables.json', report)}", flush=True)
+
+
+def _arm(spec: str):
+    """(key, variance, tables, max_table_relative_std) of ``<own|independent>:<N>[:noscreen]``."""
+    from fitting import TABLE_RELATIVE_STD
+
+    parts = spec.split(":")
+    if len(parts) not in (2, 3) or parts[0] not in ("own", "independent") or not parts[1].isdigit():
+        raise SystemExit(f"--arms: each arm is <own|independent>:<tables>[:noscreen], got {spec!r}")
+    if len(parts) == 3 and parts[2] != "noscreen":
+        raise SystemExit(f"--arms: an arm's third part can only be 'noscreen', got {spec!r}")
+    return spec, parts[0], int(parts[1]), None if len(parts) == 3 else TABLE_RELATIVE_STD
 
 
 def _kept_arms(args, redone) -> dict:

@@ -1122,7 +1122,9 @@ def _layered_tables_lines(core_calibration) -> list:
         "table seeds, fitted with the targets' own noise std (Mitsuba's pass spread, which rises and falls with "
         "each heavy-tailed pixel's value, so a weighted fit leans on the pixels that came out low) or with another "
         "Mitsuba render's std (independent of the image's noise), and with N tables behind the tables' error "
-        "(N - 1 degrees of freedom in its covariance). 'Table share': the median share of a coefficient's variance "
+        "(N - 1 degrees of freedom in its covariance), with or without the screen that leaves out pixels whose "
+        "table estimate's relative std (from the table's own paths) exceeds 0.1. 'Table share': the median share "
+        "of a coefficient's variance "
         "that is the tables' error; 'bias removed': the pooled estimate less its estimated bias b."
         + (
             ""
@@ -1130,9 +1132,9 @@ def _layered_tables_lines(core_calibration) -> list:
             else f" **The run was stopped before its end: of its arms ({st['arms']}) only those below completed.**"
         ),
         "",
-        "| std | tables | z mean | z mean per coefficient (σ_a R/G/B, σ_s R/G/B) | z std | Laplace 68% | "
+        "| std | tables | screen | z mean | z mean per coefficient (σ_a R/G/B, σ_s R/G/B) | z std | Laplace 68% | "
         "Laplace 95% | z mean, bias removed | emcee 68% | emcee 95% | table share | s per fit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for arm in tables["arms"].values():
         z = [f["z"] for f in arm["fits"]]
@@ -1143,7 +1145,7 @@ def _layered_tables_lines(core_calibration) -> list:
 
         removed = arm.get("z_bias_removed_mean")
         lines.append(
-            f"| {arm['variance']} | {arm['tables']} | {arm['z_mean']:+.2f} | {_column_means(z)} "
+            f"| {arm['variance']} | {arm['tables']} | {_screen(arm)} | {arm['z_mean']:+.2f} | {_column_means(z)} "
             f"| {arm['z_std']:.2f} | {count('covered_68', 0.6827)} | {count('covered_95', 0.9545)} | "
             f"{'–' if removed is None else f'{removed:+.2f}'} | {count('mcmc_covered_68', 0.6827)} | "
             f"{count('mcmc_covered_95', 0.9545)} | {arm['table_share_median']:.2f} | {arm['seconds_per_fit']:.0f} |"
@@ -1161,6 +1163,12 @@ def _layered_tables_lines(core_calibration) -> list:
             + f", z std {core_calibration['z_std']:.2f}.",
         ]
     return lines
+
+
+def _screen(arm) -> str:
+    """An arm's max_table_relative_std (arms from before it was recorded ran at the default, 0.1)."""
+    screen = arm.get("max_table_relative_std", 0.1)
+    return "off" if screen is None else f"{screen:g}"
 
 
 def _layered_interpolation_lines() -> list:
