@@ -87,14 +87,14 @@ def main(argv=None):
         )
 
     targets = {"own": [target_of(2000 + k) for k in range(args.targets)]}
-    if any(variance == "independent" for variance, _ in arms):
+    if any(variance == "independent" for _, variance, *_ in arms):
         targets["independent"] = [
             dataclasses.replace(t, noise_std=target_of(3000 + k).noise_std)
             for k, t in enumerate(targets["own"])
         ]
     report = {"machine": machine(), "settings": vars(args), "free": "core", "arms": {}, "complete": False}
     kept = _kept_arms(args, {key for key, *_ in arms}) if args.keep else {}
-    for key, variance, n, screen in arms:
+    for done, (key, variance, n, screen) in enumerate(arms, 1):
         fits = []
         for k, target in enumerate(targets[variance]):
             # _fit_case takes no fit options (editing it would mark layered.json stale): the
@@ -164,7 +164,7 @@ def main(argv=None):
         summary.update(variance=variance, tables=n, max_table_relative_std=screen, machine=machine())
         report["arms"][key] = summary
         print(key, {k: v for k, v in summary.items() if k != "fits"}, flush=True)
-        report["complete"] = len(report["arms"]) == len(arms)
+        report["complete"] = done == len(arms)
         report["arms"].update({k: v for k, v in kept.items() if k not in report["arms"]})
         report["settings"]["arms"] = ",".join(report["arms"])
         report["peak_rss_mb"] = peak_rss_mb()
