@@ -1157,7 +1157,7 @@ def _layered_tables_lines(core_calibration) -> list:
     ):
         lines += [
             "",
-            f"The own-std, {core_calibration['table_error_tables']}-table arm is layered.json's core calibration "
+            f"The own-std, {core_calibration['table_error_tables']}-table arm with the screen is layered.json's core calibration "
             f"above (the same targets, tables and code): z mean {core_calibration['z_mean']:+.2f}, per coefficient "
             + _column_means(core_calibration["z"])
             + f", z std {core_calibration['z_std']:.2f}.",
