@@ -92,13 +92,7 @@ def main(argv=None):
             dataclasses.replace(t, noise_std=target_of(3000 + k).noise_std)
             for k, t in enumerate(targets["own"])
         ]
-    report = {
-        "machine": machine(),
-        "settings": dict(vars(args)),
-        "free": "core",
-        "arms": {},
-        "complete": False,
-    }
+    report = {"machine": machine(), "settings": vars(args), "free": "core", "arms": {}, "complete": False}
     kept = _kept_arms(args, {key for key, *_ in arms}) if args.keep else {}
     for done, (key, variance, n, screen) in enumerate(arms, 1):
         fits = []
