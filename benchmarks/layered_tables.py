@@ -22,8 +22,9 @@ degrees of freedom lies outside ±1.96 14% of the time, not 5%).  Writes
 benchmarks/results/layered_tables.json after every arm (``"complete": false`` until the last).
 An arm ``...:noscreen`` fits with ``max_table_relative_std=None``: every pixel of the object,
 where the default leaves out those whose table estimate's relative std exceeds 0.1.  That std is
-estimated from the table's own paths, so it rises with a pixel's value where a rare bright path
-was caught: the screen drops the pixels whose table came out high.
+estimated from the table's own paths, so the screen depends on the fitted table's own noise; how
+that moves the fit is not yet established (at the truth, the pixels it drops are not
+consistently the ones whose table came out high).
 ``--keep``: keep the arms of the existing file that this run does not redo, where its settings
 are these and the package's sources (bssrdf_jax, fitting, data_synth, benchmarks/_common.py,
 pyproject.toml) are unchanged since the commit that made them; each arm records its own machine
@@ -92,7 +93,8 @@ def main(argv=None):
             dataclasses.replace(t, noise_std=target_of(3000 + k).noise_std)
             for k, t in enumerate(targets["own"])
         ]
-    report = {"machine": machine(), "settings": vars(args), "free": "core", "arms": {}, "complete": False}
+    settings = dict(vars(args))  # a copy: the kept arms' names are written into it below
+    report = {"machine": machine(), "settings": settings, "free": "core", "arms": {}, "complete": False}
     kept = _kept_arms(args, {key for key, *_ in arms}) if args.keep else {}
     for done, (key, variance, n, screen) in enumerate(arms, 1):
         fits = []
@@ -117,6 +119,7 @@ def main(argv=None):
                 "table_share": (1 - (z / plain) ** 2).tolist(),
                 "pooled": entry["pooled_estimates"]["chosen"] if entry["pooled_estimates"] else None,
                 "notes": entry["notes"],
+                "fitted_pixels": entry["fitted_pixels"],
                 "seconds": entry["seconds"],
             }
             if entry["table_bias_log"] is not None:

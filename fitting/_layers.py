@@ -52,6 +52,7 @@ from ._renderer_error import (
     _jackknife_covariance,
     choose_corrected,
     psd_root,
+    retrace_seed,
     shift_covariance,
 )
 
@@ -569,9 +570,10 @@ def _table_error(problem, theta, at, target_list, scene_list, regions, around, s
     estimates = [np.asarray(theta, np.float64)]
     unique = {id(s): s for s in scene_list}
     retraced = []
+    first = retrace_seed(seed)
     for j in tqdm(range(1, n_tables), desc="fit_layers: tables for the table error", disable=not progress):
         again = {
-            k: _trace(s, regions, around, spread, spp, seed + 1_000_003 + j, False, joint_albedos, max_spp)
+            k: _trace(s, regions, around, spread, spp, first + j, False, joint_albedos, max_spp)
             for k, s in unique.items()
         }
         retraced.append(again)

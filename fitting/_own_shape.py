@@ -13,7 +13,7 @@ import bssrdf_jax as bj
 
 from ._least_squares import FitResult, IdentifiabilityWarning, InadequateModelWarning, OutsideTableError, fit
 from ._problem import _as_target, as_list, default_initial_material
-from ._renderer_error import NOISE_CORRECTIONS, RendererError, pool_table_error, renderer_error
+from ._renderer_error import NOISE_CORRECTIONS, RendererError, pool_table_error, renderer_error, retrace_seed
 
 # a fast fit further than this factor from the brightness guess in any coefficient is not used
 _GUESS_RANGE = 30.0
@@ -241,7 +241,7 @@ def fit_own_shape(
             )
         error = renderer_error(
             target_list, scene_list, table_list, result, n_preparations=int(table_error),
-            seed=seed + 1_000_003, progress=progress,
+            seed=retrace_seed(seed), progress=progress,
         )  # fmt: skip
         if pool:
             result, table_list, error = pool_table_error(

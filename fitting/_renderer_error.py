@@ -103,6 +103,15 @@ class RendererError:
     pooled_estimates: dict | None = None
 
 
+def retrace_seed(seed: int) -> int:
+    """The first seed of the tables a fit of ``seed`` re-traces for its tables' own error.
+
+    Drawn from ``numpy.random.SeedSequence`` rather than offset from ``seed``: fits of
+    consecutive seeds re-tracing at ``seed + 1_000_003 + j`` shared all but one of their
+    re-traced tables, so their table errors (and a calibration's targets) were correlated."""
+    return int(np.random.SeedSequence([int(seed), 1_000_003]).generate_state(1, np.uint32)[0] >> 1)
+
+
 def renderer_error(
     targets,
     scenes,

@@ -408,3 +408,18 @@ def test_bad_inputs(cube):
         fitting.fit(clean, prepared, solver="adam")
     with pytest.raises(ValueError, match="2 targets but 3"):
         fitting.fit([clean, clean], [prepared] * 3)
+
+
+def test_fits_of_nearby_seeds_retrace_disjoint_tables():
+    """A fit of seed s re-traces its table error's tables at retrace_seed(s) + j, j = 1..N-1:
+    fits of consecutive seeds (a calibration's targets) share none of them (they shared N - 2
+    when the re-traces were offset from s), and none is another fit's own seed."""
+    from fitting._renderer_error import retrace_seed
+
+    n_tables, seeds = 16, range(200)
+    used = [set(retrace_seed(s) + j for j in range(1, n_tables)) for s in seeds]
+    everything = set().union(*used)
+    assert len(everything) == sum(len(u) for u in used)  # pairwise disjoint
+    assert everything.isdisjoint(seeds)
+    assert all(0 <= retrace_seed(s) < 2**31 - n_tables for s in seeds)
+    assert retrace_seed(7) == retrace_seed(7)

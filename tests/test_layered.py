@@ -11,6 +11,7 @@ import trimesh
 import bssrdf_jax as bj
 import data_synth
 from bssrdf_jax.transport import walk_direct
+from fitting._renderer_error import retrace_seed
 
 
 def _sphere(radius):
@@ -292,7 +293,8 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
     plain_cov = np.linalg.inv(jac.T @ jac)
     np.testing.assert_allclose(out.covariance, plain_cov + out.table_error, rtol=0.05, atol=1e-7)
     # fitted on the three tables pooled, by the noise-corrected objective; both estimates kept
-    assert out.tables[0].stats_dict()["pooled_seeds"] == (0, 1_000_004, 1_000_005)
+    first = retrace_seed(0)  # the re-traces' seeds, unrelated to nearby fit seeds' (test_fitting)
+    assert out.tables[0].stats_dict()["pooled_seeds"] == (0, first + 1, first + 2)
     te = out.summary()["table_error"]
     assert te["pooled"] and te["chosen"] == "corrected"
     np.testing.assert_array_equal(out.pooled_estimates["corrected"], out.params)
