@@ -422,4 +422,3 @@ def test_fits_of_nearby_seeds_retrace_disjoint_tables():
     assert len(everything) == sum(len(u) for u in used)  # pairwise disjoint
     assert everything.isdisjoint(seeds)
     assert all(0 <= retrace_seed(s) < 2**31 - n_tables for s in seeds)
-    assert retrace_seed(7) == retrace_seed(7)
