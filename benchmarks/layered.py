@@ -2,7 +2,7 @@
 
     python -m benchmarks.layered [--size 32] [--spp 1024] [--mitsuba-spp 32] [--passes 64]
                                  [--fit-spp 256,1024] [--joint-spp 192] [--calibration 4]
-                                 [--mcmc-steps 3000] [--table-error 4]
+                                 [--mcmc-steps 3000] [--table-error 4] [--unscreened outer,joint]
 
 Forward: the exact walk through the regions (:func:`bssrdf_jax.transport.walk_direct`, ``spp``
 paths per pixel) against Mitsuba volpath with nested media (a dielectric per interface, interior
@@ -30,7 +30,12 @@ the same for emcee's intervals.
 The fits at the first ``fit-spp``, the joint fit and the calibration carry the tables' correlated
 error (``fit_layers(..., table_error=...)``, ``--table-error`` tables; 0: none); their z-scores
 without it are reported beside.
-Writes benchmarks/results/layered.json.
+``--unscreened``: the cases (``core``, ``outer``, ``joint``) fitted a second time without the pixel
+screen (``fit_layers(..., max_table_relative_std=None)``; by default pixels whose table estimate's
+relative std exceeds 0.1 are left out): the joint fit, and the calibration on the same targets and
+tables.  The core's calibration without the screen is also benchmarks.layered_tables' arm
+``own:4:noscreen`` (the same targets, tables and code), so the default leaves it out.
+Writes benchmarks/results/layered.json after every stage (``"complete": false`` until the last).
 """
 
 from __future__ import annotations
@@ -125,20 +130,31 @@ def _start(material, factor=1.3):
     )
 
 
-def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0):
+def _fit_case(target, scene, free, spp, seed, mcmc_steps, table_error=0, screened=True):
     import fitting
+
+    screen = fitting.TABLE_RELATIVE_STD if screened else None
 
     init = {name: _start(scene.region(name).medium) for name in free}
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         out = fitting.fit_layers(
-            target, scene, free, init=init, spp=spp, seed=seed, progress=False, table_error=table_error
+            target,
+            scene,
+            free,
+            init=init,
+            spp=spp,
+            seed=seed,
+            progress=False,
+            table_error=table_error,
+            max_table_relative_std=screen,
         )
     seconds = time.perf_counter() - t0
     entry = {
         "free": list(free),
         "spp": spp,
+        "max_table_relative_std": screen,
         "seconds": seconds,
         "trace_seconds": out.trace_seconds,
         "fit_seconds": out.seconds,
@@ -220,12 +236,27 @@ def main(argv=None):
     parser.add_argument(
         "--table-error", type=int, default=4, help="tables for the tables' own error; 0: none"
     )
+    parser.add_argument(
+        "--unscreened",
+        default="outer,joint",
+        help="cases (core, outer, joint) fitted again with max_table_relative_std=None",
+    )
     args = parser.parse_args(argv)
+    unscreened = [v for v in args.unscreened.split(",") if v]
+    if unknown := sorted(set(unscreened) - {"core", "outer", "joint"}):
+        parser.error(f"--unscreened: unknown case(s) {unknown}; allowed: core, outer, joint")
 
     import bssrdf_jax as bj
     import data_synth
 
-    report = {"machine": machine(), "settings": vars(args), "forward": {}, "inverse": [], "calibration": {}}
+    report = {
+        "machine": machine(),
+        "settings": dict(vars(args)),
+        "forward": {},
+        "inverse": [],
+        "calibration": {},
+        "complete": False,
+    }
     skin1, skin2 = bj.materials.get("Skin1"), bj.materials.get("Skin2")
     matched = data_synth.scenes.two_layer_sphere(
         size=args.size,
@@ -252,6 +283,7 @@ def main(argv=None):
             np.round(entry["z_noisy"]["std"], 2),
             flush=True,
         )
+    write_json("layered.json", report)
 
     def target_of(seed):
         return data_synth.make_target(
@@ -289,13 +321,23 @@ def main(argv=None):
                 f"{entry['seconds']:.0f} s",
                 flush=True,
             )
-    if args.joint_spp:
+            write_json("layered.json", report)
+    for screened in (True, False) if args.joint_spp else ():
+        if not screened and "joint" not in unscreened:
+            continue
         entry = _fit_case(
-            target, matched, ("outer", "core"), args.joint_spp, 0, args.mcmc_steps, args.table_error
+            target,
+            matched,
+            ("outer", "core"),
+            args.joint_spp,
+            0,
+            args.mcmc_steps,
+            args.table_error,
+            screened=screened,
         )
         report["inverse"].append(entry)
         print(
-            "joint",
+            "joint" + ("" if screened else ", unscreened"),
             {
                 n: {k: np.round(v["bias"], 3).tolist() for k, v in r.items()}
                 for n, r in entry["regions"].items()
@@ -304,11 +346,21 @@ def main(argv=None):
             flush=True,
         )
         print("  notes", entry["notes"], flush=True)
-    for free in (("core",), ("outer",)) if spps and args.calibration else ():
-        zs, plain, seconds, chain_68, chain_95 = [], [], [], [], []
+        write_json("layered.json", report)
+    cases = [(free, True) for free in (("core",), ("outer",))]
+    cases += [((name,), False) for name in ("core", "outer") if name in unscreened]
+    for free, screened in cases if spps and args.calibration else ():
+        zs, plain, seconds, chain_68, chain_95, pixels = [], [], [], [], [], []
         for k in range(args.calibration):
             entry = _fit_case(
-                target_of(2000 + k), matched, free, spps[0], 1 + k, args.mcmc_steps, args.table_error
+                target_of(2000 + k),
+                matched,
+                free,
+                spps[0],
+                1 + k,
+                args.mcmc_steps,
+                args.table_error,
+                screened=screened,
             )
             region = entry["regions"][free[0]]
             if "mcmc" in entry:
@@ -320,8 +372,13 @@ def main(argv=None):
                     region["sigma_a"]["z_without_table_error"] + region["sigma_s"]["z_without_table_error"]
                 )
             seconds.append(entry["seconds"])
+            pixels.append(entry["fitted_pixels"])
         z = np.asarray(zs)
-        report["calibration"][free[0]] = {
+        name = free[0] if screened else f"{free[0]}, unscreened"
+        report["calibration"][name] = {
+            "free": free[0],
+            "max_table_relative_std": entry["max_table_relative_std"],
+            "fitted_pixels": pixels,
             "spp": spps[0],
             "targets": args.calibration,
             "table_error_tables": args.table_error,
@@ -336,13 +393,15 @@ def main(argv=None):
         }
         if plain:
             p = np.asarray(plain)
-            report["calibration"][free[0]]["without_table_error"] = {
+            report["calibration"][name]["without_table_error"] = {
                 "z_std": float(p.std()),
                 "covered_68": float(np.mean(np.abs(p) <= 1)),
                 "covered_95": float(np.mean(np.abs(p) <= 1.96)),
             }
-        print("calibration", free, report["calibration"][free[0]]["covered_68"], flush=True)
+        print("calibration", name, report["calibration"][name]["covered_68"], flush=True)
+        write_json("layered.json", report)
     report["peak_rss_mb"] = peak_rss_mb()
+    report["complete"] = True
     print(f"wrote {write_json('layered.json', report)}")
 
 
