@@ -970,6 +970,11 @@ def _layered_section() -> list:
         "",
         _machine_line(layered, "layered.json"),
         "",
+        *(
+            ["**The run is not complete: only the stages below finished.**", ""]
+            if layered.get("complete") is False
+            else []
+        ),
         f"{st['size']} px. Forward: the exact walk through the regions (`bssrdf_jax.transport.walk_direct`, "
         f"{st['spp']} paths per pixel, every region absorbing by weight) against Mitsuba volpath with nested "
         f"media (a dielectric per interface with interior and exterior media, {st['passes']} passes of "
@@ -1060,7 +1065,7 @@ def _layered_section() -> list:
         )
         chi2 = e["reduced_chi2"]
         lines.append(
-            f"| {' + '.join(e['free'])} | {e['spp']} | {_fits_line(e)} | {'–' if chi2 is None else f'{chi2:.2f}'} | "
+            f"| {' + '.join(e['free'])}{', screen off' if _screen(e) == 'off' else ''} | {e['spp']} | {_fits_line(e)} | {'–' if chi2 is None else f'{chi2:.2f}'} | "
             f"{e['verdict']} | {e['rounds']} | {pooled} | {e['seconds']:.0f} ({e['trace_seconds']:.0f}) | {cover} | "
             f"{notes or '–'} |"
         )
@@ -1073,7 +1078,8 @@ def _layered_section() -> list:
         lines += [
             "",
             "Calibration of the one-region fits: more Mitsuba targets (other seeds), each fitted with its own "
-            "table (other seeds), Laplace z over every coefficient"
+            "table (other seeds), Laplace z over every coefficient, the pixel screen at "
+            "`max_table_relative_std=0.1` (the default) or, where marked unscreened, off"
             + (
                 f", the tables' own error in the likelihood (`fit_layers(..., table_error={st['table_error']})`)"
                 if st.get("table_error")
@@ -1096,6 +1102,11 @@ def _layered_section() -> list:
                     f"({_coverage_count(c['mcmc_covered_68'], _n(c), 0.6827)}), 95% cover "
                     f"{100 * c['mcmc_covered_95']:.0f}% ({_coverage_count(c['mcmc_covered_95'], _n(c), 0.9545)})"
                     if c.get("mcmc_covered_68") is not None
+                    else ""
+                )
+                + (
+                    f", {sum(c['fitted_pixels']) / len(c['fitted_pixels']):.0f} pixels fitted on average"
+                    if c.get("fitted_pixels")
                     else ""
                 )
                 + f", {c['seconds_per_fit']:.0f} s per fit"
