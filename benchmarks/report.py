@@ -1541,7 +1541,7 @@ def readme_figures() -> list:
         z_stds = [z for f in forward.values() for z in f["z_noisy"]["std"]]
         best = {}
         for e in layered["inverse"]:
-            key = " + ".join(e["free"])
+            key = " + ".join(e["free"]) + " free" + (" (screen off)" if _screen(e) == "off" else "")
             if key not in best or e["spp"] > best[key]["spp"]:
                 best[key] = e
         fits = []
@@ -1550,7 +1550,7 @@ def readme_figures() -> list:
             worst_s = max(abs(b) for r in e["regions"].values() for b in r["sigma_s"]["bias"])
             worst_z = max(abs(z) for r in e["regions"].values() for c in r.values() for z in c["z"])
             fits.append(
-                f"{key} free ({e['spp']} spp): σ_s within {100 * worst_s:.0f}%, σ_a within {100 * worst_a:.0f}%, "
+                f"{key}, {e['spp']} spp: σ_s within {100 * worst_s:.0f}%, σ_a within {100 * worst_a:.0f}%, "
                 f"|z| ≤ {worst_z:.1f}, {e['seconds']:.0f} s"
             )
         out += [
