@@ -31,8 +31,9 @@ The fits at the first ``fit-spp``, the joint fit and the calibration carry the t
 error (``fit_layers(..., table_error=...)``, ``--table-error`` tables; 0: none); their z-scores
 without it are reported beside.
 ``--unscreened``: the cases (``core``, ``outer``, ``joint``) fitted a second time without the pixel
-screen (``fit_layers(..., max_table_relative_std=None)``; by default pixels whose table estimate's
-relative std exceeds 0.1 are left out): the joint fit, and the calibration on the same targets and
+screen (``fit_layers(..., max_table_relative_std=None)``, ``fit_layers``' default since these
+figures; the other fits here leave out pixels whose table estimate's relative std exceeds 0.1,
+:data:`fitting.TABLE_RELATIVE_STD`): the joint fit, and the calibration on the same targets and
 tables.  The core's calibration without the screen is also benchmarks.layered_tables' arm
 ``own:4:noscreen`` (the same targets, tables and code), so the default leaves it out.
 Writes benchmarks/results/layered.json after every stage (``"complete": false`` until the last).

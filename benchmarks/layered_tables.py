@@ -21,10 +21,11 @@ dominates a coefficient's variance, normal intervals over it are too narrow (a S
 degrees of freedom lies outside ±1.96 14% of the time, not 5%).  Writes
 benchmarks/results/layered_tables.json after every arm (``"complete": false`` until the last).
 An arm ``...:noscreen`` fits with ``max_table_relative_std=None``: every pixel of the object,
-where the default leaves out those whose table estimate's relative std exceeds 0.1.  That std is
-estimated from the table's own paths, so the screen depends on the fitted table's own noise; how
-that moves the fit is not yet established (at the truth, the pixels it drops are not
-consistently the ones whose table came out high).
+where the other arms leave out those whose table estimate's relative std exceeds 0.1
+(:data:`fitting.TABLE_RELATIVE_STD`, ``fit``'s default; ``fit_layers`` keeps every pixel by
+default since these figures).  That std is estimated from the table's own paths, so the screen
+depends on the fitted table's own noise; how that moves the fit is not yet established (at the
+truth, the pixels it drops are not consistently the ones whose table came out high).
 ``--keep``: keep the arms of the existing file that this run does not redo, where its settings
 are these and the package's sources (bssrdf_jax, fitting, data_synth, benchmarks/_common.py,
 pyproject.toml) are unchanged since the commit that made them; each arm records its own machine
@@ -35,9 +36,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import json
-from unittest import mock
 
 import numpy as np
 
@@ -61,9 +60,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     import bssrdf_jax as bj
     import data_synth
-    import fitting
     from benchmarks.layered import _fit_case
-    from fitting import fit_layers
 
     skin1, skin2 = bj.materials.get("Skin1"), bj.materials.get("Skin2")
     scene = data_synth.scenes.two_layer_sphere(
@@ -99,12 +96,9 @@ def main(argv=None):
     for done, (key, variance, n, screen) in enumerate(arms, 1):
         fits = []
         for k, target in enumerate(targets[variance]):
-            # _fit_case takes no fit options (editing it would mark layered.json stale): the
-            # screen reaches fit_layers through a partial for the arm's fits only
-            with mock.patch.object(
-                fitting, "fit_layers", functools.partial(fit_layers, max_table_relative_std=screen)
-            ):
-                entry = _fit_case(target, scene, ("core",), args.spp, 1 + k, args.mcmc_steps, n)
+            entry = _fit_case(
+                target, scene, ("core",), args.spp, 1 + k, args.mcmc_steps, n, screened=screen is not None
+            )
             region = entry["regions"]["core"]
             fitted = np.array(region["sigma_a"]["fitted"] + region["sigma_s"]["fitted"])
             z = np.array(region["sigma_a"]["z"] + region["sigma_s"]["z"])

@@ -1065,7 +1065,7 @@ def _layered_section() -> list:
         )
         chi2 = e["reduced_chi2"]
         lines.append(
-            f"| {' + '.join(e['free'])}{', screen off' if _screen(e) == 'off' else ''} | {e['spp']} | {_fits_line(e)} | {'–' if chi2 is None else f'{chi2:.2f}'} | "
+            f"| {' + '.join(e['free'])}, screen {_screen(e)} | {e['spp']} | {_fits_line(e)} | {'–' if chi2 is None else f'{chi2:.2f}'} | "
             f"{e['verdict']} | {e['rounds']} | {pooled} | {e['seconds']:.0f} ({e['trace_seconds']:.0f}) | {cover} | "
             f"{notes or '–'} |"
         )
@@ -1079,7 +1079,7 @@ def _layered_section() -> list:
             "",
             "Calibration of the one-region fits: more Mitsuba targets (other seeds), each fitted with its own "
             "table (other seeds), Laplace z over every coefficient, the pixel screen at "
-            "`max_table_relative_std=0.1` (the default) or, where marked unscreened, off"
+            "`max_table_relative_std=0.1` or, where marked unscreened, off (`fit_layers`' default)"
             + (
                 f", the tables' own error in the likelihood (`fit_layers(..., table_error={st['table_error']})`)"
                 if st.get("table_error")
@@ -1177,7 +1177,7 @@ def _layered_tables_lines(core_calibration) -> list:
 
 
 def _screen(arm) -> str:
-    """An arm's max_table_relative_std (arms from before it was recorded ran at the default, 0.1)."""
+    """An arm's max_table_relative_std (arms from before it was recorded ran at 0.1, then the default)."""
     screen = arm.get("max_table_relative_std", 0.1)
     return "off" if screen is None else f"{screen:g}"
 
@@ -1541,7 +1541,7 @@ def readme_figures() -> list:
         z_stds = [z for f in forward.values() for z in f["z_noisy"]["std"]]
         best = {}
         for e in layered["inverse"]:
-            key = " + ".join(e["free"]) + " free" + (" (screen off)" if _screen(e) == "off" else "")
+            key = " + ".join(e["free"]) + f" free (screen {_screen(e)})"
             if key not in best or e["spp"] > best[key]["spp"]:
                 best[key] = e
         fits = []

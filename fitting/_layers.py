@@ -6,13 +6,16 @@ region: a :class:`bssrdf_jax.PathTable` of it; two: a :class:`bssrdf_jax.JointPa
 fits by Levenberg-Marquardt on the log coefficients, and traces again around the optimum while it
 lies outside a table or near a ladder's end.  The likelihood is the targets' noise plus each
 table's Monte Carlo variance at the current coefficients (re-evaluated at the optimum, as in
-:func:`fitting.fit`); pixels whose table estimate is unreliable are left out
-(:data:`fitting.TABLE_RELATIVE_STD`).  The result carries the Laplace covariance, the
-identifiability report (the parameter combinations the images constrain poorly, named by region)
-and the adequacy verdict.  With ``table_error`` the tables are re-traced, pooled and fitted again
-(least squares, or the noise-corrected objective of :func:`fitting.pool_table_error`), their
-correlated error added to the covariance.  :func:`mcmc_layers` samples the noise's likelihood
-with emcee and widens the samples by that error.
+:func:`fitting.fit`); every pixel of the object is fitted unless ``max_table_relative_std``
+screens out those whose table estimate is noisy (``fit``'s default, not this one's: on the
+layered sphere the screened pixels are where light has crossed the core, and leaving them out
+biased the core's blue coefficients 26-28% low; benchmarks/layered.py).  The result carries the
+Laplace covariance, the identifiability report (the parameter combinations the images constrain
+poorly, named by region) and the adequacy verdict.  With ``table_error`` the tables are
+re-traced, pooled and fitted again (least squares, or the noise-corrected objective of
+:func:`fitting.pool_table_error`), their correlated error added to the covariance.
+:func:`mcmc_layers` samples the noise's likelihood with emcee and widens the samples by that
+error.
 
 Parameters: theta = per free region (log sigma_a[R, G, B], log sigma_s[R, G, B]), log mm^-1,
 named ``<region>.log_sigma_a[R]`` ....
@@ -37,7 +40,6 @@ from bssrdf_jax.transport import JointPathTable, pool_joint_tables, pool_tables
 from ._adequacy import Adequacy
 from ._least_squares import (
     RESIDUAL_SCALE_ATOL,
-    TABLE_RELATIVE_STD,
     IdentifiabilityWarning,
     OutsideTableError,
     _solve_corrected,
@@ -341,7 +343,7 @@ def fit_layers(
     solver: str = "lm",
     max_steps: int = 200,
     condition_threshold: float = 50.0,
-    max_table_relative_std: float | None = TABLE_RELATIVE_STD,
+    max_table_relative_std: float | None = None,
     joint_albedos: int = 12,
     seed: int = 0,
     progress: bool = True,
@@ -369,7 +371,12 @@ def fit_layers(
             while that lies outside, or within two node steps of a ladder's end).
         joint_albedos: albedo nodes per region of a two-region table.
         max_table_relative_std: pixels whose table estimate has a larger relative Monte Carlo
-            std at the current coefficients are left out (None: keep all).
+            std at the current coefficients are left out; None (the default): keep all.  Unlike
+            :func:`fitting.fit` (whose default, :data:`fitting.TABLE_RELATIVE_STD`, the cube's
+            unlit faces need), a layered object is fitted whole: on the two-layer sphere the
+            screen at 0.1 leaves out 17-19 of 188 pixels, the dim band where light has crossed
+            the core, and the joint fit's core blue sigma_a, sigma_s came out 28% and 26% low
+            with it, 5.1% and 7.3% without (benchmarks/layered.py).
         table_error: 0, or the number of tables (the fitted one included, the others traced
             around the same guess with other seeds) from which the tables' correlated Monte
             Carlo error is estimated and added to the likelihood as a low-rank covariance

@@ -284,6 +284,15 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
             target, scene, "core", init={"core": start}, spp=512, max_spp=None, progress=False,
             table_error=3, noise_correction="always",
         )  # fmt: skip
+    # the whole object is fitted by default (every pixel of the target's mask), the dim pixels
+    # that the screen of `fit` would drop included
+    table = out.problem.prepared[0]
+    rows = np.asarray(table.pixel_index)[: table.n_pixels]
+    assert out.problem.select[0].shape[0] == int(target.mask.reshape(-1)[rows].sum())
+    fitted = out.materials["core"]
+    spread = np.sqrt(np.asarray(table.pixel_variance(fitted), np.float64))
+    value = np.abs(np.asarray(table.render_pixels(fitted, check=False), np.float64))
+    assert np.any(spread > fitting.TABLE_RELATIVE_STD * value), "no pixel the screen would drop"
     dtype = jnp.result_type(float)
     theta = jnp.asarray(out.params, dtype)
     # the tables' error joins as I + V V^T with V in the span of J: the covariance is exactly the
