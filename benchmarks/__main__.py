@@ -55,6 +55,7 @@ SCRIPTS = [
         [],
     ),
     ("benchmarks.layered_interpolation", ["--size", "16", "--seeds", "2,3", "--configs", "1.25:smooth"], []),
+    ("benchmarks.layered_screen", ["--size", "24", "--targets", "1", "--passes", "8"], []),
     ("benchmarks.layered_fast", ["--size", "16", "--spp", "128"], []),
     ("benchmarks.calibration", ["--quick"], []),
     ("benchmarks.demo", [], []),

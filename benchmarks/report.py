@@ -1117,7 +1117,13 @@ def _layered_section() -> list:
             "independent; the six of one fit are not (they share a target and a table), so a small p is weaker "
             "evidence than it reads." + f" Peak memory {layered['peak_rss_mb']:.0f} MiB.",
         ]
-    return lines + _layered_tables_lines(cal.get("core")) + _layered_interpolation_lines() + [""]
+    return (
+        lines
+        + _layered_tables_lines(cal.get("core"))
+        + _layered_interpolation_lines()
+        + _layered_screen_lines()
+        + [""]
+    )
 
 
 def _layered_tables_lines(core_calibration) -> list:
@@ -1218,6 +1224,66 @@ def _layered_interpolation_lines() -> list:
             + " / ".join(f"{v:.2f}" for v in c["shift_std"])
             + " |"
         )
+    return lines
+
+
+def _layered_screen_lines() -> list:
+    screen, _ = _load("layered_screen.json")
+    if not screen or not screen.get("targets"):
+        return []
+    st = screen["settings"]
+    labels = {
+        "screened": "screen 0.1",
+        "all": "every pixel",
+        "all_without_dropped": "every pixel but the dropped",
+    }
+    lines = [
+        "",
+        _machine_line(screen, "layered_screen.json"),
+        "",
+        f"What the pixel screen drops on the two-layer sphere (`benchmarks.layered_screen`, {st['size']} px, "
+        f"{st['spp']}-path tables, the core free, no tables' error): the calibration targets above, each fitted "
+        "with the screen at 0.1, with every pixel (`fit_layers`' default), and with every pixel but those the "
+        "screen dropped (the same pixel set as the screened fit, kept fixed). Blue coefficients fitted / truth "
+        "(Laplace z); the dropped pixels' median target radiance against the kept pixels' (blue), their mean "
+        "distance to the silhouette in pixels against the kept pixels', and their residual z at the every-pixel "
+        "fit.",
+        "",
+        "| target | dropped | "
+        + " | ".join(f"{label}: blue σ_a, σ_s" for label in labels.values())
+        + " | dropped / kept radiance (B) | silhouette distance | dropped rows | residual z |",
+        "|---|---|" + "---|" * len(labels) + "---|---|---|---|",
+    ]
+    for t in screen["targets"]:
+        d = t["dropped"]
+        cells = []
+        for name in labels:
+            f = t["fits"][name]
+            cells.append(
+                f"{f['pixels']} px: ×{f['ratio'][2]:.2f} ({f['z'][2]:+.1f}), ×{f['ratio'][5]:.2f} ({f['z'][5]:+.1f})"
+            )
+        if d["count"]:
+            extra = (
+                f"{d['median_radiance'][2]:.4f} / {d['kept_median_radiance'][2]:.4f} | "
+                f"{d['mean_silhouette_distance']:.1f} / {d['kept_mean_silhouette_distance']:.1f} | "
+                f"{min(d['rows'])}–{max(d['rows'])} | {d['residual_z_mean']:+.2f} ± {d['residual_z_std']:.2f}"
+            )
+        else:
+            extra = "– | – | – | –"
+        lines.append(f"| {t['seed']} | {d['count']} | " + " | ".join(cells) + f" | {extra} |")
+    summary = screen.get("summary")
+    if summary:
+        lines += [
+            "",
+            "Worst |log(fitted / truth)| over the targets' coefficients: "
+            + ", ".join(f"{labels[n]} {summary[n]['abs_log_error_max']:.2f}" for n in labels)
+            + (
+                "; the fit on every pixel but the dropped equals the screened fit (within 0.1%): the shift "
+                "is the pixel set alone."
+                if summary["pixel_set_alone"]
+                else "; the fit on every pixel but the dropped differs from the screened fit by more than 0.1%."
+            ),
+        ]
     return lines
 
 
