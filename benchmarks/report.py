@@ -1273,16 +1273,20 @@ def _layered_screen_lines() -> list:
         lines.append(f"| {t['seed']} | {d['count']} | " + " | ".join(cells) + f" | {extra} |")
     summary = screen.get("summary")
     if summary:
+        apart = max(
+            abs(a / b - 1)
+            for t in screen["targets"]
+            for a, b in zip(
+                t["fits"]["screened"]["ratio"], t["fits"]["all_without_dropped"]["ratio"], strict=True
+            )
+        )
         lines += [
             "",
             "Worst |log(fitted / truth)| over the targets' coefficients: "
             + ", ".join(f"{labels[n]} {summary[n]['abs_log_error_max']:.2f}" for n in labels)
-            + (
-                "; the fit on every pixel but the dropped equals the screened fit (within 0.1%): the shift "
-                "is the pixel set alone."
-                if summary["pixel_set_alone"]
-                else "; the fit on every pixel but the dropped differs from the screened fit by more than 0.1%."
-            ),
+            + f". The fit on every pixel but the dropped and the screened fit differ by at most {100 * apart:.2f}% "
+            "in any coefficient: what moves the screened fit is the pixels it leaves out, not its re-choice of "
+            "them at each reweighting.",
         ]
     return lines
 
