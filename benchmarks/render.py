@@ -34,6 +34,14 @@ def _scene(size: int):
     return bj.Scene(mesh, camera, [bj.DirectionalLight((0, -1, 0), (1, 1, 1))])
 
 
+def _default_model(material):
+    """The default profile model, bound to the material's g and eta before tracing (the tabulated
+    model loads its table for them, so it cannot bind to a traced material)."""
+    import bssrdf_jax as bj
+
+    return bj.models.resolve_model(bj.models.DEFAULT_MODEL).for_material(material)
+
+
 def _params_to_material(theta, base):
     import jax.numpy as jnp
 
@@ -110,11 +118,13 @@ def case(
     import bssrdf_jax as bj
 
     marble = bj.materials.get("marble")
+    model = _default_model(marble)
     t0 = time.perf_counter()
     prepared = bj.prepare(_scene(size), eta=float(marble.eta), n_samples=samples, seed=seed, progress=False)
     out = {
         "size": size,
         "samples": samples,
+        "model": bj.models.DEFAULT_MODEL,
         "pixels": prepared.n_pixels,
         "prepare_s": time.perf_counter() - t0,
     }
@@ -124,7 +134,9 @@ def case(
     modes = ["binned"] + (["exact"] if exact else [])
     images = {}
     for mode in modes:
-        render = jax.jit(lambda t, mode=mode: bj.render(prepared, _params_to_material(t, marble), mode=mode))
+        render = jax.jit(
+            lambda t, mode=mode: bj.render(prepared, _params_to_material(t, marble), mode=mode, model=model)
+        )
         first, best, image = timed(lambda: render(theta), repeat=2 if mode == "exact" else 5)
         images[mode] = np.asarray(image)
         out[f"{mode}_compile_s"] = first - best
@@ -132,13 +144,15 @@ def case(
         if mode == "binned" or exact_jacobian:
             jac = jax.jit(
                 lambda t, mode=mode: jax.jacfwd(
-                    lambda u: bj.render_pixels(prepared, _params_to_material(u, marble), mode=mode),
+                    lambda u: bj.render_pixels(
+                        prepared, _params_to_material(u, marble), mode=mode, model=model
+                    ),
                     has_aux=False,
                 )(t)
             )
             value_and_jac = jax.jit(
                 lambda t, mode=mode: (
-                    bj.render_pixels(prepared, _params_to_material(t, marble), mode=mode),
+                    bj.render_pixels(prepared, _params_to_material(t, marble), mode=mode, model=model),
                     jac(t),
                 )
             )
@@ -189,11 +203,14 @@ def grad_memory(size: int, samples: int):
     import bssrdf_jax as bj
 
     marble = bj.materials.get("marble")
+    model = _default_model(marble)
     prepared = bj.prepare(_scene(size), eta=float(marble.eta), n_samples=samples, progress=False)
     before = peak_rss_mb()
     theta = jnp.log(jnp.concatenate([marble.sigma_a, marble.sigma_s]))
     grad = jax.jit(
-        jax.grad(lambda t: jnp.sum(bj.render(prepared, _params_to_material(t, marble), mode="exact")))
+        jax.grad(
+            lambda t: jnp.sum(bj.render(prepared, _params_to_material(t, marble), mode="exact", model=model))
+        )
     )
     first, best, g = timed(lambda: grad(theta), repeat=1)
     return {
