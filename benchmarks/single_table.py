@@ -53,6 +53,8 @@ def run(name, size, walkers=16):
     scene = data_synth.scenes.cube(size=size)
     prepared = bj.prepare(scene, eta=float(truth.eta), n_samples=16384, n_single_nodes=8, progress=False)
     n = prepared.n_pixels
+    # the default model, bound to the material's g and eta before tracing (tabulated needs it)
+    model = bj.models.resolve_model(bj.models.DEFAULT_MODEL).for_material(truth)
     scales = jnp.asarray(np.linspace(0.9, 1.1, walkers), prepared.position.dtype)
     materials = jax.vmap(lambda s: bj.Material(truth.sigma_a * s, truth.sigma_s / s, truth.g, truth.eta))(
         scales
@@ -68,7 +70,9 @@ def run(name, size, walkers=16):
         t0 = time.perf_counter()
         table = None if intervals is None else bj.tabulate_single_scattering(prepared, truth.g, intervals)
         tabulate_s = time.perf_counter() - t0
-        batched = jax.jit(jax.vmap(lambda m, t=table: bj.render_pixels(prepared, m, single_table=t)))
+        batched = jax.jit(
+            jax.vmap(lambda m, t=table: bj.render_pixels(prepared, m, single_table=t, model=model))
+        )
         row = {
             "single_intervals": intervals,
             "tabulate_s": tabulate_s,

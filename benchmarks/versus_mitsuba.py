@@ -57,7 +57,9 @@ def forward(scene, truth, args):
     t0 = time.perf_counter()
     prepared = bj.prepare(scene, eta=1.0, n_samples=args.samples, seed=0, progress=False)
     prepare_s = time.perf_counter() - t0
-    fn = jax.jit(lambda m: bj.render(prepared, m))
+    # the default model, bound to the material's g and eta before tracing (tabulated needs it)
+    model = bj.models.resolve_model(bj.models.DEFAULT_MODEL).for_material(truth)
+    fn = jax.jit(lambda m: bj.render(prepared, m, model=model))
     t0 = time.perf_counter()
     ours = np.asarray(jax.block_until_ready(fn(truth)))
     compile_s = time.perf_counter() - t0
