@@ -1,17 +1,10 @@
-"""Time the main job end to end: ``bssrdf demo`` as a user runs it (a fresh process, imports included).
-
-    python -m benchmarks.demo [--model pbd]
-
-Writes benchmarks/results/demo.json (demo_<model>.json with ``--model``, the same job with
-another profile model, for the side-by-side cost): wall time, the demo's own stage times (synthesising the target,
-preparing the fit's geometry, least squares and MCMC with their compiles, the report), the
-recovered coefficients' errors, interval coverage and the goodness-of-fit verdict.
-"""
+"""``bssrdf demo`` end to end, cold (an empty compilation cache) and warm (the same cache again),
+each in a fresh process, as a new user runs it; the warm run's report figure is kept
+(``results/demo_report_<tier>.png``, the README's picture)."""
 
 from __future__ import annotations
 
-import argparse
-import json
+import os
 import shutil
 import subprocess
 import sys
@@ -19,40 +12,52 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks._common import machine, write_json
+from ._record import parse, write
+
+SETTINGS = {
+    "smoke": {"args": ["--size", "16", "--steps", "20"]},
+    "quick": {"args": []},
+    "full": {"args": []},
+}
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--model", default=None, help="another profile model than the demo's default")
-    args = parser.parse_args(argv)
-    out = Path(tempfile.mkdtemp(prefix="bssrdf-demo-"))
-    command = ["demo", "--out", str(out)] + ([] if args.model is None else ["--model", args.model])
-    try:
-        t0 = time.perf_counter()
-        bssrdf = Path(sys.executable).with_name("bssrdf")
-        subprocess.run([str(bssrdf), *command], check=True, stdout=subprocess.DEVNULL)
-        wall = time.perf_counter() - t0
-        report = json.loads((out / "report.json").read_text())
-    finally:
-        shutil.rmtree(out, ignore_errors=True)
-    result = {
-        "machine": machine(),
-        "wall_s": wall,
-        "total_s": report["total_seconds"],
-        "stages_s": report["stages_seconds"],
-        "size": report["size"],
-        "max_abs_relative_error": max(abs(r["relative_error"]) for r in report["table"]),
-        "covered_68": sum(r["covered_68"] for r in report["table"]),
-        "coefficients": len(report["table"]),
-        "adequacy": report["fit"].get("adequacy"),
-        "model": report["fit"].get("model"),
-    }
-    print(json.dumps({k: v for k, v in result.items() if k != "machine"}, indent=1))
-    name = "demo.json" if args.model is None else f"demo_{args.model}.json"
-    print(f"wrote {write_json(name, result)}")
-    return 0
+def run(tier: str, out_folder: Path | None = None) -> dict:
+    args = SETTINGS[tier]["args"]
+    out = {}
+    with tempfile.TemporaryDirectory() as folder:
+        env = {**os.environ, "BSSRDF_JAX_COMPILATION_CACHE": str(Path(folder) / "cache")}
+        for name in ("cold", "warm"):
+            t0 = time.perf_counter()
+            command = [sys.executable, "-m", "bssrdf_cli", "demo", "--out", str(Path(folder) / name), *args]
+            done = subprocess.run(command, env=env, capture_output=True, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"bssrdf demo failed: {done.stderr[-2000:]}")
+            out[f"{name}_seconds"] = time.perf_counter() - t0
+            print(name, round(out[f"{name}_seconds"], 1), flush=True)
+        if out_folder is not None:  # the README's picture: the warm run's report figure
+            out_folder.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(Path(folder) / "warm" / "report.png", out_folder / f"demo_report_{tier}.png")
+    return out
+
+
+def section(record: dict) -> str:
+    r = record["results"]
+    args = " ".join(record["settings"]["args"]) or "(defaults: 64 px, 2000 MCMC steps)"
+    return "\n".join(
+        [
+            "## `bssrdf demo` (`benchmarks.demo`)",
+            "",
+            f"`bssrdf demo {args}` in a fresh process: {r['cold_seconds']:.0f} s with an empty compilation "
+            f"cache, {r['warm_seconds']:.0f} s run again (the persistent cache's compiled programs reused).",
+        ]
+    )
+
+
+def main(argv=None):
+    args = parse(__doc__, argv)
+    started = time.perf_counter()
+    return write("demo", args.tier, SETTINGS[args.tier], run(args.tier, args.out), args.out, started)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

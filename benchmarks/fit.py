@@ -1,117 +1,132 @@
-"""Benchmark of fitting on a 128x128 target of the marble cube (6 parameters).
+"""The one ``fit``: the rung it picks, its time and its errors, on targets of known truth.
 
-    python -m benchmarks.fit [--size 128] [--steps 5000] [--walkers 32] [--quick]
-
-Least squares from the default initial guess (first call incl. compile, then steady state) and
-emcee sampling (compile excluded) with the default likelihood (QR-compressed linear form), then,
-side by side, a shorter chain with the direct likelihood (every pixel rendered per walker).
-Writes benchmarks/results/fit.json.
+Cases: (1) the demo's marble cube, a target of the default profile model's own image (the fit
+should stay on that rung); (2) a per-channel Mitsuba 3 target of a skin1 cube, index-matched under
+a directional light, where no half-space model is adequate (the fit should climb to the object's
+own shape); (3) the same target with a free image scale per channel (what an unknown exposure
+costs).  Times are wall seconds in one process, the first fit including its compiles (with the
+persistent compilation cache as found), the second the same call again.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 import warnings
 
 import numpy as np
 
-from benchmarks._common import machine, peak_rss_mb, write_json
+import bssrdf_jax as bj
+import data_synth
+import fitting
+
+from ._record import parse, write
+
+SETTINGS = {
+    "smoke": {"profile_size": 16, "n_samples": 4096, "exact_size": 12, "spp": 16, "mitsuba_spp": 32,
+              "passes": 4, "paths": 32, "scale": False},
+    "quick": {"profile_size": 64, "n_samples": 65536, "exact_size": 32, "spp": 64, "mitsuba_spp": 128,
+              "passes": 8, "paths": 64, "scale": True},
+    "full": {"profile_size": 128, "n_samples": 262144, "exact_size": 64, "spp": 256, "mitsuba_spp": 256,
+             "passes": 16, "paths": 128, "scale": True},
+}  # fmt: skip
+
+
+def _errors(result, truth, region="medium"):
+    m = result.materials[region]
+    out = {}
+    for key in ("sigma_a", "sigma_s"):
+        fitted, true = np.asarray(getattr(m, key), np.float64), np.asarray(getattr(truth, key), np.float64)
+        out[f"{key}_error"] = (fitted / true - 1.0).tolist()
+        inside = []
+        for c, channel in enumerate("RGB"):
+            interval = result.intervals.get(f"{key}[{channel}]")
+            inside.append(None if interval is None else bool(interval.contains(float(true[c]))))
+        out[f"{key}_in_95"] = inside
+        out[f"{key}_kinds"] = [result.intervals[f"{key}[{ch}]"].kind for ch in "RGB"]
+    return out
+
+
+def _row(result, truth, seconds):
+    row = {"rung": result.rung, "seconds": seconds, "trace_seconds": result.trace_seconds}
+    row["rungs_tried"] = [r["name"] for r in result.rungs]
+    row.update(_errors(result, truth))
+    return row
+
+
+def _timed(*args, **kwargs):
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = fitting.fit(*args, **kwargs)
+    return result, time.perf_counter() - t0
+
+
+def run(tier: str) -> dict:
+    s = SETTINGS[tier]
+    out = {}
+    marble = bj.materials.get("marble")
+    scene = data_synth.scenes.cube(size=s["profile_size"])
+    target = data_synth.make_target(
+        scene, marble, noise="shot:1e4", seed=1, n_samples=4 * s["n_samples"], progress=False
+    )
+    render = fitting.Render(n_samples=s["n_samples"])
+    first, t_first = _timed(target, scene, eta=1.5, render=render)
+    _, t_second = _timed(target, scene, eta=1.5, render=render)
+    out["profile_cube"] = {**_row(first, marble, t_first), "second_seconds": t_second}
+    print("profile_cube", out["profile_cube"], flush=True)
+
+    skin = bj.materials.get("skin1")
+    skin = bj.Material(skin.sigma_a, skin.sigma_s, 0.0, 1.0)
+    scene = data_synth.scenes.cube(size=s["exact_size"])
+    target = data_synth.make_target(scene, skin, backend="mitsuba", spp=s["mitsuba_spp"], passes=s["passes"],
+                                    noise="shot:1e5", seed=2, progress=False)  # fmt: skip
+    tables = fitting.Tables(spp=s["paths"])
+    result, seconds = _timed(target, scene, eta=1.0, tables=tables)
+    out["mitsuba_skin_cube"] = _row(result, skin, seconds)
+    print("mitsuba_skin_cube", out["mitsuba_skin_cube"], flush=True)
+    if s["scale"]:
+        result, seconds = _timed(target, scene, eta=1.0, tables=tables, free=("sigma_a", "sigma_s", "scale"))
+        out["mitsuba_skin_cube_free_scale"] = {
+            **_row(result, skin, seconds),
+            "scale": np.asarray(result.scale).tolist(),
+        }
+        print("free scale", out["mitsuba_skin_cube_free_scale"], flush=True)
+    return out
+
+
+def _pct(values):
+    return ", ".join(f"{100 * v:+.1f}" for v in values)
+
+
+def section(record: dict) -> str:
+    s, r = record["settings"], record["results"]
+    lines = [
+        "## One `fit`: the rung it picks (`benchmarks.fit`)",
+        "",
+        f"Marble cube ({s['profile_size']} px, the default model's own target, shot noise 1e4, "
+        f"{s['n_samples']:,} fit samples); skin1 cube ({s['exact_size']} px, eta = 1, directional light, "
+        f"per-channel Mitsuba 3 target at {s['mitsuba_spp']} spp x {s['passes']} passes, exact rung at "
+        f"{s['paths']} paths). Errors in % (R, G, B); 'in 95%': how many of the six 95% intervals or bounds "
+        "hold the truth.",
+        "",
+        "| case | rungs tried | chosen | time (first / again) | σ_a error % | σ_s error % | in 95% |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, row in r.items():
+        held = [x for x in row["sigma_a_in_95"] + row["sigma_s_in_95"] if x is not None]
+        again = f" / {row['second_seconds']:.1f} s" if "second_seconds" in row else ""
+        lines.append(
+            f"| {name} | {' → '.join(row['rungs_tried'])} | {row['rung']} | {row['seconds']:.1f} s{again} | "
+            f"{_pct(row['sigma_a_error'])} | {_pct(row['sigma_s_error'])} | {sum(held)} of {len(held)} |"
+        )
+    return "\n".join(lines)
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--size", type=int, default=128)
-    parser.add_argument("--steps", type=int, default=5000)
-    parser.add_argument("--walkers", type=int, default=32)
-    parser.add_argument("--samples", type=int, default=65536)
-    parser.add_argument("--single-nodes", type=int, default=8)
-    parser.add_argument("--quick", action="store_true", help="64 px, 300 steps")
-    args = parser.parse_args(argv)
-    if args.quick:
-        args.size, args.steps = 64, 300
-
-    import bssrdf_jax as bj
-    import data_synth
-    import fitting
-
-    truth = bj.materials.get("marble")
-    scene = data_synth.scenes.cube(size=args.size)
-    t0 = time.perf_counter()
-    target = data_synth.make_target(scene, truth, noise="shot:1e4", seed=1, n_samples=131072, progress=False)
-    synth_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    prepared = bj.prepare(
-        scene, eta=1.5, n_samples=args.samples, n_single_nodes=args.single_nodes, progress=False
-    )
-    prepare_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    fitting.fit(target, prepared)  # first call: includes compilation
-    first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    result = fitting.fit(target, prepared)
-    steady_s = time.perf_counter() - t0
-    rel = {
-        k: (np.asarray(getattr(result.material, k)) / np.asarray(getattr(truth, k)) - 1).tolist()
-        for k in ("sigma_a", "sigma_s")
-    }
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        chain = fitting.mcmc(
-            target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, progress=False
-        )
-        direct_steps = min(args.steps, 300)
-        direct = fitting.mcmc(
-            target,
-            prepared,
-            result,
-            n_walkers=args.walkers,
-            n_steps=direct_steps,
-            progress=False,
-            compress=False,
-        )
-    covered = {
-        k: [
-            bool(
-                chain.summary[k]["q16"][c]
-                <= float(np.asarray(getattr(truth, k))[c])
-                <= chain.summary[k]["q84"][c]
-            )
-            for c in range(3)
-        ]
-        for k in ("sigma_a", "sigma_s")
-    }
-    report = {
-        "machine": machine(),
-        "size": args.size,
-        "pixels": prepared.n_pixels,
-        "fit_samples": args.samples,
-        "single_nodes": args.single_nodes,
-        "synth_s": synth_s,
-        "prepare_s": prepare_s,
-        "least_squares_first_call_s": first_s,
-        "least_squares_steady_s": steady_s,
-        "least_squares_iterations": result.iterations,
-        "least_squares_relative_error": rel,
-        "mcmc_walkers": args.walkers,
-        "mcmc_steps": args.steps,
-        "mcmc_s": chain.seconds,
-        "mcmc_ms_per_step": 1e3 * chain.seconds / args.steps,
-        "mcmc_likelihood": chain.likelihood,
-        "mcmc_direct_steps": direct_steps,
-        "mcmc_direct_ms_per_step": 1e3 * direct.seconds / direct_steps,
-        "mcmc_compressed_speedup": (direct.seconds / direct_steps) / (chain.seconds / args.steps),
-        "mcmc_acceptance": chain.acceptance_fraction,
-        "mcmc_autocorr_time": chain.autocorr_time.tolist(),
-        "mcmc_68_covers_truth": covered,
-        "mcmc_warnings": chain.warnings,
-        "peak_rss_mb": peak_rss_mb(),
-    }
-    print(report)
-    print(f"wrote {write_json('fit_quick.json' if args.quick else 'fit.json', report)}")
-    return 0
+    args = parse(__doc__, argv)
+    started = time.perf_counter()
+    return write("fit", args.tier, SETTINGS[args.tier], run(args.tier), args.out, started)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -48,11 +48,11 @@ def report_figure(path, target, fitted, exposure, corner_png):
 
 def run_demo(
     out: Path,
-    size: int = 96,
-    steps: int = 4000,
+    size: int = 64,
+    steps: int = 2000,
     walkers: int = 32,
-    fit_samples: int = 262144,
-    target_samples: int = 1048576,
+    fit_samples: int = 65536,
+    target_samples: int = 262144,
     model=None,
 ) -> dict:
     import bssrdf_jax as bj
@@ -67,7 +67,7 @@ def run_demo(
     truth = bj.materials.get(TRUTH)
     scene = data_synth.scenes.cube(size=size)
     print(
-        f"[1/4] synthesising the target: {TRUTH} cube, {size}x{size}, shot noise, independent samples",
+        f"[1/3] synthesising the target: {TRUTH} cube, {size}x{size}, shot noise, independent samples",
         flush=True,
     )
     target = data_synth.make_target(
@@ -82,20 +82,21 @@ def run_demo(
     )
     data_synth.save_target(target, out / "target")
     stages = {"synthesise_target": time.perf_counter() - t_start}
+    print(
+        f"[2/3] fit ({model.name}, {fit_samples} surface samples, the renderer's own error from re-preparations)",
+        flush=True,
+    )
     t0 = time.perf_counter()
-    print("[2/4] preparing the fit's geometry (fixed during the fit)", flush=True)
-    # 16 single-scattering nodes: 4 biased the fit (benchmarks/calibration.py, part 3) and more
-    # cost nothing in the fit (single scattering is tabulated over path length)
-    prepared = bj.prepare(scene, eta=float(truth.eta), n_samples=fit_samples, n_single_nodes=16, seed=0)
-    stages["prepare"] = time.perf_counter() - t0
-    print("[3/4] least squares (Levenberg-Marquardt from the brightness-based initial guess)", flush=True)
+    result = fitting.fit(target, scene, model=model, render=fitting.Render(n_samples=fit_samples))
+    fit_seconds = stages["fit_incl_prepare_and_compile"] = time.perf_counter() - t0
+    prepared = result.renderables[0].prepared
+    print(
+        f"      {result.iterations} iterations, {fit_seconds:.1f} s (incl. preparation and compile)",
+        flush=True,
+    )
+    print(f"[3/3] MCMC: {walkers} walkers x {steps} steps", flush=True)
     t0 = time.perf_counter()
-    result = fitting.fit(target, prepared, model=model)
-    fit_seconds = stages["least_squares_incl_compile"] = time.perf_counter() - t0
-    print(f"      {result.iterations} iterations, {fit_seconds:.1f} s (incl. compile)", flush=True)
-    print(f"[4/4] MCMC: {walkers} walkers x {steps} steps", flush=True)
-    t0 = time.perf_counter()
-    chain = fitting.mcmc(target, prepared, result, n_walkers=walkers, n_steps=steps, seed=1)
+    chain = fitting.mcmc(result, n_walkers=walkers, n_steps=steps, seed=1)
     stages["mcmc_incl_compile"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     chain.save(out / "chain.npz")
@@ -132,7 +133,7 @@ def run_demo(
         "truth": TRUTH,
         "size": size,
         "fit": result.summary(),
-        "fit_seconds_incl_compile": fit_seconds,
+        "fit_seconds_incl_prepare_and_compile": fit_seconds,
         "mcmc": {
             "walkers": walkers,
             "steps": steps,
@@ -168,11 +169,12 @@ def run_demo(
         f"MCMC acceptance {chain.acceptance_fraction:.2f}, autocorrelation time "
         f"{np.max(chain.autocorr_time):.0f} steps, burn-in {chain.burn_in}, thin {chain.thin}.",
         f"{sum(r['covered_68'] for r in rows)} of {len(rows)} 68% intervals contain the truth (about 4 of 6 is "
-        "what calibrated intervals give; 2 to 6 are all common). The intervals carry the target's shot noise. "
-        "The fit renderer's own error from its finite surface samples is not in the likelihood: at these "
-        "sample counts it is a small fraction of a posterior width (benchmarks/calibration.py measures it, "
-        "and the coverage of such intervals over 50 targets per material: docs/benchmarks.md; "
-        "fitting.renderer_error puts it in the likelihood, at the cost of 8 more preparations).",
+        "what calibrated intervals give; 2 to 6 are all common). The intervals carry the target's shot noise "
+        + (
+            "and the fit renderer's own error from its finite surface samples (estimated from re-preparations)."
+            if result.renderer_error is not None
+            else "(the fit renderer's own error from its finite surface samples was too small to matter here)."
+        ),
         "",
         f"Goodness of fit ({result.model.name}): {result.adequacy.message}.",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],

@@ -305,11 +305,17 @@ def _synth_one(scene_name, material_name, backend, out, args, eta=None, progress
     material = _material(material_name)
     if eta is not None:
         material = bj.Material(material.sigma_a, material.sigma_s, material.g, eta)
+    if args.environment and args.light:
+        raise UsageError("--environment and --light both set the lights: give one")
     spec = {"name": scene_name, "kwargs": {"size": args.size}}
     scene = _scene(scene_name, size=args.size)
     if args.environment:
         scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
         spec["environment"] = True
+    if args.light:
+        lights = [bj.parse_light(text) for text in args.light]
+        scene = bj.Scene(scene.mesh, scene.camera, lights)
+        spec["lights"] = [light.spec for light in lights]
     target = data_synth.make_target(
         scene,
         material,
@@ -342,6 +348,8 @@ def _synth_layers(args) -> int:
             "--suite, --eta and --environment do not apply with --layers (the scene file gives them)"
         )
     spec = _layers_spec(args.layers)
+    if args.light:
+        spec = {**spec, "lights": list(args.light)}
     scene = _layered_scene(spec, args.size)
     target = data_synth.make_target(
         scene, None, backend=args.backend, noise=args.noise, seed=args.seed, spp=args.spp, passes=args.passes,
@@ -414,166 +422,111 @@ def _read_target(args):
     return io.read_image(path)[..., :3], None
 
 
-def _load_for_fit(args, prepare: bool = True, incidence_nodes=None):
-    """(target, prepared) from a saved target or a plain image plus --scene; with
-    ``prepare=False``, (target, scene, eta).  ``incidence_nodes``: the model's (prepare's)."""
+def _load_scene(args):
+    """(target, scene) from a saved target (its sidecar's scene, lights included) or a plain
+    image plus --scene; a layered target (or --layers) gives its LayeredScene."""
     import bssrdf_jax as bj
 
     target, spec = _read_target(args)
+    stored_layers = (spec or {}).get("layers")
+    if args.layers or stored_layers:
+        layers = _layers_spec(args.layers) if args.layers else stored_layers
+        image = getattr(target, "image", target)
+        return target, _layered_scene(layers, int((spec or {}).get("size") or image.shape[1]))
     if spec is not None:
         name = args.scene or spec.get("name")
         kwargs = dict(spec.get("kwargs", {}))
-        eta = args.eta if args.eta is not None else target.metadata["material"]["eta"]
     else:
         name = args.scene
         kwargs = {"size": target.shape[1]}
-        eta = args.eta
     if not name:
         raise UsageError("the scene is unknown: pass --scene (cube, cylinder, sphere, torus, slab)")
-    if eta is None:
-        raise UsageError("eta is unknown: pass --eta")
     scene = _scene(name, **kwargs)
     if spec is not None and spec.get("environment"):
         scene = bj.Scene(scene.mesh, scene.camera, [bj.EnvironmentLight(1.0)])
-    if not prepare:
-        return target, scene, float(eta)
-    prepared = bj.prepare(
-        scene,
-        eta=float(eta),
-        n_samples=args.samples,
-        n_single_nodes=args.single_nodes,
-        seed=args.seed,
-        incidence_nodes=incidence_nodes,
-    )
-    return target, prepared
+    if spec is not None and spec.get("lights"):
+        scene = bj.Scene(scene.mesh, scene.camera, [bj.parse_light(text) for text in spec["lights"]])
+    if args.light:
+        scene = bj.Scene(scene.mesh, scene.camera, [bj.parse_light(text) for text in args.light])
+    return target, scene
 
 
-def _table_error_count(text: str) -> int:
+def _table_error_count(text: str):
+    if text == "auto":
+        return "auto"
     value = _positive_int(0)(text)
     if value in (1, 2):
-        raise argparse.ArgumentTypeError(f"must be 0 (off) or an integer >= 3, got {value}")
+        raise argparse.ArgumentTypeError(f"must be 0 (off), auto or an integer >= 3, got {value}")
     return value
 
 
-def _fit_own_shape(args):
-    """(the fit, the path table) of --model own-shape."""
+def _run_fit(args):
+    """(target, FitResult) of ``bssrdf fit`` / ``bssrdf mcmc``: fitting.fit picks the rung unless
+    --model names one."""
+    import bssrdf_jax as bj
     import fitting
 
-    target, scene, eta = _load_for_fit(args, prepare=False)
-    out = fitting.fit_own_shape(
-        target,
-        scene,
-        eta=eta,
-        spp=args.paths,
-        n_samples=args.samples,
-        seed=args.seed,
-        solver=args.solver,
-        table_error=args.table_error,
+    _layer_model(args, 1.0)  # its usage errors before any loading
+    target, scene = _load_scene(args)
+    layered = isinstance(scene, bj.LayeredScene)
+    free = [x for x in (args.free or "").split(",") if x]
+    if layered:
+        for name in free:
+            if name not in scene.names:
+                raise UsageError(f"--free: no region {name!r}; the scene has {scene.names}")
+    elif free:
+        raise UsageError("--free names the regions of a layered object (--layers)")
+    if args.scale:
+        free = [*free, "scale"]
+    model = "auto" if args.model is None else args.model
+    if model not in ("auto", fitting.EXACT):
+        model = _model(model)
+        if args.table_error is not None:
+            raise UsageError("--table-error applies to the exact rungs (--model own-shape, or auto)")
+    eta = args.eta
+    if not layered and eta is None:
+        material = (getattr(target, "metadata", None) or {}).get("material") or {}
+        eta = material.get("eta")
+    if not layered and eta is None:
+        raise UsageError("eta is unknown: pass --eta")
+    layer = _layer_model(args, float(eta) if eta is not None else 1.0)
+    if layer is not None:
+        model = layer
+    render = fitting.Render(n_samples=args.samples, seed=args.seed)
+    tables = fitting.Tables(
+        spp=args.paths, seed=args.seed, table_error="auto" if args.table_error is None else args.table_error
     )
-    return target, out
+    solver = fitting.Solver(name=getattr(args, "solver", "lm"))
+    result = fitting.fit(
+        target, scene, model=model, free=tuple(free) or ("sigma_a", "sigma_s"),
+        eta=None if layered else float(eta), solver=solver, render=render, tables=tables, progress=True,
+    )  # fmt: skip
+    return target, result
 
 
-def _table_error_summary(error) -> dict | None:
-    """What the fit's tables' own error was (None without --table-error)."""
-    if error is None:
-        return None
-    summary = {
-        "tables": int(error.n_preparations),
-        "seconds": float(error.seconds),
-        "spread_over_noise_sigma": np.asarray(error.spread_sigma).tolist(),
-    }
-    if error.bias is not None:
-        summary["pooled"] = True
-        summary["noise_corrected"] = bool(error.draws)
-        # the uncorrected pooled fit's estimated bias (what the correction would remove) and the
-        # criterion that chose between the two estimates (fitting.pool_table_error)
-        summary["uncorrected_estimated_bias_log"] = np.asarray(error.bias).tolist()
-        estimates = error.pooled_estimates or {}
-        summary["pooled_estimate"] = estimates.get("chosen")
-        for key in ("uncorrected", "corrected"):
-            if key in estimates:
-                summary[f"{key}_estimate_log"] = np.asarray(estimates[key]).tolist()
-        for key in ("uncorrected_squared_bias", "correction_added_variance"):
-            if key in estimates:
-                summary[key] = float(estimates[key])
-    return summary
-
-
-def _fit_layers(args):
-    """(target, LayeredFit) of a layered target (--layers, or the target's own scene spec)."""
-    import fitting
-
-    target, stored = _read_target(args)
-    spec, size = (stored.get("layers"), stored.get("size")) if stored is not None else (None, None)
-    if args.layers:
-        spec = _layers_spec(args.layers)
-    if spec is None:
-        raise UsageError("the target is not of a layered object: pass --layers")
-    image = getattr(target, "image", target)
-    scene = _layered_scene(spec, int(size or image.shape[1]))
-    if not args.free:
-        raise UsageError(
-            f"--free: name the region(s) to fit, of {scene.names} (comma-separated, at most two)"
-        )
-    free = [x for x in args.free.split(",") if x]
-    for name in free:
-        if name not in scene.names:
-            raise UsageError(f"--free: no region {name!r}; the scene has {scene.names}")
-    out = fitting.fit_layers(
-        target,
-        scene,
-        free,
-        spp=args.paths,
-        seed=args.seed,
-        solver=getattr(args, "solver", "lm"),
-        table_error=args.table_error,
-    )
-    return target, out
-
-
-def _refuse_table_error(args) -> None:
-    if args.table_error:
-        raise UsageError("--table-error applies to --model own-shape and --layers (path tables)")
+def _print_fit(result) -> None:
+    summary = result.summary()
+    print(json.dumps(summary["materials_per_mm"]))
+    print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
+    for interval in result.intervals.values():
+        print(f"  {interval.describe()}")
+    chosen = [r for r in result.rungs if not r.get("chosen", True)]
+    for rung in chosen:
+        print(f"rung {rung['name']}: not enough ({rung.get('why')})")
+    print(f"rung {result.rung}: {result.adequacy.message}")
+    for note in result.warnings:
+        print(f"note: {note}")
 
 
 def _fit(args) -> int:
-    import fitting
     from bssrdf_jax import io
 
-    _layer_model(args, 1.0)  # its usage errors before any loading
-    if args.layers or args.free:
-        _, out = _fit_layers(args)
-        summary = out.summary()
-        io.write_json(args.out, summary)
-        print(json.dumps(summary["materials_per_mm"]))
-        print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
-        print(f"layered fit ({out.rounds} table{'s' if out.rounds > 1 else ''}): {out.adequacy.message}")
-        for note in out.warnings:
-            print(f"note: {note}")
-        return 0
-    model = _model(args.model, own_shape=True)
-    if model == OWN_SHAPE:
-        _, out = _fit_own_shape(args)
-        result = out.result
-        summary = result.summary()
-        summary.update(
-            model=OWN_SHAPE,
-            fast_model_error=out.fast_model_error,
-            tables=[t.stats_dict() for t in out.tables],
-            table_error=_table_error_summary(out.table_error),
-        )
-    else:
-        _refuse_table_error(args)
-        target, prepared = _load_for_fit(args, incidence_nodes=model.incidence_nodes)
-        model = _layer_model(args, prepared.eta) or model
-        result = fitting.fit(target, prepared, solver=args.solver, model=model)
-        summary = result.summary()
-        if args.layer:
-            summary["layer"] = args.layer
+    _, result = _run_fit(args)
+    summary = result.summary()
+    if args.layer:
+        summary["layer"] = args.layer
     io.write_json(args.out, summary)
-    print(json.dumps(summary["material_per_mm"]))
-    print(f"stderr: {json.dumps(summary['stderr_per_mm'])}")
-    print(f"model {summary.get('model', result.model.name)}: {result.adequacy.message}")
+    _print_fit(result)
     return 0
 
 
@@ -581,41 +534,8 @@ def _mcmc(args) -> int:
     import fitting
     from bssrdf_jax import io
 
-    _layer_model(args, 1.0)  # its usage errors before any loading
-    model = _model(args.model, own_shape=True)
-    if args.layers or args.free:
-        args.solver = "lm"
-        _, out_fit = _fit_layers(args)
-        chain = fitting.mcmc_layers(out_fit, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
-        out = Path(args.out)
-        chain.save(out / "chain.npz")
-        io.write_json(
-            out / "summary.json",
-            {
-                "fit": out_fit.summary(),
-                "summary": chain.summary,
-                "acceptance_fraction": chain.acceptance_fraction,
-                "autocorr_time": chain.autocorr_time.tolist(),
-                "burn_in": chain.burn_in,
-                "thin": chain.thin,
-                "seconds": chain.seconds,
-                "warnings": chain.warnings,
-            },
-        )
-        print(json.dumps(chain.summary))
-        print(f"layered fit: {out_fit.adequacy.message}")
-        return 0
-    if model == OWN_SHAPE:
-        args.solver = "lm"
-        target, out = _fit_own_shape(args)
-        result, prepared, name = out.result, out.tables[0], OWN_SHAPE
-    else:
-        _refuse_table_error(args)
-        target, prepared = _load_for_fit(args, incidence_nodes=model.incidence_nodes)
-        model = _layer_model(args, prepared.eta) or model
-        result = fitting.fit(target, prepared, model=model)
-        name = result.model.name
-    chain = fitting.mcmc(target, prepared, result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
+    _, result = _run_fit(args)
+    chain = fitting.mcmc(result, n_walkers=args.walkers, n_steps=args.steps, seed=args.seed)
     out = Path(args.out)
     chain.save(out / "chain.npz")
     with io.atomic_path(out / "chain.nc") as tmp:
@@ -624,6 +544,7 @@ def _mcmc(args) -> int:
     io.write_json(
         out / "summary.json",
         {
+            "fit": result.summary(),
             "summary": chain.summary,
             "acceptance_fraction": chain.acceptance_fraction,
             "autocorr_time": chain.autocorr_time.tolist(),
@@ -636,7 +557,7 @@ def _mcmc(args) -> int:
         },
     )
     print(json.dumps(chain.summary))
-    print(f"model {name}: {result.adequacy.message}")
+    print(f"rung {result.rung}: {result.adequacy.message}")
     return 0
 
 
@@ -657,6 +578,10 @@ def build_parser() -> argparse.ArgumentParser:
         "object's own mesh (path tables; eta = 1 with any light, eta != 1 with --light env only)"
     )
     paths_help = "--model own-shape: camera paths per pixel and extinction node"
+    light_help = (
+        "dir:DX,DY,DZ[:E] | point:X,Y,Z[:I] | env[:L] | envmap:FILE[:SCALE] | area:sphere:X,Y,Z:R[:L] | "
+        "area:rect:CX,CY,CZ:UX,UY,UZ:VX,VY,VZ[:L] (mm; E, I, L one number or R,G,B)"
+    )
     layers_help = (
         "a layered object: glass_of_milk, two_layer_sphere, or a JSON scene file of nested regions "
         "(see data_synth.scenes.layered_from_spec); rendered with exact transport (--paths per pixel)"
@@ -683,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument(
         "--light",
         action="append",
-        help="dir:DX,DY,DZ[:E] | point:X,Y,Z[:I] | env[:L] (repeatable); default dir:0,-1,0:1",
+        help=f"{light_help} (repeatable); default dir:0,-1,0:1",
     )
     render.add_argument(
         "--terms", default=None, help="comma-separated: diffusion, single (default: every term of the model)"
@@ -725,6 +650,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--eta", type=_finite_float(1.0), help="override the preset's relative index (1: index-matched)"
     )
     synth.add_argument("--environment", action="store_true", help="light with a constant environment instead")
+    synth.add_argument(
+        "--light", action="append", help=f"{light_help} (repeatable; replaces the scene's lights)"
+    )
     synth.add_argument("--suite", help="'small': several materials x scenes, both backends, with a manifest")
     synth.add_argument(
         "--out", required=True, help="output path (without extension), or a folder with --suite"
@@ -733,36 +661,46 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--model", default=None, help="profile model of the bssrdf backend")
     synth.set_defaults(run=_synth)
 
+    fit_model_help = (
+        "auto (default: the cheapest rung that explains the image; a profile model, else exact "
+        "transport), a profile model (see `bssrdf models`), or own-shape (path tables in the object's own mesh)"
+    )
     for name, runner, help_text in (
-        ("fit", _fit, "least-squares fit of sigma_a, sigma_s to a target"),
+        ("fit", _fit, "fit sigma_a, sigma_s to a target (the rung of the ladder the scene needs)"),
         ("mcmc", _mcmc, "MCMC posterior of sigma_a, sigma_s for a target"),
     ):
         p = sub.add_parser(name, help=help_text)
         p.add_argument("target", help="a saved target (path of its .exr/.json) or a plain EXR with --scene")
         p.add_argument("--scene", help="scene of a plain image (cube, cylinder, sphere, torus, slab)")
+        p.add_argument("--light", action="append", help=f"the lights of a plain image's scene: {light_help}")
         p.add_argument("--eta", type=_finite_float(1.0), help="relative index (default: the target's)")
         p.add_argument(
-            "--samples", type=_positive_int(16), default=16384, help="surface samples of the fit's renderer"
-        )
-        p.add_argument(
-            "--single-nodes", type=_positive_int(1), default=16, help="single-scattering nodes per view ray"
+            "--samples",
+            type=_positive_int(16),
+            default=65536,
+            help="surface samples of the profile rungs' renderer",
         )
         p.add_argument("--seed", type=_positive_int(0), default=0)
         p.add_argument("--out", required=True)
-        p.add_argument("--model", default=None, help=own_help)
+        p.add_argument("--model", default=None, help=fit_model_help)
         p.add_argument(
             "--layer",
             help="a planar layer MATERIAL:THICKNESS_MM over the medium (the two-layer diffusion model, the layer known)"
             + "; fits the medium under it",
         )
-        p.add_argument("--paths", type=_positive_int(2), default=256, help=paths_help)
+        p.add_argument(
+            "--paths", type=_positive_int(2), default=256, help="exact rungs: camera paths per pixel and node"
+        )
         p.add_argument(
             "--table-error",
             type=_table_error_count,
-            default=0,
+            default=None,
             metavar="N",
-            help="--model own-shape or --layers: trace N - 1 more path tables (N >= 3; 0: off, the "
-            "default) for the tables' own error in the likelihood; own-shape then fits on the N pooled",
+            help="exact rungs: auto (the default: 4 tables where their noise matters), 0 (off), or N >= 3 tables "
+            "for the tables' own error (the fit then repeats on the N pooled)",
+        )
+        p.add_argument(
+            "--scale", action="store_true", help="fit an unknown image scale per channel (exposure)"
         )
         p.add_argument(
             "--layers", help="a layered object's scene (default: the target's own): " + layers_help
@@ -781,8 +719,8 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", help="the main job: synthesise a noisy marble cube, fit it, run MCMC, report"
     )
     demo.add_argument("--out", default="demo_out")
-    demo.add_argument("--size", type=_positive_int(16, 1024), default=96)
-    demo.add_argument("--steps", type=_positive_int(10), default=4000)
+    demo.add_argument("--size", type=_positive_int(16, 1024), default=64)
+    demo.add_argument("--steps", type=_positive_int(10), default=2000)
     demo.add_argument("--model", default=None, help=model_help)
     demo.set_defaults(run=_demo)
 
@@ -798,13 +736,32 @@ def main(argv: list[str] | None = None) -> int:
     ``BSSRDF_DEBUG=1`` re-raises instead)."""
     args = build_parser().parse_args(argv)
     try:
+        if args.command not in ("materials", "models"):
+            import bssrdf_jax
+
+            bssrdf_jax.enable_compilation_cache()  # compiled programs reused by the next run
         return args.run(args)
-    except (UsageError, ValueError, KeyError, TypeError, FileNotFoundError, ImportError) as error:
+    except KeyboardInterrupt:
+        return _interrupted(args.command)
+    except SystemError as error:
+        # Ctrl-C inside a compiled (numba) loop surfaces as a SystemError whose context is the
+        # KeyboardInterrupt
+        if isinstance(error.__context__, KeyboardInterrupt) or isinstance(error.__cause__, KeyboardInterrupt):
+            return _interrupted(args.command)
+        raise
+    except (UsageError, ValueError, KeyError, TypeError, FileNotFoundError, ImportError, OSError) as error:
         if os.environ.get("BSSRDF_DEBUG"):
             raise
         message = error.args[0] if isinstance(error, KeyError) and error.args else str(error)
         print(f"bssrdf {args.command}: error: {message}", file=sys.stderr)
         return 2
+
+
+def _interrupted(command: str) -> int:
+    """Ctrl-C: one line, the shell's status for SIGINT (128 + 2); every file is written atomically,
+    so none is left half-written."""
+    print(f"bssrdf {command}: interrupted", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ Units are mm and mm^-1 throughout.  Layout (each group a subpackage, its public 
 """
 
 from . import io, models, transport
+from ._compile_cache import enable_compilation_cache
 from .models import profiles
 from .physics import Material, materials, optics, single
 from .rendering import (
@@ -35,8 +36,10 @@ from .scene import (
     LayeredScene,
     PointLight,
     Prepared,
+    RectLight,
     Region,
     Scene,
+    SphereLight,
     parse_light,
     prepare,
 )
@@ -53,9 +56,12 @@ __all__ = [
     "Material",
     "PointLight",
     "Prepared",
+    "RectLight",
     "Region",
     "Scene",
+    "SphereLight",
     "SingleScatteringTable",
+    "enable_compilation_cache",
     "evaluate_linear",
     "io",
     "linear_form",

@@ -1,8 +1,9 @@
 """The independent reference renderer: Mitsuba 3 volumetric path tracing of the same scene.
 
-Conventions map one to one (see ``bssrdf_jax._scene``): ``perspective`` sensor with
+Conventions map one to one (see ``bssrdf_jax.scene._lights``): ``perspective`` sensor with
 ``fov_axis="x"`` and ``look_at``; ``directional.irradiance``; ``point.intensity``;
-``constant.radiance``.  The object is a homogeneous medium (sigma_t, albedo, HG phase) inside a
+``constant.radiance``; ``envmap`` (the image as a bitmap, ``scale``); a ``sphere`` or a
+``rectangle`` (``to_world``) with an ``area`` emitter's ``radiance`` and a black ``diffuse`` BSDF.  The object is a homogeneous medium (sigma_t, albedo, HG phase) inside a
 ``null`` boundary for eta = 1 or a smooth ``dielectric`` for eta != 1.  A
 :class:`bssrdf_jax.LayeredScene` maps to Mitsuba's nested media: one shape per region, its BSDF a
 ``dielectric`` with the region's index inside and the enclosing region's outside (``null`` where
@@ -169,9 +170,34 @@ def scene_dict(scene, material, mesh_path, max_depth: int, spp: int, seed: int =
                 "position": [float(v) for v in light.position],
                 "intensity": _rgb(light.intensity),
             }
+        elif isinstance(light, bj.SphereLight):
+            d[f"light{i}"] = {
+                "type": "sphere",
+                "center": [float(v) for v in light.center],
+                "radius": float(light.radius),
+                "emitter": {"type": "area", "radiance": _rgb(light.radiance)},
+                "bsdf": _BLACK,
+            }
+        elif isinstance(light, bj.RectLight):
+            d[f"light{i}"] = {
+                "type": "rectangle",
+                "to_world": mi.ScalarTransform4f(light.to_world().tolist()),
+                "emitter": {"type": "area", "radiance": _rgb(light.radiance)},
+                "bsdf": _BLACK,
+            }
+        elif light.is_constant:
+            d[f"light{i}"] = {"type": "constant", "radiance": _rgb(light.radiance * light.scale)}
         else:
-            d[f"light{i}"] = {"type": "constant", "radiance": _rgb(light.radiance)}
+            d[f"light{i}"] = {
+                "type": "envmap",
+                "bitmap": mi.Bitmap(np.ascontiguousarray(light.radiance, np.float32)),
+                "scale": float(light.scale),
+            }
     return d
+
+
+# an area light's shape is black: it absorbs what reaches it (Mitsuba's default is diffuse 0.5)
+_BLACK = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
 
 
 def _grey(material: bj.Material, c: int) -> bj.Material:

@@ -131,13 +131,35 @@ def _material_dict(material: bj.Material) -> dict:
     }
 
 
+def light_description(light) -> dict:
+    """A light's fields as JSON (an environment map by its file, shape and mean radiance), with
+    its text form (``spec``, :func:`bssrdf_jax.parse_light`) where it has one."""
+    entry = {"type": type(light).__name__}
+    if isinstance(light, bj.EnvironmentLight) and not light.is_constant:
+        entry.update(
+            source=light.source,
+            shape=list(light.radiance.shape),
+            scale=light.scale,
+            mean_radiance=light.mean_radiance().tolist(),
+        )
+    else:
+        for field in dataclasses.fields(light):
+            value = getattr(light, field.name)
+            entry[field.name] = (
+                value if value is None or isinstance(value, str) else np.asarray(value).tolist()
+            )
+    try:
+        entry["spec"] = light.spec
+    except ValueError:  # a map made from an array: no file to name
+        pass
+    return entry
+
+
 def scene_description(scene: bj.Scene) -> dict:
     cam = scene.camera
     lights = []
     for light in scene.lights:
-        entry = {"type": type(light).__name__}
-        entry.update({k: np.asarray(v).tolist() for k, v in dataclasses.asdict(light).items()})
-        lights.append(entry)
+        lights.append(light_description(light))
     if isinstance(scene, bj.LayeredScene):
         geometry = {
             "regions": [
@@ -253,12 +275,12 @@ def make_target(
         if (
             not layered
             and float(material.eta) != 1.0
-            and not any(isinstance(x, bj.EnvironmentLight) for x in scene.lights)
+            and any(isinstance(x, bj.DirectionalLight | bj.PointLight) for x in scene.lights)
         ):
             raise ValueError(
                 "the mitsuba backend cannot render directional or point lights through a smooth dielectric "
                 f"boundary (eta = {float(material.eta)}): no sampled path reaches a delta light through a delta "
-                "interface. Use eta = 1 (index-matched) or an EnvironmentLight."
+                "interface. Use eta = 1 (index-matched), an EnvironmentLight, a SphereLight or a RectLight."
             )
         clean, mc_std = render_mitsuba(
             scene,

@@ -23,10 +23,13 @@ __all__ = [
     "glass_of_milk",
     "layered_from_spec",
     "mesh",
+    "relit",
     "slab",
+    "softbox",
     "sphere",
     "torus",
     "two_layer_sphere",
+    "window_environment",
 ]
 
 
@@ -144,6 +147,53 @@ def slab(
 
 
 SCENES = {"cube": cube, "cylinder": cylinder, "sphere": sphere, "torus": torus, "slab": slab}
+
+
+def softbox(mesh, toward=(0.3, 1.0, 0.6), distance: float = 0.8, half_edge: float = 0.9, radiance=1.0):
+    """A square :class:`bssrdf_jax.RectLight` facing the mesh's centre from ``toward``: its centre
+    ``distance`` bounding radii beyond the bounding sphere, its half edge ``half_edge`` bounding
+    radii (the default subtends about 1 sr from the centre: light that varies across the object,
+    bright enough for a path that leaves through a dielectric to find it)."""
+    center = mesh.bounds.mean(axis=0)
+    radius = 0.5 * float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+    axis = np.asarray(toward, float) / np.linalg.norm(toward)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = np.cross(helper, axis)
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)  # u x v = -axis: the front faces the object
+    return bj.RectLight(
+        center + axis * radius * (1 + distance), half_edge * radius * u, -half_edge * radius * v, radiance
+    )
+
+
+def window_environment(
+    height: int = 64,
+    width: int = 128,
+    sky: float = 0.2,
+    window: float = 8.0,
+    center_deg=(40.0, 30.0),
+    size_deg=(40.0, 30.0),
+) -> bj.EnvironmentLight:
+    """An equirectangular :class:`bssrdf_jax.EnvironmentLight` of a dim uniform ``sky`` with one
+    bright rectangular ``window`` (radiance), centred at (azimuth, elevation) ``center_deg`` (Mitsuba's
+    envmap angles: azimuth atan2(d_x, -d_z), elevation above the horizon, +y up) and ``size_deg``
+    wide and tall: light from one side, as through a window."""
+    v = (np.arange(height) / (height - 1))[:, None]
+    u = ((np.arange(width) + 0.5) / width)[None, :]
+    azimuth = np.degrees(u * 2 * np.pi)
+    elevation = 90.0 - np.degrees(v * np.pi)
+    offset = (azimuth - center_deg[0] + 180.0) % 360.0 - 180.0
+    inside = (np.abs(offset) <= size_deg[0] / 2) & (np.abs(elevation - center_deg[1]) <= size_deg[1] / 2)
+    image = np.where(inside, window, sky)[..., None] * np.ones(3)
+    return bj.EnvironmentLight(image)
+
+
+def relit(scene, lights):
+    """``scene`` (a :class:`bssrdf_jax.Scene` or :class:`bssrdf_jax.LayeredScene`) under other lights."""
+    lights = list(lights) if isinstance(lights, list | tuple) else [lights]
+    if isinstance(scene, bj.LayeredScene):
+        return bj.LayeredScene(scene.regions, scene.camera, lights)
+    return bj.Scene(scene.mesh, scene.camera, lights)
 
 
 def get(name: str, **kwargs):

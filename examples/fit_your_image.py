@@ -5,6 +5,8 @@
 
 The camera is origin:target:up:fov_deg (mm, degrees; Mitsuba's look-at, fov along x); the image
 size comes from the EXR.  Without --noise-std the noise level is estimated from the residuals.
+``fitting.fit`` picks the rung of the ladder the scene needs; --scale frees an unknown exposure
+per channel (a photograph's).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main():
     parser.add_argument("--light", action="append", required=True)
     parser.add_argument("--noise-std", type=float, help="per-pixel noise std (radiance units)")
     parser.add_argument("--samples", type=int, default=65536)
+    parser.add_argument("--scale", action="store_true", help="fit an unknown image scale per channel")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--out", default="fit_out")
     args = parser.parse_args()
@@ -47,15 +50,17 @@ def main():
     )
     mesh = trimesh.load(args.mesh, force="mesh")
     scene = bj.Scene(mesh, camera, [bj.parse_light(s) for s in args.light])
-    prepared = bj.prepare(scene, eta=args.eta, n_samples=args.samples)
     data = image
     if args.noise_std:
         from data_synth import Target
 
-        data = Target(image, prepared.mask, np.full_like(image, args.noise_std), {})
-    result = fitting.fit(data, prepared)
-    print(json.dumps(result.summary(), indent=2))
-    chain = fitting.mcmc(data, prepared, result, n_steps=args.steps)
+        origins, directions = camera.rays()
+        mask = mesh.ray.intersects_any(origins, directions).reshape(image.shape[:2])
+        data = Target(image, mask, np.full_like(image, args.noise_std), {})
+    free = ("sigma_a", "sigma_s", "scale") if args.scale else ("sigma_a", "sigma_s")
+    result = fitting.fit(data, scene, eta=args.eta, free=free, render=fitting.Render(n_samples=args.samples))
+    print(json.dumps(result.summary(), indent=2, default=str))
+    chain = fitting.mcmc(result, n_steps=args.steps)
     chain.save(f"{args.out}/chain.npz")
     chain.corner_plot(f"{args.out}/corner.png")
     print(json.dumps(chain.summary, indent=2))

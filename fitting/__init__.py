@@ -1,33 +1,23 @@
 """fitting: recover sigma_a and sigma_s (mm^-1) from images, by least squares and by MCMC.
 
-``fit(targets, prepared, ...)`` returns a :class:`FitResult` (optimistix Levenberg-Marquardt by
-default, Laplace covariance, identifiability diagnostics); ``fit_own_shape(targets, scene)``
-fits with exact transport in the object's own shape (path tables, :mod:`bssrdf_jax.transport`);
-``fit_layers(targets, layered_scene, free)`` the coefficients of one or two regions of a layered
-object (``mcmc_layers`` samples them);
-``renderer_error(targets, scene, prepared, fit_result)`` the binned renderer's own error as a
-low-rank covariance that ``fit(..., renderer_error=...)`` carries into the likelihood, and
-``model_discrepancy(targets, prepared, fit_result)`` a smooth multiplicative model error
-(``fit(..., discrepancy=...)``);
-``mcmc(targets, prepared, fit_result)`` an :class:`MCMCResult` (emcee, with acceptance and
-autocorrelation diagnostics), made of
-``log_posterior`` (the fitted problem's flat, vectorised log-probability) and ``sample`` (emcee
-over any log-probability).
+``fit(targets, scene)`` fits whichever rung of the ladder the scene needs (a profile model, exact
+transport in the object's own shape, the regions of a layered object) and returns one
+:class:`FitResult`: the coefficients, Laplace errors, intervals from the profile likelihood (a
+bound, or "unconstrained", where the image does not tell), the adequacy verdict, the
+identifiability report, and what each rung cost and scored.  ``mcmc(result)`` samples its posterior
+with emcee (:class:`MCMCResult`, with diagnostics).  Options travel in groups: :class:`Solver`,
+:class:`Render` (the profile rungs), :class:`Tables` (the exact rungs).
+
+Helpers: ``renderer_error(result, scenes)`` and ``model_discrepancy(result)`` (low-rank terms for
+``Render(renderer_error=..., discrepancy=...)``), ``log_posterior`` and ``sample`` (emcee over any
+log-probability).  Many independent targets: ``executor.map(lambda t: fit(t, scene), targets)``
+with any ``concurrent.futures.Executor`` (a ``dask.distributed.Client``'s for a cluster).
 """
 
 from ._adequacy import Adequacy
-from ._batch import fit_batch
 from ._discrepancy import ModelDiscrepancy, model_discrepancy
-from ._layers import LayeredFit, fit_layers, mcmc_layers
-from ._least_squares import (
-    SOLVERS,
-    TABLE_RELATIVE_STD,
-    FitResult,
-    IdentifiabilityWarning,
-    InadequateModelWarning,
-    OutsideTableError,
-    fit,
-)
+from ._fit import EXACT, MODEL_CHOICES, fit
+from ._intervals import Interval
 from ._mcmc import (
     DEFAULT_PRIOR_BOUNDS,
     ChainTooShortWarning,
@@ -37,36 +27,35 @@ from ._mcmc import (
     mcmc,
     sample,
 )
-from ._own_shape import OwnShapeFit, fit_own_shape
-from ._problem import default_initial_material
-from ._renderer_error import RendererError, pool_table_error, renderer_error
+from ._options import TABLE_RELATIVE_STD, Render, Tables
+from ._renderer_error import RendererError, renderer_error
+from ._result import FitResult, IdentifiabilityWarning, InadequateModelWarning, OutsideTableError
+from ._solve import SOLVERS, Solver
 
 __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
-    "Adequacy",
+    "EXACT",
+    "MODEL_CHOICES",
     "SOLVERS",
     "TABLE_RELATIVE_STD",
+    "Adequacy",
     "ChainTooShortWarning",
     "FitResult",
     "IdentifiabilityWarning",
     "InadequateModelWarning",
-    "LayeredFit",
+    "Interval",
     "LogPosterior",
-    "OutsideTableError",
-    "OwnShapeFit",
     "MCMCResult",
     "ModelDiscrepancy",
+    "OutsideTableError",
+    "Render",
     "RendererError",
-    "default_initial_material",
+    "Solver",
+    "Tables",
     "fit",
-    "fit_batch",
-    "fit_layers",
-    "fit_own_shape",
     "log_posterior",
     "mcmc",
-    "mcmc_layers",
     "model_discrepancy",
-    "pool_table_error",
     "renderer_error",
     "sample",
 ]

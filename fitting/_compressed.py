@@ -1,10 +1,11 @@
 """The MCMC likelihood reduced to K x K numbers per channel (QR of the weighted linear form).
 
-In binned mode with g fixed each scene renders as ``pixels = A w(theta) + c`` per channel
-(:func:`bssrdf_jax.linear_form`), so with noise weights ``W`` and data ``d``
+In binned mode with g fixed each scene renders as ``pixels = s (A w(theta) + c)`` per channel
+(:func:`bssrdf_jax.linear_form`; s the image scale, 1 unless it is free), so with the constant as
+one more column, A' = [A, c] and w' = s [w, 1], noise weights ``W`` and data ``d``
 
-    chi^2(theta) = |W (A w + c - d)|^2 = |R w - y|^2 + (|b|^2 - |y|^2),
-    W A = Q R (reduced QR),  b = W (d - c),  y = Q^T b,
+    chi^2(theta) = |W (A' w' - d)|^2 = |R w' - y|^2 + (|b|^2 - |y|^2),
+    W A' = Q R (reduced QR),  b = W d,  y = Q^T b,
 
 exactly (Q's columns are orthonormal; the second term is the part of the data no weights can
 reach).  With the renderer's error in the likelihood (Problem.whiten: covariance I + V V^T of the
@@ -19,26 +20,29 @@ w(theta) come from JAX (in the working precision, as in the direct evaluation).
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import bssrdf_jax as bj
 
-from ._problem import Problem, renders_single
+from ._problem import Problem
+from ._renderable import ProfileRenderable
 
 _RANK_TOLERANCE = 1e-12
 
 
 def compressible(problem: Problem) -> bool:
-    """Whether ``problem``'s renders are linear in fixed-size weights (binned, g fixed, tables)."""
-    if problem.mode != "binned" or "g" in problem.free:
+    """Whether ``problem``'s renders are linear in fixed-size weights (binned, g fixed, single
+    scattering tabulated): profile models on prepared scenes only (tables are not linear)."""
+    if "g" in problem.parameters.free:
         return False
-    if not all(isinstance(prep, bj.Prepared) for prep in problem.prepared):
-        return False  # path tables are not linear in fixed weights
-    wants_single = renders_single(problem.terms, problem.model)
-    return all(
-        not (wants_single and prep.has_single) or table is not None
-        for prep, table in zip(problem.prepared, problem.tables, strict=True)
-    )
+    for r in problem.renderables:
+        if not isinstance(r, ProfileRenderable) or r.mode != "binned":
+            return False
+        wants_single = "single" in (r.terms or ("single",)) and r.model.separates_single
+        if wants_single and r.prepared.has_single and r.single_table is None:
+            return False
+    return True
 
 
 class CompressedChiSquare:
@@ -60,16 +64,21 @@ class CompressedChiSquare:
             shrink = np.asarray(problem.whiten[1], np.float64)
             self.gamma = 1.0 - (1.0 + shrink) ** 2  # = S^2 / (1 + S^2)
             self.offset = np.zeros(basis.shape[1])
-        for prep, table, select, data, weight in zip(
-            problem.prepared, problem.tables, problem.select, problem.data, problem.weight, strict=True
+        for renderable, select, data, weight in zip(
+            problem.renderables, problem.select, problem.data, problem.weight, strict=True
         ):
-            form = bj.linear_form(prep, problem.model, problem.terms, single_table=table)
+            form = bj.linear_form(
+                renderable.prepared, renderable.model, renderable.terms, single_table=renderable.single_table
+            )
             self.forms.append(form)
             rows = np.asarray(select)
-            operator = np.asarray(form.operator, np.float64)[:, rows, :]  # (3, n, K)
             constant = np.asarray(form.constant, np.float64)[rows].T  # (3, n)
+            # the constant as one more column of weight 1 (times the scale)
+            operator = np.concatenate(
+                [np.asarray(form.operator, np.float64)[:, rows, :], constant[:, :, None]], axis=-1
+            )  # (3, n, K + 1)
             w = np.asarray(weight, np.float64).T
-            b = w * (np.asarray(data, np.float64).T - constant)
+            b = w * np.asarray(data, np.float64).T
             r_channels, y_channels = [], []
             for c in range(3):
                 q, r = np.linalg.qr(w[c][:, None] * operator[c])
@@ -93,10 +102,16 @@ class CompressedChiSquare:
                 self.offset -= sum(block[:, c].T @ b[c] for c in range(3))
                 self.low_rank.append(rows_w)  # (3, K, k)
         forms = tuple(self.forms)
+        parameters = problem.parameters
 
         def one(theta):
-            material = problem.material(theta)
-            return [bj.linear_weights(form, material) for form in forms]
+            material = parameters.materials(theta)[0]
+            scale = parameters.scales(theta)[:, None]
+            return [
+                scale
+                * jnp.concatenate([bj.linear_weights(form, material), jnp.ones((3, 1), scale.dtype)], axis=-1)
+                for form in forms
+            ]
 
         # a closure: only the small arrays the weights use (bin edges, path nodes, the base
         # material) enter the compiled function, so a call flattens no large pytree

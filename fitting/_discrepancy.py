@@ -12,7 +12,7 @@ per channel, with phi_k the polynomials of total degree <= ``degree`` in the sur
 is ``relative_std``.  Marginalising beta adds the low-rank covariance U U^T,
 U[:, k] = relative_std / sqrt(K) model(theta) phi_k, to the noise's: the same Woodbury form as
 :func:`fitting.renderer_error`, with the model image evaluated at a fit's material (refit and
-rebuild once to make it self-consistent).  It does not know the direction of the misfit: it
+rebuild once to make it self-consistent).  Profile rungs only: a path table is exact transport.  It does not know the direction of the misfit: it
 trades the coefficients' precision for robustness to any smooth error of that size.
 """
 
@@ -23,10 +23,8 @@ import itertools
 
 import numpy as np
 
-import bssrdf_jax as bj
-
-from ._least_squares import FitResult, fitted_problem
-from ._problem import as_list
+from ._renderable import ProfileRenderable
+from ._result import FitResult
 
 __all__ = ["ModelDiscrepancy", "model_discrepancy"]
 
@@ -57,32 +55,31 @@ def _monomials(points, degree):
     return np.stack(columns, axis=1)
 
 
-def model_discrepancy(
-    targets, prepared, fit_result: FitResult, relative_std: float = 0.1, degree: int = 2
-) -> ModelDiscrepancy:
-    """A model-discrepancy covariance for the problem ``fit_result`` solved, with the model image
-    at its material.
+def model_discrepancy(result: FitResult, relative_std: float = 0.1, degree: int = 2) -> ModelDiscrepancy:
+    """A model-discrepancy covariance for the problem ``result`` solved (a profile rung), with the
+    model image at its material; pass it to :func:`fitting.fit` as
+    ``render=fitting.Render(discrepancy=...)``.
 
     Args:
-        targets, prepared: as passed to :func:`fitting.fit` (binned prepared scenes).
-        fit_result: the fit whose material the model image is rendered at.
+        result: the fit whose material the model image is rendered at.
         relative_std: the prior RMS of the multiplicative field over the image, > 0 (0.1: 10%).
         degree: total degree of the polynomial basis in the surface position, 0 to 4
             (0: one unknown scale per channel; 2: 10 functions per channel).
     """
-    if not isinstance(fit_result, FitResult):
-        raise TypeError(f"fit_result must be a fitting.FitResult, got {type(fit_result).__name__}")
+    if not isinstance(result, FitResult):
+        raise TypeError(f"result must be a fitting.FitResult, got {type(result).__name__}")
     if not (np.isfinite(relative_std) and relative_std > 0):
         raise ValueError(f"relative_std must be > 0, got {relative_std}")
     if int(degree) != degree or not 0 <= degree <= 4:
         raise ValueError(f"degree must be an integer from 0 to 4, got {degree}")
-    as_list(prepared, "prepared", bj.Prepared)
-    problem = fitted_problem(fit_result, targets, prepared)
-    predictions = [np.asarray(p, np.float64) for p in problem.predictions(np.asarray(fit_result.params))]
+    problem = result.problem
+    if not all(isinstance(r, ProfileRenderable) for r in problem.renderables):
+        raise ValueError("a model discrepancy is for profile models (path tables are exact transport)")
+    predictions = [np.asarray(p, np.float64) for p in problem.predictions(np.asarray(result.params))]
     points = np.concatenate(
         [
-            np.asarray(p.position, np.float64)[np.asarray(s)]
-            for p, s in zip(problem.prepared, problem.select, strict=True)
+            np.asarray(r.prepared.position, np.float64)[np.asarray(s)]
+            for r, s in zip(problem.renderables, problem.select, strict=True)
         ]
     )
     low, high = points.min(axis=0), points.max(axis=0)
@@ -92,14 +89,17 @@ def model_discrepancy(
     n_basis = basis.shape[1]
     weight = relative_std / np.sqrt(n_basis)
     factors, row = [], 0
-    for prep, select, prediction in zip(problem.prepared, problem.select, predictions, strict=True):
-        n = int(select.shape[0])
+    for renderable, rows, prediction in zip(
+        problem.renderables, problem.fitted_rows(), predictions, strict=True
+    ):
+        n = len(rows)
         phi = basis[row : row + n]  # (n, K)
         row += n
         block = np.zeros((n, 3, 3 * n_basis))
         for c in range(3):  # one field per channel
             block[:, c, c * n_basis : (c + 1) * n_basis] = weight * prediction[:, c, None] * phi
-        image = np.zeros((prep.height * prep.width, 3, 3 * n_basis))
-        image[np.asarray(prep.pixel_index)[np.asarray(select)]] = block
-        factors.append(image.reshape(prep.height, prep.width, 3, -1))
+        height, width = renderable.shape
+        image = np.zeros((height * width, 3, 3 * n_basis))
+        image[rows] = block
+        factors.append(image.reshape(height, width, 3, -1))
     return ModelDiscrepancy(tuple(factors), float(relative_std), int(degree), int(n_basis))

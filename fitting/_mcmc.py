@@ -1,9 +1,9 @@
 """Posterior sampling of the material coefficients with emcee, in the fit's parameterisation.
 
-Two layers, as in emcee itself: :func:`log_posterior` turns a fitted problem into a flat,
-vectorised log-probability over parameter arrays; :func:`sample` runs emcee's ensemble sampler on
-any such log-probability and returns the chain with its diagnostics.  :func:`mcmc` is the two
-together, started around a least-squares fit.
+Two layers, as in emcee itself: :func:`log_posterior` turns a fit's problem (whichever rung won)
+into a flat, vectorised log-probability over parameter arrays; :func:`sample` runs emcee's
+ensemble sampler on any such log-probability and returns the chain with its diagnostics.
+:func:`mcmc` is the two together, started around the fit.
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ import numpy as np
 from bssrdf_jax.io import atomic_path
 
 from ._compressed import CompressedChiSquare, compressible
-from ._least_squares import FitResult, _value_and_jacobian, problem_at_optimum
-from ._problem import Problem
+from ._problem import Problem, without_low_rank
+from ._result import FitResult
+from ._solve import value_and_jacobian
+from ._tables import psd_root
 
 __all__ = [
     "DEFAULT_PRIOR_BOUNDS",
@@ -129,7 +131,8 @@ class MCMCResult:
         return out
 
     def corner_plot(self, path, truth=None) -> Path:
-        """A corner plot of the posterior in sigma units (PNG); ``truth``: a Material to mark."""
+        """A corner plot of the posterior in sigma units (PNG); ``truth``: a Material to mark (or,
+        for a layered fit, {region: Material})."""
         import corner
         import matplotlib
 
@@ -137,12 +140,16 @@ class MCMCResult:
         import matplotlib.pyplot as plt
 
         columns, labels, truths = [], [], []
-        for key in ("sigma_a", "sigma_s"):
-            if key in self.samples:
-                for c, channel in enumerate("RGB"):
-                    columns.append(self.samples[key][:, c])
-                    labels.append(f"{key}[{channel}]")
-                    truths.append(None if truth is None else float(np.asarray(getattr(truth, key))[c]))
+        for key, values in self.samples.items():
+            coefficient = key.rsplit(".", 1)[-1]
+            if coefficient not in ("sigma_a", "sigma_s"):
+                continue
+            region = key.rsplit(".", 1)[0] if "." in key else None
+            medium = truth.get(region) if isinstance(truth, dict) else truth
+            for c, channel in enumerate("RGB"):
+                columns.append(values[:, c])
+                labels.append(f"{key}[{channel}]")
+                truths.append(None if medium is None else float(np.asarray(getattr(medium, coefficient))[c]))
         data = np.stack(columns, axis=1)
         fig = corner.corner(
             data, labels=labels, truths=truths if truth is not None else None, quantiles=[0.16, 0.5, 0.84]
@@ -175,14 +182,14 @@ def _recentring_shift(problem: Problem, centre):
     chi^2's own curvature.  A correction term added to chi^2 instead (its slope, or its
     second-order expansion) is unbounded: on the 64 px marble cube the walkers followed it to
     the prior's edge (sigma_a[R] 1e-6 mm^-1 for an estimate of 1.7e-3)."""
-    r, jac = _value_and_jacobian(jnp.asarray(centre, jnp.result_type(float)), problem)
+    r, jac = value_and_jacobian(jnp.asarray(centre, jnp.result_type(float)), problem)
     r, jac = np.asarray(r, np.float64), np.asarray(jac, np.float64)
     return jac @ np.linalg.lstsq(jac, r, rcond=None)[0]
 
 
 def _log_uniform_prior(names, bounds):
     low, high = np.log(bounds[0]), np.log(bounds[1])
-    is_log = np.array([n.startswith("log_") for n in names])
+    is_log = np.array([n.split(".")[-1].startswith("log_sigma") for n in names])
 
     def prior(thetas):
         inside = np.all(~is_log | ((thetas >= low) & (thetas <= high)), axis=1)
@@ -208,7 +215,7 @@ class LogPosterior:
     def __init__(self, problem: Problem, scale: float, prior, compress: bool | None, centre=None):
         if compress and not compressible(problem):
             raise ValueError(
-                "compress=True needs mode='binned', g fixed (not in free) and single_intervals set"
+                "compress=True needs a profile model in binned mode with g fixed and single scattering tabulated"
             )
         self.problem = problem
         self.names = problem.names
@@ -239,53 +246,56 @@ class LogPosterior:
         return np.where(np.isfinite(out), out, -np.inf)
 
 
+def _sampled_problem(result: FitResult) -> Problem:
+    """The likelihood a chain samples: the fit's, but with a table error (its correlated error,
+    an offset of the estimate) taken out of the likelihood: :func:`mcmc` adds it to the samples."""
+    problem = result.problem
+    if result.table_error is not None:
+        problem = without_low_rank(problem)
+    return problem
+
+
 def log_posterior(
-    targets,
-    prepared,
-    fit_result: FitResult,
-    prior=None,
-    prior_bounds=DEFAULT_PRIOR_BOUNDS,
-    compress: bool | None = None,
+    result: FitResult, prior=None, prior_bounds=DEFAULT_PRIOR_BOUNDS, compress: bool | None = None
 ) -> LogPosterior:
-    """The log-posterior of the problem ``fit_result`` solved (same model, free parameters, mode,
-    terms and tables), for the same ``targets`` and ``prepared`` scenes.
+    """The log-posterior of the problem ``result`` (:func:`fitting.fit`) solved.
 
     Args:
         prior: a callable ``(n, n_params) array -> (n,) log prior`` in the fit's parameters;
-            default log-uniform over ``prior_bounds`` (mm^-1) for sigma_a, sigma_s.
+            default log-uniform over ``prior_bounds`` (mm^-1) for every sigma.
         compress: evaluate the likelihood through the QR-compressed linear form of the binned
-            render (exact algebra in float64; K x K numbers per channel instead of every pixel;
-            needs ``mode="binned"`` and g fixed).  None: whenever possible; False: render every
-            pixel per evaluation.
+            render (exact algebra in float64; needs a profile model, binned, g fixed).  None:
+            whenever possible; False: render every pixel per evaluation.
     """
-    if not isinstance(fit_result, FitResult):
-        raise TypeError(f"fit_result must be a fitting.FitResult, got {type(fit_result).__name__}")
+    if not isinstance(result, FitResult):
+        raise TypeError(f"result must be a fitting.FitResult, got {type(result).__name__}")
     check_prior_bounds(prior_bounds)
-    problem = problem_at_optimum(
-        fit_result,
-        targets,
-        prepared,
-        low_rank=(fit_result.renderer_error, fit_result.discrepancy),
-    )
-    scale = 1.0 if problem.noise_known else fit_result.residual_scale
+    problem = _sampled_problem(result)
+    scale = 1.0 if problem.noise_known else result.residual_scale
     return LogPosterior(
         problem,
         scale,
         prior or _log_uniform_prior(problem.names, prior_bounds),
         compress,
-        centre=fit_result.params,
+        centre=result.params,
     )
 
 
 def _to_sigma_units(names, flat):
-    """Samples in sigma units from parameter samples: log_sigma_*[c] -> exp, atanh_g -> tanh."""
+    """Samples in sigma units from parameter samples: ``log_sigma_*[c]`` -> exp, ``atanh_g`` ->
+    tanh, ``log_scale`` -> exp; keyed ``sigma_a`` (one medium) or ``core.sigma_a`` (regions)."""
     samples = {}
-    for key in ("sigma_a", "sigma_s"):
-        columns = [i for i, n in enumerate(names) if n.startswith(f"log_{key}[")]
-        if columns:
-            samples[key] = np.exp(flat[:, columns])
-    if "atanh_g" in names:
-        samples["g"] = np.tanh(flat[:, [names.index("atanh_g")]])
+    prefixes = dict.fromkeys(n.rsplit(".", 1)[0] + "." if "." in n else "" for n in names)
+    for prefix in prefixes:
+        for key in ("sigma_a", "sigma_s"):
+            columns = [i for i, n in enumerate(names) if n.startswith(f"{prefix}log_{key}[")]
+            if columns:
+                samples[f"{prefix}{key}"] = np.exp(flat[:, columns])
+        if f"{prefix}atanh_g" in names:
+            samples[f"{prefix}g"] = np.tanh(flat[:, [names.index(f"{prefix}atanh_g")]])
+    columns = [i for i, n in enumerate(names) if n.startswith("log_scale")]
+    if columns:
+        samples["scale"] = np.exp(flat[:, columns])
     return samples
 
 
@@ -338,16 +348,7 @@ def sample(
     if not 0.15 < acceptance < 0.7:
         notes.append(f"mean acceptance fraction {acceptance:.2f} is outside the healthy 0.15-0.7 range")
     samples = _to_sigma_units(names, flat)
-    summary = {
-        key: {
-            "mean": values.mean(0).tolist(),
-            "std": values.std(0, ddof=1).tolist(),
-            "q16": np.quantile(values, 0.16, axis=0).tolist(),
-            "q50": np.quantile(values, 0.50, axis=0).tolist(),
-            "q84": np.quantile(values, 0.84, axis=0).tolist(),
-        }
-        for key, values in samples.items()
-    }
+    summary = _summarise(samples)
     for message in notes:
         warnings.warn(message, ChainTooShortWarning, stacklevel=2)
     return MCMCResult(
@@ -386,9 +387,8 @@ def check_prior_bounds(prior_bounds) -> tuple[float, float]:
 
 
 def mcmc(
-    targets,
-    prepared,
-    fit_result: FitResult,
+    result: FitResult,
+    *,
     n_walkers: int = 32,
     n_steps: int = 5000,
     seed: int = 0,
@@ -398,17 +398,23 @@ def mcmc(
     prior_bounds=DEFAULT_PRIOR_BOUNDS,
     compress: bool | None = None,
 ) -> MCMCResult:
-    """Sample the posterior of the coefficients fitted in ``fit_result`` (:func:`fitting.fit` of
-    the same targets and scenes), with emcee: :func:`log_posterior` then :func:`sample`.
+    """Sample the posterior of the coefficients fitted in ``result`` (whichever rung won) with
+    emcee: :func:`log_posterior` then :func:`sample`.
 
     Walkers start in a Gaussian ball of ``init_scale`` times the Laplace standard deviation
-    around the least-squares optimum; ``seed`` seeds that ball and emcee's moves.  ``prior``,
+    around the estimate; ``seed`` seeds that ball and emcee's moves.  Where the fit carries the
+    tables' correlated error (an offset C of the estimate over tables), the chain samples the
+    noise's likelihood with each table's per-pixel variance and every sample is then widened by a
+    draw of N(0, C) (``chain`` is the raw chain): in the likelihood, as the low-rank covariance of
+    the residuals, it flattens chi^2 along the directions it widens so far that chi^2's curvature
+    beyond the Laplace approximation decides where walkers go (measured: a 16 px core fit,
+    sigma_s 1.41 +- 0.18 mm^-1 by least squares, the chain's median 2.0).  ``prior``,
     ``prior_bounds``, ``compress``: as for :func:`log_posterior`.
     """
-    posterior = log_posterior(targets, prepared, fit_result, prior, prior_bounds, compress)
+    posterior = log_posterior(result, prior, prior_bounds, compress)
     rng = np.random.default_rng(seed)
-    start = start_ball(fit_result.params, fit_result.covariance, n_walkers, init_scale, rng)
-    result = sample(
+    start = start_ball(result.params, result.covariance, n_walkers, init_scale, rng)
+    chain = sample(
         posterior,
         start,
         n_steps,
@@ -417,4 +423,24 @@ def mcmc(
         progress=progress,
         likelihood=posterior.likelihood,
     )
-    return dataclasses.replace(result, adequacy=fit_result.adequacy)
+    chain = dataclasses.replace(chain, adequacy=result.adequacy)
+    extra = None if result.table_error is None else result.table_error.get("covariance")
+    if extra is None:
+        return chain
+    flat = chain.chain[chain.burn_in :: chain.thin].reshape(-1, chain.chain.shape[-1])
+    flat = flat + rng.standard_normal(flat.shape) @ psd_root(np.asarray(extra, np.float64)).T
+    samples = _to_sigma_units(chain.names, flat)
+    return dataclasses.replace(chain, samples=samples, summary=_summarise(samples))
+
+
+def _summarise(samples) -> dict:
+    return {
+        key: {
+            "mean": values.mean(0).tolist(),
+            "std": values.std(0, ddof=1).tolist(),
+            "q16": np.quantile(values, 0.16, axis=0).tolist(),
+            "q50": np.quantile(values, 0.50, axis=0).tolist(),
+            "q84": np.quantile(values, 0.84, axis=0).tolist(),
+        }
+        for key, values in samples.items()
+    }

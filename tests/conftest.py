@@ -1,11 +1,48 @@
+"""Shared fixtures and the two tiers.
+
+``python -m pytest`` runs the default tier (every public capability at small sizes, minutes);
+``python -m pytest -m slow`` the validation tier (the heavy checks: grids, calibrations, high-spp
+comparisons with Mitsuba).  Both reuse compiled programs across runs through JAX's persistent
+compilation cache (``.pytest_cache/jax-compilation``; ``BSSRDF_JAX_COMPILATION_CACHE`` moves it,
+``=off`` disables it).
+"""
+
 import gc
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+
+# a default-tier test slower than this is listed at the end of the run (no assertion)
+SLOW_REPORT_SECONDS = 20.0
+
+
+def pytest_configure(config):
+    setting = os.environ.get("BSSRDF_JAX_COMPILATION_CACHE")
+    if setting is None or setting.lower() not in ("0", "off", "false", "no", ""):
+        folder = Path(setting) if setting else Path(config.rootpath) / ".pytest_cache" / "jax-compilation"
+        from bssrdf_jax import enable_compilation_cache
+
+        enable_compilation_cache(folder)
+
+
+_SLOW_DEFAULTS = []  # (test id, seconds) of default-tier tests over SLOW_REPORT_SECONDS
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call" and report.duration > SLOW_REPORT_SECONDS and "slow" not in report.keywords:
+        _SLOW_DEFAULTS.append((report.nodeid, report.duration))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if _SLOW_DEFAULTS:
+        terminalreporter.section(f"default-tier tests over {SLOW_REPORT_SECONDS:.0f} s")
+        for nodeid, seconds in sorted(_SLOW_DEFAULTS, key=lambda item: -item[1]):
+            terminalreporter.write_line(f"{seconds:7.1f} s  {nodeid}")
 
 
 def _mapped_regions() -> tuple[int, int] | None:
@@ -22,20 +59,13 @@ def _release_compiled_code():
     gc.collect()
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _release_compiled_code_per_module():
-    """Free each module's compiled XLA executables when it ends.
-
-    Each executable holds a few memory mappings for its machine code, and jit caches keep them
-    all: the whole suite in one process reached Linux's vm.max_map_count (65,530 mappings, about
-    21,000 of them executable code) in test_transport, where the next compile segfaulted."""
-    yield
-    _release_compiled_code()
-
-
 @pytest.fixture(autouse=True)
 def _release_compiled_code_near_the_limit():
-    """Within a module, free them too once the mappings pass half the kernel's limit."""
+    """Free the compiled XLA executables once the process's memory mappings pass half the kernel's
+    limit.  Each executable holds a few mappings for its machine code, and jit caches keep them
+    all: the whole suite in one process once reached Linux's vm.max_map_count (65,530 mappings)
+    and the next compile segfaulted.  (Freed only then: programs that later tests share stay
+    compiled.)"""
     yield
     regions = _mapped_regions()
     if regions is not None and regions[0] > regions[1] // 2:
@@ -79,7 +109,7 @@ def well_conditioned_fd(f, x, rel_step=1e-5):
 def assert_coefficient_gradients(f, sigma_a, sigma_s, rtol=1e-6):
     """``jax.grad`` of a scalar ``f(sigma_a, sigma_s)`` (each (3,)) against central differences
     of relative step 1e-6, per coefficient and channel (run under ``x64``)."""
-    grads = jax.grad(f, argnums=(0, 1))(sigma_a, sigma_s)
+    grads = jax.jit(jax.grad(f, argnums=(0, 1)))(sigma_a, sigma_s)  # jitted: eager op-by-op is slow
     f = jax.jit(f)
     for which, grad in enumerate(grads):
         for c in range(3):

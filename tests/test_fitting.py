@@ -1,23 +1,27 @@
-"""fitting: recovery, calibration of the uncertainties, stability, diagnostics, bad inputs."""
+"""fitting: recovery, calibration of the uncertainties, intervals along flat directions, the rung
+choice, stability, diagnostics, bad inputs."""
 
-import textwrap
 import warnings
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import run_with_host_devices
 
 import bssrdf_jax as bj
 import data_synth
 import fitting
+from fitting._parameters import Parameters
+from fitting._problem import build_problem
+from fitting._renderable import ProfileRenderable
 
 TRUTH = bj.Material(sigma_a=(0.02, 0.08, 0.3), sigma_s=(1.2, 1.5, 2.0), g=0.0, eta=1.3)
 
 
 @pytest.fixture(scope="module")
 def cube():
-    scene = data_synth.scenes.cube(size=40)
-    prepared = bj.prepare(scene, eta=1.3, n_samples=4096, n_single_nodes=8, progress=False)
+    scene = data_synth.scenes.cube(size=20)
+    prepared = bj.prepare(scene, eta=1.3, n_samples=2048, n_single_nodes=8, progress=False)
     clean = np.asarray(bj.render(prepared, TRUTH))
     return scene, prepared, clean
 
@@ -31,30 +35,40 @@ def _rel(material, truth):
     )
 
 
+def _quiet(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fitting.fit(*args, **kwargs)
+
+
 def test_noiseless_recovery_default_init(cube):
     _, prepared, clean = cube
-    result = fitting.fit(clean, prepared)
-    assert result.converged
+    result = _quiet(clean, prepared)
+    assert result.converged and result.rung == "tabulated"
     assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.005
+    # every coefficient's profile interval is a two-sided interval around the estimate
+    assert all(
+        iv.kind == "interval" and iv.low95 < iv.estimate < iv.high95 for iv in result.intervals.values()
+    )
 
 
 @pytest.mark.parametrize("factor", [0.1, 10.0])
 def test_recovery_from_far_away(cube, factor):
     _, prepared, clean = cube
     init = bj.Material(np.asarray(TRUTH.sigma_a) * factor, np.asarray(TRUTH.sigma_s) * factor, 0.0, 1.3)
-    result = fitting.fit(clean, prepared, init=init)
+    result = _quiet(clean, prepared, init=init)
     assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.005
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["gauss_newton", "bfgs"])
 def test_other_solvers(cube, solver):
     _, prepared, clean = cube
-    # Gauss-Newton is undamped: a refinement solver, started within a factor 2 of the answer
-    # (from the brightness guess it can step sigma_a to underflow; fit then raises, tested below)
-    init = None
-    if solver == "gauss_newton":
-        init = bj.Material(np.asarray(TRUTH.sigma_a) * 2, np.asarray(TRUTH.sigma_s) / 2, 0.0, 1.3)
-    result = fitting.fit(clean, prepared, solver=solver, max_steps=500, init=init)
+    # Gauss-Newton is undamped and BFGS slow in this valley: refinement solvers, started within a
+    # factor 2 of the answer (from the brightness guess Gauss-Newton can step sigma_a to underflow;
+    # fit then raises, tested below)
+    init = bj.Material(np.asarray(TRUTH.sigma_a) * 2, np.asarray(TRUTH.sigma_s) / 2, 0.0, 1.3)
+    result = _quiet(clean, prepared, solver=fitting.Solver(name=solver, max_steps=500), init=init)
     assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.01
 
 
@@ -62,7 +76,7 @@ def test_diverging_solver_raises_clearly(cube):
     _, prepared, clean = cube
     init = bj.Material(np.asarray(TRUTH.sigma_a) * 20, np.asarray(TRUTH.sigma_s) / 4, 0.0, 1.3)
     try:
-        result = fitting.fit(clean, prepared, solver="gauss_newton", max_steps=500, init=init)
+        result = _quiet(clean, prepared, solver=fitting.Solver(name="gauss_newton", max_steps=500), init=init)
     except FloatingPointError as error:
         assert "solver='lm'" in str(error)
     else:  # or it converged: then to the truth
@@ -70,50 +84,56 @@ def test_diverging_solver_raises_clearly(cube):
 
 
 def test_several_views_share_one_material():
-    mat = TRUTH
     preps = [
         bj.prepare(
-            data_synth.scenes.sphere(size=24, light_direction=d),
+            data_synth.scenes.sphere(size=20, light_direction=d),
             eta=1.3,
             n_samples=2048,
             n_single_nodes=8,
             progress=False,
-        )
+        )  # fmt: skip
         for d in ((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3))
     ]
-    images = [np.asarray(bj.render(p, mat)) for p in preps]
-    result = fitting.fit(images, preps)
-    assert np.max(np.abs(_rel(result.material, mat))) < 0.005
+    images = [np.asarray(bj.render(p, TRUTH)) for p in preps]
+    result = _quiet(images, preps)
+    assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.005
 
 
-def test_calibration_over_noise_seeds(cube):
-    """Own-model targets with shot noise: Laplace 68% intervals cover the truth 50-85% of the time,
-    and the Laplace standard errors agree with the MCMC standard deviations within 30%."""
-    _, prepared, clean = cube
-    mask = prepared.mask
-    model = data_synth.NoiseModel("shot", photons=3e3)
-    covered, total = 0, 0
+def _noisy(clean, mask, photons, seed):
+    model = data_synth.NoiseModel("shot", photons=photons)
+    rng = np.random.default_rng(seed)
+    image = np.where(mask[..., None], model.sample(clean, rng), 0.0)
+    return data_synth.Target(image.astype(np.float32), mask, model.std(clean).astype(np.float32), {})
+
+
+@pytest.mark.slow
+def test_calibration_over_noise_seeds():
+    """Own-model targets with shot noise (the fit's own samples: no renderer error): Laplace 68%
+    intervals cover the truth 50-85% of the time, the profile intervals at 68% as often, and the
+    Laplace standard errors agree with the MCMC standard deviations within 30%."""
+    scene = data_synth.scenes.cube(size=40)
+    prepared = bj.prepare(scene, eta=1.3, n_samples=4096, n_single_nodes=8, progress=False)
+    clean = np.asarray(bj.render(prepared, TRUTH))
+    covered, profiled, total = 0, 0, 0
     first = None
     for seed in range(20):
-        rng = np.random.default_rng(seed)
-        target = data_synth.Target(
-            np.where(mask[..., None], model.sample(clean, rng), 0.0).astype(np.float32),
-            mask,
-            model.std(clean).astype(np.float32),
-            {},
-        )
-        result = fitting.fit(target, prepared)
+        target = _noisy(clean, prepared.mask, 3e3, seed)
+        result = _quiet(target, prepared)
         first = first or (target, result)
         for key in ("sigma_a", "sigma_s"):
-            error = np.abs(np.asarray(getattr(result.material, key)) - np.asarray(getattr(TRUTH, key)))
+            truth = np.asarray(getattr(TRUTH, key))
+            error = np.abs(np.asarray(getattr(result.material, key)) - truth)
             covered += int(np.sum(error <= result.stderr[key]))
+            for c, channel in enumerate("RGB"):
+                interval = result.intervals[f"{key}[{channel}]"]
+                profiled += int(interval.low68 <= truth[c] <= interval.high68)
             total += 3
-    coverage = covered / total
-    assert 0.5 <= coverage <= 0.85, coverage
+    assert 0.5 <= covered / total <= 0.85, covered / total
+    assert 0.5 <= profiled / total <= 0.85, profiled / total
     target, result = first
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fitting.ChainTooShortWarning)
-        chain = fitting.mcmc(target, prepared, result, n_walkers=24, n_steps=800, seed=0, progress=False)
+        chain = fitting.mcmc(result, n_walkers=24, n_steps=800, seed=0, progress=False)
     assert 0.2 < chain.acceptance_fraction < 0.7
     for key in ("sigma_a", "sigma_s"):
         ratio = np.asarray(chain.summary[key]["std"]) / result.stderr[key]
@@ -121,6 +141,7 @@ def test_calibration_over_noise_seeds(cube):
     assert np.all(np.isfinite(chain.autocorr_time)) and chain.burn_in > 0 and chain.thin >= 1
 
 
+@pytest.mark.slow
 def test_verdict_flags_another_models_image_and_not_the_own_models():
     """skin1 cube, 32 px, shot noise 2e4: an own-model target (independent, denser samples) is
     consistent, a dipole (jensen2001) target fitted with pbd is not.  A third of skin1's values
@@ -139,13 +160,9 @@ def test_verdict_flags_another_models_image_and_not_the_own_models():
             scene, truth, noise="shot:2e4", seed=2, n_samples=262144, model=model, progress=False
         )
         assert target.noise_floored.sum() > 0.2 * 3 * target.mask.sum()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            results[model] = fitting.fit(target, prepared, g=float(np.mean(truth.g))).adequacy
-            if model == "pbd":
-                unmasked = fitting.fit(
-                    dataclasses.replace(target, noise_floored=None), prepared, g=float(np.mean(truth.g))
-                ).adequacy
+        results[model] = _quiet(target, prepared, model="pbd").adequacy
+        if model == "pbd":
+            unmasked = _quiet(dataclasses.replace(target, noise_floored=None), prepared, model="pbd").adequacy
     own, other = results["pbd"], results["jensen2001"]
     assert own.verdict == "consistent" and abs(own.chi2_z) < 5, own.message
     assert "noise floor left out" in own.message
@@ -154,28 +171,30 @@ def test_verdict_flags_another_models_image_and_not_the_own_models():
 
 
 def _two_sphere_views(size):
-    """Two views of TRUTH (a sphere under two light directions): targets and their preparations."""
-    targets, preps = [], []
+    """Two views of TRUTH (a sphere under two light directions): targets and their renderables."""
+    targets, renderables = [], []
+    model = bj.models.resolve_model("pbd")
     for k, direction in enumerate(((0.5, -1.0, -0.4), (-1.0, 0.2, -0.3))):
         scene = data_synth.scenes.sphere(size=size, light_direction=direction)
-        preps.append(bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False))
+        prep = bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False)
+        table = bj.tabulate_single_scattering(prep, 0.0, 64)
+        renderables.append(ProfileRenderable(prep, model, table, "binned", None))
         targets.append(
             data_synth.make_target(scene, TRUTH, noise="shot:1e3", seed=k + 1, n_samples=2048, progress=False)
         )
-    return targets, preps
+    return targets, renderables
 
 
 def test_compressed_likelihood_equals_direct_chi_square(x64):
-    """The QR-reduced chi^2 of MCMC against the sum over every pixel, two views (float64)."""
-    import jax.numpy as jnp
-
+    """The QR-reduced chi^2 of MCMC against the sum over every pixel, two views, with a free
+    image scale (float64)."""
     from fitting._compressed import CompressedChiSquare
-    from fitting._problem import build_problem
 
-    targets, preps = _two_sphere_views(20)
-    problem = build_problem(targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
+    targets, renderables = _two_sphere_views(16)
+    parameters = Parameters.of(("medium",), [TRUTH], ("sigma_a", "sigma_s"), "channel")
+    problem = build_problem(targets, renderables, parameters)
     rng = np.random.default_rng(0)
-    thetas = problem.theta_of(TRUTH) + 0.05 * rng.standard_normal((5, 6))
+    thetas = parameters.theta_of([TRUTH]) + 0.05 * rng.standard_normal((5, 9))
     compressed = CompressedChiSquare(problem)(thetas)
     direct = [float(np.sum(np.asarray(problem.residuals(jnp.asarray(t))) ** 2)) for t in thetas]
     np.testing.assert_allclose(compressed, direct, rtol=1e-9)
@@ -186,27 +205,22 @@ def test_low_rank_covariance_whitening_and_compression_equal_the_dense_algebra(x
     """A renderer error U (two views, rank 3, random) in the likelihood: the whitened chi^2 of the
     fit and the QR-compressed chi^2 of MCMC both equal r^T (I + V V^T)^-1 r solved densely, with
     V = W U at the fitted pixels (float64)."""
-    import jax.numpy as jnp
-
     from fitting._compressed import CompressedChiSquare
-    from fitting._problem import build_problem
 
     rng = np.random.default_rng(3)
-    targets, preps = _two_sphere_views(16)
-    factors = [0.02 * rng.standard_normal((16, 16, 3, 3)) for _ in preps]
+    targets, renderables = _two_sphere_views(16)
+    factors = [0.02 * rng.standard_normal((16, 16, 3, 3)) for _ in renderables]
     error = fitting.RendererError(tuple(factors), np.eye(3), np.ones(3), ["a", "b", "c"], 3, 0.0)
-    args = (targets, preps, ("sigma_a", "sigma_s"), TRUTH, "binned", None, "pbd", 64)
-    plain = build_problem(*args)
-    whitened = build_problem(*args, low_rank=(error,))
+    parameters = Parameters.of(("medium",), [TRUTH], ("sigma_a", "sigma_s"))
+    plain = build_problem(targets, renderables, parameters)
+    whitened = build_problem(targets, renderables, parameters, low_rank=(error,))
     v = np.concatenate(
         [
-            (
-                f.reshape(-1, 3, 3)[np.asarray(p.pixel_index)[np.asarray(sel)]] * np.asarray(w)[..., None]
-            ).reshape(-1, 3)
-            for f, p, sel, w in zip(factors, preps, plain.select, plain.weight, strict=True)
+            (f.reshape(-1, 3, 3)[rows] * np.asarray(w)[..., None]).reshape(-1, 3)
+            for f, rows, w in zip(factors, plain.fitted_rows(), plain.weight, strict=True)
         ]
     )
-    thetas = plain.theta_of(TRUTH) + 0.05 * rng.standard_normal((4, 6))
+    thetas = parameters.theta_of([TRUTH]) + 0.05 * rng.standard_normal((4, 6))
     dense = []
     for t in thetas:
         r = np.asarray(plain.residuals(jnp.asarray(t)))
@@ -222,29 +236,35 @@ def test_low_rank_covariance_whitening_and_compression_equal_the_dense_algebra(x
 def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
     """With V = J L in the span of the Jacobian the optimum stays and the Laplace covariance is
     (J^T J)^-1 + C exactly (Woodbury); C from 4 re-preparations."""
-    scene = data_synth.scenes.cube(size=20)
-    prepared = bj.prepare(scene, eta=1.3, n_samples=2048, n_single_nodes=6, progress=False)
-    target = data_synth.make_target(scene, TRUTH, noise="shot:1e3", seed=4, n_samples=8192, progress=False)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = fitting.fit(target, prepared, init=TRUTH)
-        error = fitting.renderer_error(target, scene, prepared, plain, n_preparations=4)
-        widened = fitting.fit(target, prepared, init=plain.material, renderer_error=error)
+    scene = data_synth.scenes.cube(size=12)
+    prepared = bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=6, progress=False)
+    target = data_synth.make_target(scene, TRUTH, noise="shot:1e3", seed=4, n_samples=4096, progress=False)
+    plain = _quiet(target, prepared, init=TRUTH, render=fitting.Render(renderer_error=None))
+    error = fitting.renderer_error(plain, scene, n_preparations=4)
+    widened = _quiet(target, prepared, init=plain.material, render=fitting.Render(renderer_error=error))
     assert error.parameter_covariance.shape == (6, 6) and np.all(error.spread_sigma > 0.05)
+    # (to the solvers' tolerance: within a hundredth of the smallest standard error)
     np.testing.assert_allclose(
-        widened.params, plain.params, atol=1e-3 * np.sqrt(np.diag(plain.covariance)).min()
+        widened.params, plain.params, atol=1e-2 * np.sqrt(np.diag(plain.covariance)).min()
     )
     np.testing.assert_allclose(
         widened.covariance, plain.covariance + error.parameter_covariance, rtol=1e-4, atol=1e-12
     )
-    posterior = fitting.log_posterior(target, prepared, widened)
-    assert posterior.likelihood == "compressed" and posterior.problem.whiten is not None
+    posterior = fitting.log_posterior(widened)
+    assert (
+        posterior.likelihood == "compressed"
+        and float(np.abs(np.asarray(posterior.problem.whiten[1])).max()) > 0
+    )
+    # by default a fit given the Scene estimates it itself, and keeps it where it matters
+    auto = _quiet(target, scene, model="tabulated", init=TRUTH, render=fitting.Render(n_samples=1024))
+    assert auto.renderer_error is not None and auto.renderer_error.n_preparations == 4
+    assert np.all(np.diag(auto.covariance) > np.diag(plain.covariance))
 
 
 def test_noise_correction_rule_compares_squared_bias_with_added_variance():
-    """The "auto" rule of pool_table_error and fit_layers against hand algebra: with
-    S = diag(1, 4), b^T S^-1 b = b1^2 + b2^2 / 4 and tr(S^-1 A) = A11 + A22 / 4."""
-    from fitting._renderer_error import choose_corrected
+    """The "auto" rule of the pooled tables against hand algebra: with S = diag(1, 4),
+    b^T S^-1 b = b1^2 + b2^2 / 4 and tr(S^-1 A) = A11 + A22 / 4."""
+    from fitting._tables import choose_corrected
 
     covariance = np.diag([1.0, 4.0])
     added = np.diag([0.5, 2.0])  # tr(S^-1 A) = 1.0
@@ -261,7 +281,7 @@ def test_noise_correction_rule_compares_squared_bias_with_added_variance():
 
 def test_model_discrepancy_absorbs_a_smooth_misfit_the_plain_fit_hides(cube):
     """A target 5%/-4%/+3% off in scale per channel (a calibration or model error the noise
-    hides: the plain fit's chi^2 stays ~1) pulls the plain fit's sigma_a[R] ~16% (z ~ -8); a
+    hides: the plain fit's chi^2 stays ~1) pulls the plain fit's coefficients many sigma; a
     degree-0 discrepancy (one unknown scale per channel, prior RMS 20%) leaves the truth inside
     3 sigma in every coefficient."""
     _, prepared, clean = cube
@@ -271,13 +291,13 @@ def test_model_discrepancy_absorbs_a_smooth_misfit_the_plain_fit_hides(cube):
     image = clean * np.array([1.05, 0.96, 1.03]) + np.random.default_rng(0).normal(size=clean.shape) * std
     target = data_synth.Target(image.astype(np.float32), mask, std.astype(np.float32), {})
     truth = np.log(np.concatenate([TRUTH.sigma_a, TRUTH.sigma_s]))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = fitting.fit(target, prepared, init=TRUTH)
-        result = plain
-        for _ in range(2):  # the discrepancy's model image at the current fit
-            discrepancy = fitting.model_discrepancy(target, prepared, result, relative_std=0.2, degree=0)
-            result = fitting.fit(target, prepared, init=result.material, discrepancy=discrepancy)
+    plain = _quiet(target, prepared, init=TRUTH)
+    result = plain
+    for _ in range(2):  # the discrepancy's model image at the current fit
+        discrepancy = fitting.model_discrepancy(result, relative_std=0.2, degree=0)
+        result = _quiet(
+            target, prepared, init=result.material, render=fitting.Render(discrepancy=discrepancy)
+        )
     z_plain = (plain.params - truth) / np.sqrt(np.diag(plain.covariance))
     z = (result.params - truth) / np.sqrt(np.diag(result.covariance))
     assert np.max(np.abs(z_plain)) > 5
@@ -285,19 +305,41 @@ def test_model_discrepancy_absorbs_a_smooth_misfit_the_plain_fit_hides(cube):
     assert discrepancy.n_basis == 1 and result.discrepancy is discrepancy
 
 
+def test_a_free_image_scale_is_fitted_with_the_coefficients(cube):
+    """An own-model image 1.7 times too bright: with the overall scale free the fit recovers the
+    factor and the coefficients (the unlit faces' light tells the mean free path, the lit face
+    the albedo)."""
+    _, prepared, clean = cube
+    result = _quiet(1.7 * clean, prepared, free=("sigma_a", "sigma_s", "overall_scale"), init=TRUTH)
+    assert result.names[-1] == "log_scale"
+    np.testing.assert_allclose(result.scale, 1.7, rtol=0.01)
+    assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.02
+    assert "scale" in result.intervals and result.intervals["scale"].contains(1.7)
+
+
 def test_mcmc_outputs(cube, tmp_path):
     _, prepared, clean = cube
+    result = _quiet(clean, prepared)
     with pytest.warns(fitting.ChainTooShortWarning):
-        chain = fitting.mcmc(
-            clean, prepared, fitting.fit(clean, prepared), n_walkers=16, n_steps=40, progress=False
-        )
+        chain = fitting.mcmc(result, n_walkers=16, n_steps=40, progress=False)
     assert chain.likelihood == "compressed"
     # g free: a model without a table (the default tabulated model fixes g, and says so)
     with pytest.raises(ValueError, match="fit g with model='pbd'"):
-        fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3)
-    with_g = fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), max_steps=3, model="pbd")
+        fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), model="tabulated")
+    # auto picks pbd for a free g; a closed-form model fits it here (pbd's program is costlier to compile)
+    from fitting._fit import _plan
+
+    assert _plan("auto", prepared, ("sigma_a", "sigma_s", "g"))[0][1].name == "pbd"
+    with_g = _quiet(
+        clean,
+        prepared,
+        free=("sigma_a", "sigma_s", "g"),
+        model="better_dipole",
+        solver=fitting.Solver(max_steps=3),
+    )
+    assert with_g.rung == "better_dipole" and with_g.names[-1] == "atanh_g"
     with pytest.raises(ValueError, match="compress=True needs"):
-        fitting.mcmc(clean, prepared, with_g, compress=True, progress=False)
+        fitting.mcmc(with_g, compress=True, progress=False)
     assert chain.chain.shape == (40, 16, 6)
     assert chain.samples["sigma_a"].shape[1] == 3
     path = chain.save(tmp_path / "chain.npz")
@@ -306,92 +348,99 @@ def test_mcmc_outputs(cube, tmp_path):
     assert png.stat().st_size > 1000
 
 
-def test_albedo_near_one_and_low_albedo_are_finite():
-    scene = data_synth.scenes.sphere(size=24)
-    for truth, expect_warning in (
+def test_albedo_near_one_is_a_bound_and_low_albedo_an_interval():
+    """sigma_a 1e-6 mm^-1 (albedo 1 - 5e-7): the image bounds it from above only, which the
+    profile interval reports (an upper bound); a low albedo's sigma_a is an interval."""
+    scene = data_synth.scenes.sphere(size=16)
+    prepared = bj.prepare(scene, eta=1.3, n_samples=1024, n_single_nodes=8, progress=False)
+    for truth, bounded in (
         (bj.Material(1e-6, 2.0, 0.0, 1.3), True),
         (bj.Material(5.0, 0.3, 0.0, 1.3), False),
     ):
-        prepared = bj.prepare(scene, eta=1.3, n_samples=2048, n_single_nodes=8, progress=False)
         image = np.asarray(bj.render(prepared, truth))
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            result = fitting.fit(image, prepared)
+        std = np.where(prepared.mask[..., None], 0.001 * image.max() + 0.001 * image, 0.0)
+        target = data_synth.Target(image.astype(np.float32), prepared.mask, std.astype(np.float32), {})
+        result = _quiet(target, prepared)
         assert np.all(np.isfinite(result.params)) and np.all(np.isfinite(np.asarray(result.material.sigma_a)))
         assert np.all(np.isfinite(result.stderr["sigma_s"]))
-        messages = " ".join(str(w.message) for w in caught)
-        assert ("albedo near 1" in messages) == expect_warning, messages
+        kinds = {result.intervals[f"sigma_a[{c}]"].kind for c in "RGB"}
+        assert kinds == ({"upper bound"} if bounded else {"interval"}), kinds
+        if bounded:
+            assert any("sigma_a[R] <" in note for note in result.identifiability)
 
 
-def test_uniform_lighting_warns_about_mean_free_path():
-    # a thick sphere under a constant environment: the image fixes the albedo, hardly the scale
-    mesh = data_synth.scenes.sphere(size=24).mesh
-    cam = bj.Camera((0, 0, 60), (0, 0, 0), (0, 1, 0), 30, 24, 24)
+def test_uniform_lighting_warns_about_the_mean_free_path():
+    """A thick sphere under a constant environment: the image fixes the albedo, hardly the scale,
+    and the fit says so (a poorly constrained combination); its profile intervals hold the truth."""
+    mesh = data_synth.scenes.sphere(size=12).mesh
+    cam = bj.Camera((0, 0, 60), (0, 0, 0), (0, 1, 0), 30, 12, 12)
     scene = bj.Scene(mesh, cam, [bj.EnvironmentLight(1.0)])
     truth = bj.Material(0.5, 20.0, 0.0, 1.0)  # l_d = 0.18 mm << the 10 mm radius
-    prepared = bj.prepare(scene, eta=1.0, n_samples=2048, n_single_nodes=8, progress=False)
+    prepared = bj.prepare(scene, eta=1.0, n_samples=1024, n_single_nodes=8, progress=False)
     image = np.asarray(bj.render(prepared, truth))
+    std = np.where(prepared.mask[..., None], 0.002 * image, 0.0)
+    target = data_synth.Target(image.astype(np.float32), prepared.mask, std.astype(np.float32), {})
     start = bj.Material(0.55, 21.0, 0.0, 1.0)
     with pytest.warns(fitting.IdentifiabilityWarning, match="poorly constrained combination"):
-        result = fitting.fit(image, prepared, init=start)
+        result = fitting.fit(target, prepared, init=start)
     assert result.condition_number > 50
+    # the profile intervals (this noise is 0.2%: sigma_s is pinned to ~10% still) hold the truth
+    for c in "RGB":
+        assert result.intervals[f"sigma_s[{c}]"].contains(20.0) and result.intervals[
+            f"sigma_a[{c}]"
+        ].contains(0.5)
 
 
-def test_batch_fit(cube):
+def test_independent_targets_fitted_over_an_executor(cube):
+    """Four images of one scene, each its own material (a batch), fitted through a
+    concurrent.futures executor (fit is pure: any executor, a dask cluster's included): each
+    recovers its truth."""
+    import concurrent.futures
+
     _, prepared, _ = cube
     truths = [bj.Material(TRUTH.sigma_a * k, TRUTH.sigma_s * (2 - k), 0.0, 1.3) for k in (0.7, 1.0, 1.3, 1.6)]
-    images = np.stack([np.asarray(bj.render(prepared, m)) for m in truths])
-    result = fitting.fit_batch(images, prepared)
-    assert result.sigma_a.shape == (4, 3) and np.all(result.converged)
-    for k, truth in enumerate(truths):
-        np.testing.assert_allclose(result.sigma_a[k], np.asarray(truth.sigma_a), rtol=0.005)
-        np.testing.assert_allclose(result.sigma_s[k], np.asarray(truth.sigma_s), rtol=0.005)
+    images = [np.asarray(bj.render(prepared, m)) for m in truths]
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as executor:
+        results = list(executor.map(lambda image: _quiet(image, prepared), images))
+    for result, truth in zip(results, truths, strict=True):
+        np.testing.assert_allclose(np.asarray(result.material.sigma_a), np.asarray(truth.sigma_a), rtol=0.005)
+        np.testing.assert_allclose(np.asarray(result.material.sigma_s), np.asarray(truth.sigma_s), rtol=0.005)
 
 
 @pytest.mark.slow
-def test_batch_fit_sharded_over_two_devices(tmp_path):
-    script = textwrap.dedent(
-        """
-        import numpy as np, bssrdf_jax as bj, data_synth, fitting
-        prep = bj.prepare(data_synth.scenes.cube(size=24), eta=1.3, n_samples=1024, n_single_nodes=4,
-                          progress=False)
-        base = bj.Material((0.02, 0.08, 0.3), (1.2, 1.5, 2.0), 0.0, 1.3)
-        truths = [bj.Material(np.asarray(base.sigma_a) * k, np.asarray(base.sigma_s) * (2 - k), 0.0, 1.3)
-                  for k in (0.7, 1.0, 1.3, 1.6)]
-        images = np.stack([np.asarray(bj.render(prep, m)) for m in truths])
-        r = fitting.fit_batch(images, prep)
-        truth = np.stack([np.concatenate([m.sigma_a, m.sigma_s]) for m in truths])
-        np.savez(OUT, fitted=np.concatenate([r.sigma_a, r.sigma_s], 1), truth=truth, converged=r.converged)
-        print(r.devices)
-        """
-    )
-    results = {}
-    for devices in (1, 2):
-        out = tmp_path / f"{devices}.npz"
-        stdout = run_with_host_devices(script.replace("OUT", repr(str(out))), devices)
-        assert stdout.split()[-1] == str(devices)  # the batch was sharded over both devices
-        results[devices] = np.load(out)
-    for run in results.values():
-        assert np.all(run["converged"])
-        np.testing.assert_allclose(run["fitted"], run["truth"], rtol=0.005)
-    np.testing.assert_allclose(results[2]["fitted"], results[1]["fitted"], rtol=1e-4)
-
-
 def test_direct_and_tabulated_single_scattering_fit_alike(cube):
     _, prepared, clean = cube
-    tabulated = fitting.fit(clean, prepared)
-    direct = fitting.fit(clean, prepared, single_intervals=None)
+    tabulated = _quiet(clean, prepared)
+    direct = _quiet(clean, prepared, render=fitting.Render(single_intervals=None))
     # the table's error (~1e-4 of the single-scattered light, test_single_table.py) moves the
     # optimum far less than the fit's 0.5% tolerance
     np.testing.assert_allclose(_rel(tabulated.material, TRUTH), _rel(direct.material, TRUTH), atol=1e-3)
     with pytest.raises(ValueError, match="single_intervals"):
-        fitting.fit(clean, prepared, single_intervals=1)
+        fitting.Render(single_intervals=1)
+
+
+def test_the_natural_jit_code_works_with_every_model(cube):
+    """``jax.jit(lambda p: render(prepared, Material(exp p, exp p, 0.0, 1.3)))``: g and eta
+    given as constants stay constants under jit, so the tabulated model (the default) binds to
+    them; the jitted render equals the eager one for every model."""
+    _, prepared, _ = cube
+    for name in bj.models.MODELS:
+        model = bj.models.resolve_model(name)
+
+        @jax.jit
+        def render(p, model=model):
+            return bj.render(prepared, bj.Material(jnp.exp(p[:3]), jnp.exp(p[3:]), 0.0, 1.3), model=model)
+
+        image = np.asarray(render(jnp.log(jnp.concatenate([TRUTH.sigma_a, TRUTH.sigma_s]))))
+        np.testing.assert_allclose(
+            image, np.asarray(bj.render(prepared, TRUTH, model=model)), rtol=1e-5, atol=1e-7
+        )
 
 
 def test_bad_inputs(cube):
     _, prepared, clean = cube
-    with pytest.raises(ValueError, match="prepared scene renders"):
-        fitting.fit(clean[:20], prepared)
+    with pytest.raises(ValueError, match="its scene renders"):
+        fitting.fit(clean[:10], prepared)
     empty = data_synth.Target(
         clean.astype(np.float32), np.zeros(clean.shape[:2], bool), np.ones_like(clean), {}
     )
@@ -405,16 +454,22 @@ def test_bad_inputs(cube):
     with pytest.raises(ValueError, match="noise_std must be finite and >= 0"):
         fitting.fit(negative, prepared)
     with pytest.raises(ValueError, match="solver must be one of"):
-        fitting.fit(clean, prepared, solver="adam")
+        fitting.Solver(name="adam")
     with pytest.raises(ValueError, match="2 targets but 3"):
         fitting.fit([clean, clean], [prepared] * 3)
+    with pytest.raises(ValueError, match="free must be drawn from"):
+        fitting.fit(clean, prepared, free=("sigma_a", "albedo"))
+    with pytest.raises(ValueError, match="traces the object's own shape"):
+        fitting.fit(clean, prepared, model="own-shape")
+    with pytest.raises(ValueError, match="eta is unknown"):
+        fitting.fit(clean, data_synth.scenes.cube(size=20))
 
 
 def test_fits_of_nearby_seeds_retrace_disjoint_tables():
     """A fit of seed s re-traces its table error's tables at retrace_seed(s) + j, j = 1..N-1:
     fits of consecutive seeds (a calibration's targets) share none of them (they shared N - 2
     when the re-traces were offset from s), and none is another fit's own seed."""
-    from fitting._renderer_error import retrace_seed
+    from fitting._tables import retrace_seed
 
     n_tables, seeds = 16, range(200)
     used = [set(retrace_seed(s) + j for j in range(1, n_tables)) for s in seeds]

@@ -81,39 +81,33 @@ def test_linear_form_refuses_other_materials(sphere):
 
 def test_fit_refuses_what_it_cannot_use(sphere):
     _, prepared, truth, clean = sphere
-    with pytest.raises(TypeError, match=r"prepared\[0\] must be a bssrdf_jax"):
+    with pytest.raises(TypeError, match="scene must be a bssrdf_jax"):
         fitting.fit(clean, "x")
-    with pytest.raises(ValueError, match="non-empty list"):
+    with pytest.raises(ValueError, match="or a list"):
         fitting.fit(clean, [])
     with pytest.raises(ValueError, match="init.eta = 1.5 differs"):
         fitting.fit(clean, prepared, init=bj.Material(0.1, 1.0, 0.0, 1.5))
+    with pytest.raises(ValueError, match="init must have sigma_a > 0"):
+        fitting.fit(clean, prepared, init=bj.Material(0.0, 1.0, 0.0, 1.3))
     std = np.full_like(clean, 0.01)
     std[prepared.mask] = 0.01
     std[np.argwhere(prepared.mask)[0][0], np.argwhere(prepared.mask)[0][1]] = 0.0
     target = data_synth.Target(clean.astype(np.float32), prepared.mask, std.astype(np.float32), {})
     with pytest.raises(ValueError, match="noise_std is 0 at 1 of"):
         fitting.fit(target, prepared)
-
-
-def test_fit_batch_refuses_nan_noise_and_zero_init(sphere):
-    _, prepared, truth, clean = sphere
-    images = np.stack([clean, clean])
-    std = np.full_like(images, 0.01)
-    std[0, prepared.mask] = np.nan
-    with pytest.raises(ValueError, match="noise_std must be finite and > 0"):
-        fitting.fit_batch(images, prepared, noise_std=std)
-    with pytest.raises(ValueError, match="init must have sigma_a > 0"):
-        fitting.fit_batch(images, prepared, init=bj.Material(0.0, 1.0, 0.0, 1.3))
+    nan_std = data_synth.Target(clean.astype(np.float32), prepared.mask, np.full_like(clean, np.nan), {})
+    with pytest.raises(ValueError, match="noise_std must be finite"):
+        fitting.fit(nan_std, prepared)
 
 
 def test_mcmc_samples_the_problem_that_was_fitted(sphere):
     _, prepared, truth, clean = sphere
     only_s = fitting.fit(clean, prepared, init=truth, free=("sigma_s",))
-    posterior = fitting.log_posterior(clean, prepared, only_s)
+    posterior = fitting.log_posterior(only_s)
     assert posterior.names == ["log_sigma_s[R]", "log_sigma_s[G]", "log_sigma_s[B]"]
     assert np.isfinite(posterior(only_s.params[None])[0])
-    with pytest.raises(TypeError, match="fit_result must be a fitting.FitResult"):
-        fitting.mcmc(clean, prepared, truth)
+    with pytest.raises(TypeError, match="result must be a fitting.FitResult"):
+        fitting.mcmc(truth)
 
 
 # --- preparation and rendering ----------------------------------------------------------------

@@ -103,10 +103,14 @@ def test_cli_synth_then_fit(tmp_path):
     )
     assert (tmp_path / "skin.exr").exists() and (tmp_path / "skin.json").exists()
     out = tmp_path / "fit.json"
-    assert main(["fit", str(target), "--samples", "8192", "--out", str(out)]) == 0
-    fitted = json.loads(out.read_text())["material_per_mm"]
+    # the target is the tabulated model's own image: fit it with that model (auto would judge the
+    # model against exact transport in the sphere, and climb)
+    assert main(["fit", str(target), "--model", "tabulated", "--samples", "8192", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    fitted = summary["materials_per_mm"]["medium"]
     np.testing.assert_allclose(fitted["sigma_a"], [0.032, 0.17, 0.48], rtol=0.1)
     np.testing.assert_allclose(fitted["sigma_s"], [0.74, 0.88, 1.01], rtol=0.1)
+    assert summary["rung"] == "tabulated" and set(summary["intervals"]) >= {"sigma_a[R]", "sigma_s[B]"}
 
 
 def test_cli_synth_mitsuba_refuses_delta_light_through_dielectric(tmp_path, capsys):
@@ -150,41 +154,81 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
     assert "EnvironmentLight" in capsys.readouterr().err
     target = tmp_path / "skin"
     synth = ["synth", "--backend", "mitsuba", "--scene", "cube", "--material", "skin1", "--eta", "1"]
+    synth += ["--size", "12", "--spp", "64", "--passes", "4", "--noise", "shot:1e5", "--out", str(target)]
+    assert main(synth) == 0
+    out = tmp_path / "fit.json"
+    args = ["fit", str(target), "--model", "own-shape", "--paths", "32"]
+    assert main([*args, "--table-error", "0", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["rung"] == "own-shape" and summary["rungs"][-1]["name"] == "own-shape"
+    assert summary["table_error"] is None and len(summary["intervals"]) == 6
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", str(target), "--model", "own-shape", "--table-error", "2", "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert main(["fit", str(target), "--model", "pbd", "--table-error", "3", "--out", str(out)]) == 2
+    assert "applies to the exact rungs" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_own_shape_is_honest_by_default(tmp_path):
+    """skin1 from a coarse 12 px Mitsuba target traced at 32 paths: the tables' own noise matters,
+    so by default their error is in the likelihood (4 tables) and every reported 95% interval or
+    bound holds the truth (with their error left out, measured: sigma_a[G] 0.099 +- 0.007 against
+    0.17, 10 standard errors away)."""
+    pytest.importorskip("mitsuba")
+    target = tmp_path / "skin"
+    synth = ["synth", "--backend", "mitsuba", "--scene", "cube", "--material", "skin1", "--eta", "1"]
+    synth += ["--size", "12", "--spp", "64", "--passes", "4", "--noise", "shot:1e5", "--out", str(target)]
+    assert main(synth) == 0
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(target), "--model", "own-shape", "--paths", "32", "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["table_error"]["tables"] == 4
+    for key, truth in (("sigma_a", [0.032, 0.17, 0.48]), ("sigma_s", [0.74, 0.88, 1.01])):
+        for c, channel in enumerate("RGB"):
+            interval = summary["intervals"][f"{key}[{channel}]"]
+            low, high = interval["low95"], interval["high95"]
+            assert (low is None or low <= truth[c]) and (high is None or truth[c] <= high), (
+                key,
+                channel,
+                interval,
+            )
+
+
+@pytest.mark.slow
+def test_cli_own_shape_recovery_and_pooled_tables(tmp_path):
+    """skin1 from a 24 px Mitsuba target at 64 paths: within 3 standard errors and 30%; with
+    --table-error 3 the fit pools 3 tables and reports the estimate it chose."""
+    pytest.importorskip("mitsuba")
+    target = tmp_path / "skin"
+    synth = ["synth", "--backend", "mitsuba", "--scene", "cube", "--material", "skin1", "--eta", "1"]
     synth += ["--size", "24", "--spp", "64", "--passes", "4", "--noise", "shot:1e5", "--out", str(target)]
     assert main(synth) == 0
     out = tmp_path / "fit.json"
     assert main(["fit", str(target), "--model", "own-shape", "--paths", "64", "--out", str(out)]) == 0
     summary = json.loads(out.read_text())
-    assert summary["model"] == "own-shape" and summary["tables"] and "pbd" in summary["fast_model_error"]
-    # skin1 (Jensen et al. 2001) from a coarse 24 px target: within 3 of the fit's standard errors
-    # (about 5-10% here; a fixed 15% band was 1.5 sigma of sigma_a[G]), and within 30%
     for key, truth in (("sigma_a", [0.032, 0.17, 0.48]), ("sigma_s", [0.74, 0.88, 1.01])):
-        fitted, stderr = (
-            np.asarray(summary["material_per_mm"][key]),
-            np.asarray(summary["stderr_per_mm"][key]),
-        )
+        fitted = np.asarray(summary["materials_per_mm"]["medium"][key])
+        stderr = np.asarray(summary["stderr_per_mm"][key])
         assert np.all(np.abs(fitted - truth) < 3 * stderr), (key, fitted, stderr)
         np.testing.assert_allclose(fitted, truth, rtol=0.3)
-    # --table-error: 2 is refused by the parser, a profile model refuses it in one line, and 3
-    # fits on 3 pooled tables (3 x 64 paths) whose error is in the summary
-    with pytest.raises(SystemExit) as exit_info:
-        main(["fit", str(target), "--model", "own-shape", "--table-error", "2", "--out", str(out)])
-    assert exit_info.value.code == 2
-    assert main(["fit", str(target), "--table-error", "3", "--out", str(out)]) == 2
-    assert "applies to --model own-shape" in capsys.readouterr().err
     args = ["fit", str(target), "--model", "own-shape", "--paths", "64", "--table-error", "3"]
     assert main([*args, "--out", str(out)]) == 0
     summary = json.loads(out.read_text())
-    assert summary["table_error"]["tables"] == 3 and summary["table_error"]["pooled"]
-    assert summary["tables"][0]["spp"] == 3 * 64
-    # the reported pooled estimate is the one of smaller estimated mean square error
     te = summary["table_error"]
-    expected = (
-        "corrected" if te["uncorrected_squared_bias"] >= te["correction_added_variance"] else "uncorrected"
+    assert te["tables"] == 3 and te["pooled"]["chosen"] in ("corrected", "uncorrected")
+    # the reported pooled estimate is the one of smaller estimated mean square error
+    if "corrected" in te["pooled"]:
+        expected = (
+            "corrected"
+            if te["pooled"]["uncorrected_squared_bias"] >= te["pooled"]["correction_added_variance"]
+            else "uncorrected"
+        )
+        assert te["pooled"]["chosen"] == expected
+    reported = np.log(
+        np.concatenate([summary["materials_per_mm"]["medium"][k] for k in ("sigma_a", "sigma_s")])
     )
-    assert te["pooled_estimate"] == expected and te["noise_corrected"] == (expected == "corrected")
-    reported = np.log(np.concatenate([summary["material_per_mm"][k] for k in ("sigma_a", "sigma_s")]))
-    np.testing.assert_allclose(reported, te[f"{expected}_estimate_log"], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(reported, te["pooled"][te["pooled"]["chosen"]], rtol=1e-4, atol=1e-5)
 
 
 def test_cli_layered_render_synth_fit(tmp_path, capsys):
@@ -224,7 +268,12 @@ def test_cli_layered_render_synth_fit(tmp_path, capsys):
     synth = ["synth", "--layers", str(spec), "--backend", "paths", "--size", "12", "--spp", "512"]
     assert main([*synth, "--noise", "shot:1e5", "--out", str(target)]) == 0
     out = tmp_path / "fit.json"
-    assert main(["fit", str(target), "--free", "core", "--paths", "128", "--out", str(out)]) == 0
+    assert (
+        main(
+            ["fit", str(target), "--free", "core", "--paths", "128", "--table-error", "0", "--out", str(out)]
+        )
+        == 0
+    )
     summary = json.loads(out.read_text())
     assert set(summary["materials_per_mm"]) == {"core"}
     np.testing.assert_allclose(summary["materials_per_mm"]["core"]["sigma_s"], 1.3, rtol=0.5)
@@ -261,7 +310,9 @@ def test_cli_planar_layer_render_and_fit(tmp_path, capsys):
     out = tmp_path / "fit.json"
     assert main(["fit", str(target), "--layer", "skin1:0.2", "--samples", "4096", "--out", str(out)]) == 0
     summary = json.loads(out.read_text())
-    assert summary["layer"] == "skin1:0.2" and np.all(np.isfinite(summary["material_per_mm"]["sigma_a"]))
+    assert summary["layer"] == "skin1:0.2" and np.all(
+        np.isfinite(summary["materials_per_mm"]["medium"]["sigma_a"])
+    )
     capsys.readouterr()
     for bad, message in (
         (["--layer", "skin1"], "--layer must be MATERIAL:THICKNESS_MM"),

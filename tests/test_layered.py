@@ -1,5 +1,6 @@
 """Layered objects: nested regions (LayeredScene), their exact walk, path tables and fits."""
 
+import dataclasses
 import json
 
 import jax
@@ -11,7 +12,7 @@ import trimesh
 import bssrdf_jax as bj
 import data_synth
 from bssrdf_jax.transport import walk_direct
-from fitting._renderer_error import retrace_seed
+from fitting._tables import retrace_seed
 
 
 def _sphere(radius):
@@ -232,42 +233,48 @@ def test_joint_table_matches_its_walks_and_finite_differences(sphere_pair, x64):
         bj.transport.pool_joint_tables([table, other])
 
 
-def test_fit_layers_refuses_bad_arguments_before_tracing(sphere_pair):
+def test_layered_fits_refuse_bad_arguments_before_tracing(sphere_pair):
     import fitting
 
     scene, outer, core = sphere_pair
     image = np.zeros((10, 10, 3))
-    with pytest.raises(ValueError, match="no region"):
-        fitting.fit_layers(image, scene, "skin")
-    with pytest.raises(ValueError, match="one region or two"):
-        fitting.fit_layers(image, scene, ("outer", "outer"))
+    with pytest.raises(ValueError, match="neither a coefficient"):
+        fitting.fit(image, scene, free="skin")
+    with pytest.raises(ValueError, match="at most two regions"):
+        fitting.fit(image, _three_regions(), free=("a", "b", "c"))
     with pytest.raises(ValueError, match="not free"):
-        fitting.fit_layers(image, scene, "core", init={"outer": outer})
+        fitting.fit(image, scene, free="core", init={"outer": outer})
     with pytest.raises(ValueError, match="index"):
-        fitting.fit_layers(image, scene, "core", init={"core": bj.Material(0.02, 1.2, 0.0, 1.3)})
+        fitting.fit(image, scene, free="core", init={"core": bj.Material(0.02, 1.2, 0.0, 1.3)})
     with pytest.raises(ValueError, match="shape"):
-        fitting.fit_layers(np.zeros((8, 8, 3)), scene, "core")
-    with pytest.raises(TypeError, match="LayeredScene"):
-        fitting.fit_layers(image, bj.Scene(_sphere(6.0), _camera(10), [bj.EnvironmentLight(1.0)]), "core")
+        fitting.fit(np.zeros((8, 8, 3)), scene, free="core")
+    with pytest.raises(ValueError, match="exact transport"):
+        fitting.fit(image, scene, free="core", model="pbd")
     with pytest.raises(ValueError, match="table_error"):
-        fitting.fit_layers(image, scene, "core", table_error=2)
+        fitting.Tables(table_error=2)
     with pytest.raises(ValueError, match="noise model"):
-        fitting.fit_layers(image, scene, "core", table_error=4)
+        fitting.fit(image, scene, free="core", tables=fitting.Tables(table_error=4))
+
+
+def _three_regions():
+    a = bj.Region("a", _sphere(6.0), bj.Material(0.05, 0.9, 0.0, 1.0))
+    b = bj.Region("b", _sphere(4.0), bj.Material(0.05, 0.9, 0.0, 1.0), inside="a")
+    c = bj.Region("c", _sphere(2.0), bj.Material(0.05, 0.9, 0.0, 1.0), inside="b")
+    return bj.LayeredScene([a, b, c], _camera(10), [bj.EnvironmentLight(1.0)])
 
 
 @pytest.mark.slow
-def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
+def test_layered_fit_recovers_the_core_with_the_outer_layer_known():
     """A core fitted behind a known outer layer, from an independent walk's image (other random
     numbers, 4x the table's paths) with shot noise, on three tables pooled, by the noise-corrected
     objective: every coefficient within 4 of its standard errors, and those informative.  Grey
-    layers: one table serves the three channels (a third of the walks); benchmarks/layered.py
-    measures coloured layers and fewer paths, where the table's noise pulls the fit further than
-    its error bars say."""
+    layers: one table serves the three channels (a third of the walks); benchmarks measure
+    coloured layers and fewer paths, where the table's noise pulls the fit further than its error
+    bars say."""
     import warnings
 
-    import equinox as eqx
-
     import fitting
+    from fitting._problem import without_low_rank
 
     outer = bj.Material(0.05, 0.9, 0.0, 1.0)
     core = bj.Material(0.04, 1.3, 0.0, 1.0)
@@ -276,17 +283,16 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
         scene, None, backend="paths", noise="shot:1e5", spp=2048, seed=11, progress=False
     )
     start = bj.Material(np.asarray(core.sigma_a) * 1.3, np.asarray(core.sigma_s) / 1.3, 0.0, 1.0)
-    with pytest.raises(ValueError, match="noise_correction must be one of"):
-        fitting.fit_layers(target, scene, "core", table_error=3, noise_correction="sometimes")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        out = fitting.fit_layers(
-            target, scene, "core", init={"core": start}, spp=512, max_spp=None, progress=False,
-            table_error=3, noise_correction="always",
+        out = fitting.fit(
+            target, scene, free="core", init={"core": start},
+            tables=fitting.Tables(spp=512, table_error=3, noise_correction="always"),
         )  # fmt: skip
+    assert out.rung == "layered"
     # the whole object is fitted by default (every pixel of the target's mask), the dim pixels
-    # that the screen of `fit` would drop included
-    table = out.problem.prepared[0]
+    # that a one-object fit's screen would drop included
+    table = out.tables[0]
     rows = np.asarray(table.pixel_index)[: table.n_pixels]
     assert out.problem.select[0].shape[0] == int(target.mask.reshape(-1)[rows].sum())
     fitted = out.materials["core"]
@@ -297,71 +303,67 @@ def test_fit_layers_recovers_the_core_with_the_outer_layer_known():
     theta = jnp.asarray(out.params, dtype)
     # the tables' error joins as I + V V^T with V in the span of J: the covariance is exactly the
     # noise's (J^T J)^-1 plus the estimate's spread over tables (Woodbury)
-    plain = eqx.tree_at(lambda p: (p.whiten, p.draws), out.problem, (None, None))
+    bare = without_low_rank(out.problem)
+    plain = dataclasses.replace(bare, draws=None)
     jac = np.asarray(jax.jacfwd(plain.residuals)(theta), np.float64)
     plain_cov = np.linalg.inv(jac.T @ jac)
-    np.testing.assert_allclose(out.covariance, plain_cov + out.table_error, rtol=0.05, atol=1e-7)
+    np.testing.assert_allclose(
+        out.covariance, plain_cov + out.table_error["covariance"], rtol=0.05, atol=1e-7
+    )
     # fitted on the three tables pooled, by the noise-corrected objective; both estimates kept
     first = retrace_seed(0)  # the re-traces' seeds, unrelated to nearby fit seeds' (test_fitting)
     assert out.tables[0].stats_dict()["pooled_seeds"] == (0, first + 1, first + 2)
-    te = out.summary()["table_error"]
-    assert te["pooled"] and te["chosen"] == "corrected"
-    np.testing.assert_array_equal(out.pooled_estimates["corrected"], out.params)
-    assert te["uncorrected_squared_bias"] >= 0 and te["correction_added_variance"] >= 0
+    pooled = out.table_error["pooled"]
+    assert pooled["chosen"] == "corrected"
+    np.testing.assert_array_equal(pooled["corrected"], out.params)
+    assert pooled["uncorrected_squared_bias"] >= 0 and pooled["correction_added_variance"] >= 0
     draws = out.problem.draws[0]
     assert len(draws) == 3
     # the correction, against numpy: the weighted variance of the draws' mean, summed
-    material = out.materials["core"]
-    rows = np.asarray(out.problem.select[0])
-    values = np.stack([np.asarray(t.render_pixels(material), np.float64)[rows] for t in draws])
+    selected = np.asarray(out.problem.select[0])
+    values = np.stack([np.asarray(t.render_pixels((fitted,)), np.float64)[selected] for t in draws])
     weight = np.asarray(out.problem.weight[0], np.float64)
     expected = np.sum(values.var(axis=0, ddof=1) / 3 * weight**2)
-    bare = eqx.tree_at(lambda p: p.whiten, out.problem, None)
     np.testing.assert_allclose(float(bare.noise_correction(theta)), expected, rtol=1e-4)
-    # the estimate is the corrected objective's stationary point: the Gauss-Newton step from it
-    # is a small fraction of a sigma
+    # the estimate is the corrected objective's stationary point
     gradient = np.asarray(
-        jax.grad(lambda t: jnp.sum(bare.residuals(t) ** 2) - bare.noise_correction(t))(theta), np.float64
+        jax.grad(lambda t: jnp.sum(bare.residuals(t) ** 2) - bare.noise_correction(t))(theta)
     )
     step = np.linalg.solve(jac.T @ jac, gradient) / 2
     assert np.max(np.abs(step) / np.sqrt(np.diag(out.covariance))) < 0.05, step
-    # its covariance holds at least C / 3 (the jackknife widens it, never narrows)
-    fitted = out.materials["core"]
     for key in ("sigma_a", "sigma_s"):
         value, truth, error = (
             np.asarray(getattr(fitted, key)),
             np.asarray(getattr(core, key)),
-            out.stderr["core"][key],
+            out.stderr[f"core.{key}"],
         )
         assert np.all(np.abs(value - truth) < 4 * error), (key, value, truth, error)
-    assert np.all(out.stderr["core"]["sigma_s"] < 0.3 * np.asarray(core.sigma_s)), out.stderr["core"]
+    assert np.all(out.stderr["core.sigma_s"] < 0.3 * np.asarray(core.sigma_s)), out.stderr
     # MCMC: centred on the estimate, as wide as the Laplace covariance (noise and tables' error;
     # measured with seed 0: sigma_s medians within 0.06 sigma, half-widths 1.00-1.05 of the
     # stderr).  With the tables' error in the likelihood instead, the median sigma_s was 2.0 for
     # an estimate of 1.41 +- 0.18.
-    chain = fitting.mcmc_layers(out, n_steps=3000, progress=False, seed=1)
+    chain = fitting.mcmc(out, n_steps=3000, progress=False, seed=1)
     for key in ("sigma_a", "sigma_s"):
         s = chain.summary[f"core.{key}"]
-        value, error = np.asarray(getattr(fitted, key)), out.stderr["core"][key]
+        value, error = np.asarray(getattr(fitted, key)), out.stderr[f"core.{key}"]
         assert np.all(np.abs(np.asarray(s["q50"]) - value) < 0.5 * error), (key, s, value, error)
         width = (np.asarray(s["q84"]) - np.asarray(s["q16"])) / 2
         assert np.all((width > 0.7 * error) & (width < 1.4 * error)), (key, width, error)
 
 
 @pytest.mark.slow
-def test_fit_layers_records_its_fallback_when_the_corrected_objective_fails(monkeypatch):
-    """When the noise-corrected objective fails (as it did for benchmarks/layered.py's core, a
-    jackknife refit leaving the tables), the fit reports the pooled least squares, with C / N + b b^T
-    as the tables' error, and says so in ``warnings`` (what the CLI prints), not only to Python's
-    warnings.  The failure is forced: whether real images make it fail is layered.json's
-    business."""
+def test_layered_fit_records_its_fallback_when_the_corrected_objective_fails(monkeypatch):
+    """When the noise-corrected objective fails (a jackknife refit leaving the tables, say), the
+    fit reports the pooled least squares, with C / N + b b^T as the tables' error, and says so in
+    ``warnings`` (what the CLI prints).  The failure is forced."""
     import fitting
-    import fitting._layers
+    import fitting._tables
 
     def failing(*args, **kwargs):
         raise FloatingPointError("forced by the test")
 
-    monkeypatch.setattr(fitting._layers, "_solve_corrected", failing)
+    monkeypatch.setattr(fitting._tables, "solve_corrected", failing)
     outer = bj.Material(0.05, 0.9, 0.0, 1.0)
     core = bj.Material(0.04, 1.3, 0.0, 1.0)
     scene = _two_spheres(outer, core, size=12, lights=[bj.DirectionalLight((0.3, -1.0, -0.5), 1.0)])
@@ -369,19 +371,45 @@ def test_fit_layers_records_its_fallback_when_the_corrected_objective_fails(monk
         scene, None, backend="paths", noise="shot:1e5", spp=1024, seed=12, progress=False
     )
     with pytest.warns(UserWarning, match="no minimum inside the tables"):
-        out = fitting.fit_layers(
-            target, scene, "core", spp=256, max_spp=None, progress=False, table_error=3
-        )  # fmt: skip
+        out = fitting.fit(target, scene, free="core", tables=fitting.Tables(spp=256, table_error=3))
     recorded = [w for w in out.warnings if "noise-corrected objective has no minimum" in w]
     assert len(recorded) == 1 and "forced by the test" in recorded[0], out.warnings
-    assert out.pooled_estimates["chosen"] == "uncorrected" and "corrected" not in out.pooled_estimates
-    np.testing.assert_array_equal(out.params, out.pooled_estimates["uncorrected"])
+    pooled = out.table_error["pooled"]
+    assert pooled["chosen"] == "uncorrected" and "corrected" not in pooled
+    np.testing.assert_array_equal(out.params, pooled["uncorrected"])
     # the least squares' error holds its bias: C / N + b b^T less b b^T is still a covariance
-    b = np.asarray(out.table_bias, np.float64)
+    b = np.asarray(out.table_error["bias"], np.float64)
     assert np.any(b != 0)
-    rest = np.linalg.eigvalsh(np.asarray(out.table_error, np.float64) - np.outer(b, b))
+    rest = np.linalg.eigvalsh(np.asarray(out.table_error["covariance"], np.float64) - np.outer(b, b))
     assert rest.min() > -1e-6 * np.abs(rest).max(), rest
-    assert out.summary()["table_error"]["chosen"] == "uncorrected"
+    assert out.summary()["table_error"]["pooled"]["chosen"] == "uncorrected"
+
+
+@pytest.mark.slow  # ~35 s; the default tier fits a layered object through the CLI
+def test_a_hidden_core_coefficient_is_a_bound_not_a_crash():
+    """A core behind a shell that its blue light hardly crosses: a fit from far off runs its blue
+    albedo to the table's top; it returns (no exception) with that coefficient as a bound, and
+    the bound holds the truth."""
+    import warnings
+
+    import fitting
+
+    outer = bj.Material([0.02, 0.05, 1.5], [1.0, 1.0, 1.0], 0.0, 1.0)  # blue: absorbed in the shell
+    core = bj.Material([0.01, 0.03, 0.02], [1.2, 1.2, 1.2], 0.0, 1.0)
+    scene = _two_spheres(outer, core, size=10, lights=[bj.DirectionalLight((0.3, -1.0, -0.5), 1.0)])
+    target = data_synth.make_target(
+        scene, None, backend="paths", noise="shot:2e4", spp=256, seed=13, progress=False
+    )
+    start = bj.Material(np.asarray(core.sigma_a) * 3, np.asarray(core.sigma_s) / 2, 0.0, 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = fitting.fit(
+            target, scene, free="core", init={"core": start}, tables=fitting.Tables(spp=64, table_error=0)
+        )  # the tables' own error is the slow tier's (test_layered_recovery...): here the bound
+    blue = [out.intervals[f"core.{k}[B]"] for k in ("sigma_a", "sigma_s")]
+    assert any(iv.kind != "interval" for iv in blue), [iv.describe() for iv in blue]
+    for iv, key in zip(blue, ("sigma_a", "sigma_s"), strict=True):
+        assert iv.contains(float(np.asarray(getattr(core, key))[2])), iv.describe()
 
 
 # ---------------- data_synth: the JSON form, the Mitsuba scene ----------------

@@ -121,3 +121,38 @@ def test_neighbouring_seeds_give_independent_renders():
     assert keep.sum() > 100
     z = (a - b)[..., 0][keep] / combined[keep]
     assert 0.75 < np.std(z) < 1.4
+
+
+@pytest.mark.parametrize(
+    "case", ["softbox_dielectric", "sphere_lamp_matched", "window_map_dielectric", "window_map_matched"]
+)
+def test_area_lights_and_maps_match_mitsuba(case):
+    """The walk under a rectangle lamp and a sphere lamp (Mitsuba: area emitters on rectangle and
+    sphere shapes, black), and under an environment map with a bright window (envmap), through a
+    smooth eta = 1.5 boundary (only the paths that leave find the light) and index-matched (next-
+    event connections with MIS): mean radiance within 3% and per-pixel z-scores centred with unit
+    spread, on a sphere of one grey material."""
+    import data_synth
+    from bssrdf_jax.transport._path_table import _pixels_of_object
+
+    base = data_synth.scenes.sphere(size=24)
+    if case.startswith("softbox"):
+        lights = [data_synth.scenes.softbox(base.mesh)]
+    elif case.startswith("sphere_lamp"):
+        lights = [bj.SphereLight((18.0, 14.0, 12.0), 5.0, 2.0), bj.EnvironmentLight(0.05)]
+    else:
+        lights = [data_synth.scenes.window_environment(height=16, width=32)]
+    scene = data_synth.scenes.relit(base, lights)
+    eta = 1.5 if case.endswith("dielectric") else 1.0
+    m = bj.Material(sigma_a=0.02, sigma_s=1.0, g=0.0, eta=eta)
+    reference, stderr = render_mitsuba(scene, m, spp=128, passes=8, seed=5, variant=VARIANT)
+    values, variance = bj.transport.walk_direct(scene, m, spp=512, seed=3)
+    rows = _pixels_of_object(scene.mesh, scene.camera)
+    ref = reference.reshape(-1, 3)[rows, 0].astype(np.float64)
+    ref_var = stderr.reshape(-1, 3)[rows, 0].astype(np.float64) ** 2
+    ratio = values[:, 0].sum() / ref.sum()
+    assert abs(ratio - 1) < 0.03, ratio
+    noisy = variance[:, 0] + ref_var > 1e-12
+    z = (values[noisy, 0] - ref[noisy]) / np.sqrt(variance[noisy, 0] + ref_var[noisy])
+    assert noisy.sum() > 80
+    assert abs(z.mean()) < 0.3 and 0.6 < z.std() < 1.5, (z.mean(), z.std())

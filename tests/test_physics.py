@@ -279,7 +279,9 @@ def test_material_is_a_pytree():
 
     g = jax.grad(brightness)(m)
     assert isinstance(g, bj.Material)
-    jac = jax.jacfwd(lambda sa: profiles.total_reflectance(bj.Material(sa, m.sigma_s, m.g, m.eta)))(m.sigma_a)
+    jac = jax.jit(jax.jacfwd(lambda sa: profiles.total_reflectance(bj.Material(sa, m.sigma_s, m.g, m.eta))))(
+        m.sigma_a
+    )
     assert jac.shape == (3, 3) and np.all(np.isfinite(np.asarray(jac)))
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), m, materials.get("skin1"))
     out = jax.vmap(profiles.total_reflectance)(stacked)

@@ -159,6 +159,7 @@ def test_pbd_radial_profile_against_monte_carlo(mc):
         assert error < 0.40, (mc["configs"][i], error)
 
 
+@pytest.mark.slow
 def test_the_default_is_the_most_accurate_profile(mc):
     """The default model, the exact half-space table: its worst profile error at albedo >= 0.9
     beats pbd's, the best diffusion model, whose own beats the dipoles'."""
@@ -232,7 +233,10 @@ def test_model_gradients_match_finite_differences(model):
         np.testing.assert_allclose(rev, jac.sum(0), rtol=1e-8)
 
 
-@pytest.mark.parametrize("model", profiles.MODELS)
+# the tabulated model's extremes in the default tier: test_extremes.py's spots (values and derivatives)
+@pytest.mark.parametrize(
+    "model", [pytest.param(m, marks=pytest.mark.slow) if m == "tabulated" else m for m in profiles.MODELS]
+)
 def test_models_finite_at_the_extremes(model):
     r = jnp.asarray([1e-6, 1e-3, 1.0, 1e3])
     cases = [
@@ -250,17 +254,21 @@ def test_models_finite_at_the_extremes(model):
     )
     if model == "tabulated":  # bound to each medium; only the shipped tables (no walk in a test)
         cases = [m for m in cases if np.all(np.asarray(m.g) == 0.0)]
+    # a bound table is an argument of one program (its arrays have one shape whatever the eta)
+    evaluate_bound = jax.jit(
+        lambda m, bound: (
+            profiles.radial_profile(r, m, bound),
+            profiles.reflectance(m, bound),
+            profiles.model_disk_reflectance(jnp.asarray([1e-6, 0.5]), m, bound),
+        )
+    )
     for m in cases:
         if model == "tabulated":
             bound = bj.models.TabulatedHalfSpace.for_medium(0.0, float(np.ravel(m.eta)[0]), progress=False)
-            evaluate = jax.jit(
-                lambda m, bound=bound: (
-                    profiles.radial_profile(r, m, bound),
-                    profiles.reflectance(m, bound),
-                    profiles.model_disk_reflectance(jnp.asarray([1e-6, 0.5]), m, bound),
-                )
-            )
-        values, total, disk = (np.asarray(v) for v in evaluate(m))
+            outputs = evaluate_bound(m, bound)
+        else:
+            outputs = evaluate(m)
+        values, total, disk = (np.asarray(v) for v in outputs)
         # the table's C^2 spline may ring below zero far beyond the walk's last photons, by
         # ~1e-11 of the peak (measured; documented in TabulatedHalfSpace.profile)
         floor = -1e-9 * np.max(values) if model == "tabulated" else 0.0
@@ -273,8 +281,10 @@ def test_models_finite_at_the_extremes(model):
     # gradients just inside the domain stay finite
     if model == "tabulated":
         model = bj.models.TabulatedHalfSpace.for_medium(0.0, 1.3, progress=False)
-    g = jax.grad(
-        lambda a: jnp.sum(profiles.model_disk_reflectance(0.5, bj.Material(a, 1.0, 0.0, 1.3), model))
+    g = jax.jit(
+        jax.grad(
+            lambda a: jnp.sum(profiles.model_disk_reflectance(0.5, bj.Material(a, 1.0, 0.0, 1.3), model))
+        )
     )(1e-6)
     assert np.isfinite(float(g))
 

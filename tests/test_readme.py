@@ -19,8 +19,8 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 FAST = {
     "render": ["--size", "16", "--samples", "512"],
     "synth": ["--size", "16", "--samples", "1024", "--spp", "16", "--passes", "2"],
-    "fit": ["--samples", "512", "--single-nodes", "4"],
-    "mcmc": ["--samples", "512", "--single-nodes", "4", "--walkers", "12", "--steps", "20"],
+    "fit": ["--samples", "512", "--paths", "64"],
+    "mcmc": ["--samples", "512", "--paths", "64", "--walkers", "12", "--steps", "20"],
     "demo": ["--size", "20", "--steps", "24"],
     "materials": [],
     "models": [],
@@ -61,3 +61,58 @@ def test_readme_commands_run(tmp_path, monkeypatch, capsys):
             script = Path(__file__).resolve().parent.parent / argv[1]
             monkeypatch.setattr(sys, "argv", [str(script), *argv[2:], "--size", "16", "--samples", "512"])
             runpy.run_path(str(script), run_name="__main__")
+
+
+def readme_python() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+
+
+@pytest.mark.slow
+def test_readme_python_runs(tmp_path, monkeypatch):
+    """The README's Python example, as written but at 16 px and a short chain."""
+    monkeypatch.chdir(tmp_path)
+    blocks = readme_python()
+    assert len(blocks) == 1 and "fitting.fit(" in blocks[0]
+    code = blocks[0].replace("size=32", "size=16").replace("n_steps=500", "n_steps=40")
+    namespace = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    result, image = namespace["result"], namespace["image"]
+    assert image.shape == (16, 16, 3) and result.rung == "tabulated"
+    truth = namespace["marble"]
+    for c, channel in enumerate("RGB"):  # the default model's own target: the truth in its 95% intervals
+        assert result.intervals[f"sigma_s[{channel}]"].contains(float(truth.sigma_s[c]))
+
+
+@pytest.mark.slow
+def test_fit_your_image_example_runs(tmp_path, monkeypatch):
+    """examples/fit_your_image.py runs end to end on an EXR of a known material and scene."""
+    import runpy
+
+    import numpy as np
+
+    import bssrdf_jax as bj
+    import data_synth
+
+    monkeypatch.chdir(tmp_path)
+    scene = data_synth.scenes.sphere(size=16)
+    skin = bj.materials.get("skin1")
+    target = data_synth.make_target(scene, skin, noise="shot:1e5", seed=3, n_samples=16384, progress=False)
+    bj.io.write_image(tmp_path / "photo.exr", target.image)
+    scene.mesh.export(tmp_path / "object.ply")
+    cam = scene.camera
+    camera = ":".join(",".join(f"{x:.9g}" for x in np.ravel(v)) for v in (cam.origin, cam.target, cam.up))
+    light = scene.lights[0]
+    args = [
+        "photo.exr",
+        "--mesh",
+        "object.ply",
+        "--eta",
+        str(float(skin.eta)),
+        "--camera",
+        f"{camera}:{cam.fov_deg}",
+    ]
+    args += ["--light", light.spec, "--noise-std", "1e-3", "--samples", "4096", "--steps", "40"]
+    script = Path(__file__).resolve().parent.parent / "examples" / "fit_your_image.py"
+    monkeypatch.setattr(sys, "argv", [str(script), *args])
+    runpy.run_path(str(script), run_name="__main__")
+    assert (tmp_path / "fit_out" / "corner.png").exists()

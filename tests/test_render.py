@@ -24,18 +24,19 @@ def cube_scene(size=64, light=(0.0, -1.0, 0.0), extent=20.0):
 @pytest.fixture(scope="module")
 def marble_cube():
     m = bj.materials.get("marble")
-    return m, bj.prepare(cube_scene(48), eta=float(m.eta), n_samples=8192, progress=False)
+    return m, bj.prepare(cube_scene(32), eta=float(m.eta), n_samples=4096, progress=False)
 
 
 def test_render_shape_dtype_and_mask(marble_cube):
     m, prep = marble_cube
     img = bj.render(prep, m)
-    assert img.shape == (48, 48, 3) and img.dtype == jnp.float32
+    assert img.shape == (32, 32, 3) and img.dtype == jnp.float32
     img = np.asarray(img)
     assert np.all(np.isfinite(img)) and np.all(img >= 0)
     assert np.all(img[~prep.mask] == 0) and np.all(img[prep.mask].sum(-1) > 0)
 
 
+@pytest.mark.slow
 def test_binned_matches_exact():
     m = bj.materials.get("marble")
     # 65,536 samples: the bins' reference layout (64 bins from the near field to the diameter)
@@ -163,6 +164,7 @@ def test_flat_slab_matches_planar_closed_form(slab_prepared):
     np.testing.assert_allclose(single_img, expected_single, rtol=0.01)
 
 
+@pytest.mark.slow
 def test_convergence_with_samples():
     m = bj.materials.get("skin1")
     scene = cube_scene(24)
@@ -210,11 +212,11 @@ def test_jacfwd_and_vmap_over_materials(marble_cube):
     def mean_pixel(sa):
         return jnp.mean(bj.render_pixels(prep, bj.Material(sa, m.sigma_s, m.g, m.eta)), axis=0)
 
-    jac = jax.jacfwd(mean_pixel)(m.sigma_a)
+    jac = jax.jit(jax.jacfwd(mean_pixel))(m.sigma_a)
     assert jac.shape == (3, 3) and np.all(np.isfinite(np.asarray(jac)))
     assert np.all(np.diag(np.asarray(jac)) < 0)  # more absorption, darker
     batch = jnp.stack([m.sigma_a, 2 * m.sigma_a])
-    out = jax.vmap(mean_pixel)(batch)
+    out = jax.jit(jax.vmap(mean_pixel))(batch)
     assert out.shape == (2, 3) and np.all(np.asarray(out[1]) < np.asarray(out[0]))
 
 

@@ -35,6 +35,7 @@ def matched():
     return bj.models.TabulatedHalfSpace.for_medium(0.0, 1.0, progress=False)
 
 
+@pytest.mark.slow
 def test_albedo_reweighting_equals_a_direct_walk():
     """One walk at albedo 0.9999 reweighted to 0.9 = a walk at 0.9, within Monte Carlo error."""
     n = 60_000
@@ -67,7 +68,9 @@ def _adding_doubling():
         }
 
 
-@pytest.mark.parametrize("eta", [1.0, 1.3, 1.5])
+@pytest.mark.parametrize(
+    "eta", [1.0, pytest.param(1.3, marks=pytest.mark.slow), pytest.param(1.5, marks=pytest.mark.slow)]
+)
 def test_total_reflectance_against_adding_doubling(eta):
     model = bj.models.TabulatedHalfSpace.for_medium(0.0, eta, progress=False)
     for (albedo, g, e), exact in _adding_doubling().items():
@@ -76,7 +79,9 @@ def test_total_reflectance_against_adding_doubling(eta):
             assert abs(total / exact - 1) < 0.01, (albedo, eta, total, exact)
 
 
-@pytest.mark.parametrize("eta", [1.0, 1.3, 1.5])
+@pytest.mark.parametrize(
+    "eta", [pytest.param(1.0, marks=pytest.mark.slow), 1.3, pytest.param(1.5, marks=pytest.mark.slow)]
+)
 def test_radial_profile_against_the_photon_tracer(eta):
     model = bj.models.TabulatedHalfSpace.for_medium(0.0, eta, progress=False)
     mc = dict(np.load(REFERENCE / "mc_profiles.npz"))
@@ -105,21 +110,24 @@ def test_radial_profile_against_the_photon_tracer(eta):
     assert checked > 50
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences(x64):
     """d/d(sigma_a, sigma_s) of disk, profile and total at albedo 0.3, 0.99, 0.9999 (the table's
     top node) and 0.99995 (beyond it: the continuation), float64."""
     model = bj.models.TabulatedHalfSpace.for_medium(0.0, 1.0, progress=False)  # float64 arrays
     radii = jnp.asarray([0.05, 0.5, 5.0])
+
+    @jax.jit
+    def f(x):
+        m = bj.Material(x[0], x[1], 0.0, 1.0)
+        return jnp.concatenate(
+            [model.disk(radii, m)[:, 0], model.profile(radii, m)[:, 0], model.total(m)[:1]]
+        )
+
+    jacobian = jax.jit(jax.jacfwd(f))
     for albedo, rtol in ((0.3, 1e-5), (0.99, 1e-5), (0.9999, 1e-5), (0.99995, 1e-5)):
         x0 = np.array([1.0 - albedo, albedo]) * 2.0
-
-        def f(x):
-            m = bj.Material(x[0], x[1], 0.0, 1.0)
-            return jnp.concatenate(
-                [model.disk(radii, m)[:, 0], model.profile(radii, m)[:, 0], model.total(m)[:1]]
-            )
-
-        jac = np.asarray(jax.jacfwd(f)(jnp.asarray(x0)))
+        jac = np.asarray(jacobian(jnp.asarray(x0)))
         for k in range(2):
             # relative 1e-6 (the profile is the derivative of a C^2 spline: C^1, so a difference
             # at a knot errs by O(h)), but not below 1e-8 absolute (sigma_a is down to 1e-4)
@@ -138,11 +146,12 @@ def test_forward_scattering_table_and_gradients(x64):
     model = bj.models.TabulatedHalfSpace.for_medium(0.9, 1.3, settings, progress=False)
     x0 = np.array([0.02, 2.0])
 
+    @jax.jit
     def f(x):
         m = bj.Material(x[0], x[1], 0.9, 1.3)
         return jnp.concatenate([model.disk(jnp.asarray([0.3, 3.0]), m)[:, 0], model.total(m)[:1]])
 
-    jac = np.asarray(jax.jacfwd(f)(jnp.asarray(x0)))
+    jac = np.asarray(jax.jit(jax.jacfwd(f))(jnp.asarray(x0)))
     for k in range(2):
         step = np.zeros(2)
         step[k] = 1e-6 * x0[k]
@@ -168,6 +177,7 @@ def test_bad_table_files_are_refused_and_regenerated(tmp_path, monkeypatch):
         tab.load_table(path, settings.key(0.3, 1.25))  # another key
 
 
+@pytest.mark.slow
 def test_renderer_bins_in_one_evaluation_and_exit_interpolation(matched):
     """The renderer's disk-and-bins call (one evaluation of C, its continuations as branches)
     equals the separate disk and bins, inside the grid, above its top albedo (sigma_a = 0) and
@@ -202,6 +212,7 @@ def test_renderer_bins_in_one_evaluation_and_exit_interpolation(matched):
         np.testing.assert_allclose(got[c], expected, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_renders_linearises_and_fits_like_the_other_models():
     """The model through the renderer (binned = exact), its linear form (exit-shape blocks
     included) and a fit of an own-model target of the index-matched cube."""
@@ -234,6 +245,7 @@ def test_renders_linearises_and_fits_like_the_other_models():
     np.testing.assert_allclose(np.asarray(result.material.sigma_s), np.asarray(truth.sigma_s), rtol=5e-3)
 
 
+@pytest.mark.slow
 def test_albedo_ladder_averages_cheaper_walks_in(tmp_path, monkeypatch):
     """The ladder's walks at top albedos 0.99 and 0.9 cut the table's error below them, and the
     averaged totals still agree with adding-doubling (the independent reference) within it."""
@@ -266,6 +278,7 @@ def test_albedo_ladder_averages_cheaper_walks_in(tmp_path, monkeypatch):
         tab.TableSettings(albedo_ladder=((0.99999, 2.0),))
 
 
+@pytest.mark.slow
 def test_oblique_walk_against_the_photon_tracer():
     """A beam entering at outside cosine 0.5 (60 degrees): the walk's single and multiple totals
     against the independent test tracer's (their difference within 4 combined standard errors)."""
@@ -291,6 +304,7 @@ def test_oblique_walk_against_the_photon_tracer():
         tab.TableSettings(incidence_cosine=1.5)
 
 
+@pytest.mark.slow
 def test_incidence_tables_render_light_at_its_entry_angle():
     """The model tabulated over the entry angle, through the renderer: a wide flat box lit at
     outside cosine 0.7 (a node), seen at its centre, where the diffusion term is the half-space

@@ -72,7 +72,7 @@ class PhotonBeamDiffusion(ProfileModel):
 
     Args:
         n_depth: depth quadrature nodes (accuracy/speed knob; the maximum profile error against
-            1,024 nodes over 0.05-20 mean free paths is measured by ``benchmarks/tradeoff.py``).
+            1,024 nodes over 0.05-20 mean free paths is measured in docs/validation.md).
     """
 
     n_depth: int = eqx.field(static=True, default=DEFAULT_DEPTH_NODES)

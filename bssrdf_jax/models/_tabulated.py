@@ -25,7 +25,9 @@ differs, is refused and regenerated, never used.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import hashlib
 import importlib.resources
 import json
@@ -44,7 +46,7 @@ from ..physics import optics, single
 from ..physics._material import Material
 from ..physics._numerics import sqrt0
 from ._base import EXIT_NODES, ProfileModel
-from ._better_dipole import BetterDipole, better_dipole_terms, point_source_disk
+from ._better_dipole import BetterDipole, better_dipole_terms, point_source_disk, point_source_exitance
 from ._halfspace_mc import albedo_weights, trace_half_space
 from ._pbd import LogRadiusTable
 
@@ -384,13 +386,32 @@ def exit_shape_basis(shapes: np.ndarray, tolerance: float):
     return vt[:rank], coefficients, error
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _multiple_at_albedo_one_program(g: float, eta: float):
+    # one compiled program (eagerly, its ~100 small operations each compiled once: seconds)
+    white = Material.unchecked(jnp.zeros(3), jnp.ones(3), jnp.full(3, g), eta)
+    entering = optics.fresnel_transmittance(jnp.ones(()), eta)
+    return 1.0 - single.total_reflectance(white, 1.0)[0] / entering
+
+
 def _multiple_at_albedo_one(g: float, eta: float) -> float:
     """Orders >= 2 per unit entering flux of a conservative half-space: 1 - single (exact: a
     conservative half-space returns all the light that entered)."""
     with jax.enable_x64(True):
-        white = Material.unchecked(jnp.zeros(3), jnp.ones(3), jnp.full(3, float(g)), float(eta))
-        entering = optics.fresnel_transmittance(jnp.ones(()), float(eta))
-        return float(1.0 - single.total_reflectance(white, 1.0)[0] / entering)
+        return float(_multiple_at_albedo_one_program(float(g), float(eta)))
+
+
+@eqx.filter_jit
+def _interpolants(log_u, log_rho, cumulative, total, coefficients):
+    # the splines' derivative set-up as one program, not one compile per eager operation
+    def line(values):
+        return interpax.Interpolator1D(log_u, values, method="cubic2", extrap=True, even_spacing=True)
+
+    # both axes are log-spaced: the cell by arithmetic, no search (even_spacing)
+    surface = interpax.Interpolator2D(
+        log_u, log_rho, cumulative, method="cubic2", extrap=True, even_spacing=True
+    )
+    return surface, line(total), line(coefficients)
 
 
 def _safe_ratio(num, den):
@@ -444,8 +465,10 @@ class TabulatedHalfSpace(ProfileModel):
         exit_tolerance: float = EXIT_TOLERANCE,
     ):
         # eagerly even when called while jax traces a function (a render under jit that binds
-        # the default model): the table's arrays are constants, never tracers
-        with jax.ensure_compile_time_eval():
+        # the default model): the table's arrays are constants, never tracers.  Outside a trace
+        # no such context: within it every jitted helper runs operation by operation (seconds).
+        tracing = isinstance(jnp.zeros(()), jax.core.Tracer)
+        with jax.ensure_compile_time_eval() if tracing else contextlib.nullcontext():
             if not 0.0 <= float(exit_tolerance) < 1.0:
                 raise ValueError(f"exit_tolerance must lie in [0, 1), got {exit_tolerance}")
             settings = settings or TableSettings()
@@ -456,33 +479,21 @@ class TabulatedHalfSpace(ProfileModel):
             basis, coefficients, shape_error = exit_shape_basis(
                 exit_shape_nodes(table, eta), float(exit_tolerance)
             )
+            surface, totals, shapes = _interpolants(
+                jnp.asarray(log_u, dtype),
+                jnp.asarray(log_rho, dtype),
+                jnp.asarray(table["cumulative"], dtype),
+                jnp.asarray(table["total"], dtype),
+                jnp.asarray(coefficients, dtype),
+            )
             return cls(
                 settings=settings,
                 exit_tolerance=float(exit_tolerance),
                 g=float(g),
                 eta=float(eta),
-                interpolant=interpax.Interpolator2D(
-                    jnp.asarray(log_u, dtype),
-                    jnp.asarray(log_rho, dtype),
-                    jnp.asarray(table["cumulative"], dtype),
-                    method="cubic2",
-                    extrap=True,
-                    even_spacing=True,  # both axes are log-spaced: the cell by arithmetic, no search
-                ),
-                totals=interpax.Interpolator1D(
-                    jnp.asarray(log_u, dtype),
-                    jnp.asarray(table["total"], dtype),
-                    method="cubic2",
-                    extrap=True,
-                    even_spacing=True,
-                ),
-                exit_shapes=interpax.Interpolator1D(
-                    jnp.asarray(log_u, dtype),
-                    jnp.asarray(coefficients, dtype),
-                    method="cubic2",
-                    extrap=True,
-                    even_spacing=True,
-                ),
+                interpolant=surface,
+                totals=totals,
+                exit_shapes=shapes,
                 shape_basis=jnp.asarray(basis, dtype),
                 log_u_range=(float(log_u[0]), float(log_u[-1])),
                 log_rho_range=(float(log_rho[0]), float(log_rho[-1])),
@@ -523,11 +534,13 @@ class TabulatedHalfSpace(ProfileModel):
             raise ValueError(
                 "TabulatedHalfSpace is unbound: use .for_material(material) or .for_medium(g, eta)"
             )
-        bad = (jnp.max(jnp.abs(material.g - self.g)) > 1e-6) | (jnp.abs(material.eta - self.eta) > 1e-6)
-        if not isinstance(bad, jax.core.Tracer):
-            if bool(bad):
+        if not isinstance(material.g, jax.core.Tracer) and not isinstance(material.eta, jax.core.Tracer):
+            # values (numpy, not jnp: jnp would stage the comparison into a traced caller's program)
+            g, eta = np.asarray(material.g, np.float64), float(np.asarray(material.eta))
+            if np.max(np.abs(g - self.g)) > 1e-6 or abs(eta - self.eta) > 1e-6:
                 raise ValueError(f"this table is for g = {self.g}, eta = {self.eta}; the material differs")
             return material
+        bad = (jnp.max(jnp.abs(material.g - self.g)) > 1e-6) | (jnp.abs(material.eta - self.eta) > 1e-6)
         return eqx.error_if(
             material, bad, f"the tabulated model's table is for g = {self.g}, eta = {self.eta}"
         )
@@ -549,8 +562,12 @@ class TabulatedHalfSpace(ProfileModel):
         terms = better_dipole_terms(medium)
         return medium.albedo_reduced * point_source_disk(rho, medium.z_r, *terms)
 
-    def _cumulative_optical(self, material: Material, rho):
-        """C(u, rho) (..., 3) at per-channel optical radii rho (..., 3), every region (docstring)."""
+    def _cumulative_optical(self, material: Material, rho, with_slope: bool = False):
+        """C(u, rho) (..., 3) at per-channel optical radii rho (..., 3), every region (docstring);
+        with ``with_slope`` also dC/d ln rho, each piece's derivative in closed form (the spline's
+        own, the continuations' analytic ones), not by autodiff: a profile is then a first-order
+        function of the material, and its gradient compiles in seconds (autodiff of C in ln rho
+        made value_and_grad of the profile a second-order program that XLA took 90 s to compile)."""
         u_lo, u_hi, rho_lo, rho_hi = self._ranges()
         absorption = material.sigma_a / material.sigma_t  # 1 - albedo, (3,)
         u = sqrt0(absorption)
@@ -561,43 +578,69 @@ class TabulatedHalfSpace(ProfileModel):
         x = jnp.broadcast_to(jnp.log(u_in), rho.shape).reshape(-1)
         y = jnp.log(rho_in).reshape(-1)
         values = self.interpolant(x, y).reshape(rho.shape)
+        slopes = self.interpolant(x, y, dy=1).reshape(rho.shape) if with_slope else jnp.zeros_like(values)
 
         # the two continuations below are branches (lax.cond), evaluated only when some point
         # needs them: most renders need neither, and they cost two spline and two dipole
         # evaluations per point (under vmap they become selects, as the wheres inside them are)
-        def above_top(values):
+        def above_top(both):
             # albedo above the top node (sigma_a -> 0): a cubic in u matching value, slope and
-            # curvature at the node (C^2) and flat at u = 0 (C is smooth in the albedo at every radius)
+            # curvature at the node (C^2) and flat at u = 0 (C is smooth in the albedo at every
+            # radius); linear in the node's value and u-derivatives, so its ln rho slope is the
+            # same cubic of their ln rho derivatives
+            values, slopes = both
             edge = jnp.full_like(x, self.log_u_range[0])
-            c_x = self.interpolant(edge, y, dx=1).reshape(rho.shape)  # d/d log u
-            c_xx = self.interpolant(edge, y, dx=2).reshape(rho.shape)
-            slope, curvature = c_x / u_lo, (c_xx - c_x) / u_lo**2
-            cubic = (curvature * u_lo - slope) / (3.0 * u_lo**2)
             du = jnp.minimum(u, u_lo) - u_lo
-            above = values + du * (slope + du * (0.5 * curvature + du * cubic))
-            return jnp.where(u < u_lo, above, values)
 
-        values = jax.lax.cond(jnp.any(u < u_lo), above_top, lambda values: values, values)
+            def continued(value, dy):
+                c_x = self.interpolant(edge, y, dx=1, dy=dy).reshape(rho.shape)  # d/d log u
+                c_xx = self.interpolant(edge, y, dx=2, dy=dy).reshape(rho.shape)
+                slope, curvature = c_x / u_lo, (c_xx - c_x) / u_lo**2
+                cubic = (curvature * u_lo - slope) / (3.0 * u_lo**2)
+                return value + du * (slope + du * (0.5 * curvature + du * cubic))
 
-        def beyond_last(values):
-            # radii beyond the last node: what is left to leave falls off like the better dipole's
+            values_above = jnp.where(u < u_lo, continued(values, 0), values)
+            slopes_above = jnp.where(u < u_lo, continued(slopes, 1), slopes) if with_slope else slopes
+            return values_above, slopes_above
+
+        values, slopes = jax.lax.cond(jnp.any(u < u_lo), above_top, lambda both: both, (values, slopes))
+
+        def beyond_last(both):
+            # radii beyond the last node: what is left to leave falls off like the better dipole's,
+            # C = T - (T - C_last) left(rho) / left(rho_last), left = total - disk(rho); so
+            # dC / d ln rho = (T - C_last) / left(rho_last) 2 pi rho^2 R_proxy(rho)
+            values, slopes = both
             total_edge = jnp.where(
                 u < u_lo, self._total_above_top(material, jnp.minimum(u, u_lo)), self.totals(jnp.log(u_in))
             )
             inside = self._optical(material, u_in * u_in)
             proxy_total = BetterDipole().total(inside)
-            left = proxy_total - self._proxy_disk(inside, jnp.maximum(rho, rho_hi))
+            far = jnp.maximum(rho, rho_hi)
+            left = proxy_total - self._proxy_disk(inside, far)
             left_edge = proxy_total - self._proxy_disk(inside, jnp.full_like(rho, rho_hi))
-            return jnp.where(
+            values_beyond = jnp.where(
                 rho > rho_hi, total_edge - (total_edge - values) * _safe_ratio(left, left_edge), values
             )
+            if not with_slope:
+                return values_beyond, slopes
+            terms = better_dipole_terms(inside)
+            exitance, _ = point_source_exitance(far, inside.z_r, *terms)
+            falloff = 2.0 * jnp.pi * far**2 * inside.albedo_reduced * exitance
+            slopes_beyond = jnp.where(
+                rho > rho_hi, (total_edge - values) * _safe_ratio(falloff, left_edge), slopes
+            )
+            return values_beyond, slopes_beyond
 
-        values = jax.lax.cond(jnp.any(rho > rho_hi), beyond_last, lambda values: values, values)
-        # radii below the first node: C ~ rho^2
+        values, slopes = jax.lax.cond(jnp.any(rho > rho_hi), beyond_last, lambda both: both, (values, slopes))
+        # radii below the first node: C ~ rho^2 (so dC / d ln rho = 2 C)
         values = jnp.where(rho < rho_lo, values * (jnp.minimum(rho, rho_lo) / rho_lo) ** 2, values)
+        slopes = jnp.where(rho < rho_lo, 2.0 * values, slopes)
         # albedo below the lowest node: orders >= 2 scale as albedo^2
         albedo, albedo_lo = 1.0 - absorption, 1.0 - u_hi**2
-        return jnp.where(u > u_hi, values * (jnp.minimum(albedo, albedo_lo) / albedo_lo) ** 2, values)
+        scale = jnp.where(u > u_hi, (jnp.minimum(albedo, albedo_lo) / albedo_lo) ** 2, 1.0)
+        if with_slope:
+            return values * scale, slopes * scale
+        return values * scale
 
     def _total_above_top(self, material: Material, u):
         """The total for albedo above the top node: the quadratic in u through the table's value
@@ -654,7 +697,8 @@ class TabulatedHalfSpace(ProfileModel):
         return self._total_optical(self._check(material))
 
     def profile(self, r, material: Material):
-        """R(r) = sigma_t^2 (dC/d log rho) / (2 pi rho^2), rho = sigma_t r (by autodiff of C).
+        """R(r) = sigma_t^2 (dC/d log rho) / (2 pi rho^2), rho = sigma_t r (the slope of C in
+        closed form, :meth:`_cumulative_optical`).
 
         Far beyond the walk's last photons (e.g. rho > 30 at albedo 0.9) the C^2 spline of the
         flat cumulative may ring below zero by ~1e-11 of the profile's peak; bins and disks,
@@ -662,15 +706,9 @@ class TabulatedHalfSpace(ProfileModel):
         material = self._check(material)
         r = jnp.asarray(r, material.sigma_a.dtype)
         sigma_t = material.sigma_t
-        log_rho = jnp.log(jnp.maximum(r, 1e-30))[..., None] + jnp.log(sigma_t)
-        flat = log_rho.reshape(-1)
-
-        def cumulative(t):
-            return self._cumulative_optical(material, jnp.exp(t).reshape(log_rho.shape)).reshape(-1)
-
-        _, slope = jax.jvp(cumulative, (flat,), (jnp.ones_like(flat),))
-        rho = jnp.exp(log_rho)
-        return sigma_t**2 * slope.reshape(log_rho.shape) / (2.0 * jnp.pi * rho**2)
+        rho = jnp.maximum(r, 1e-30)[..., None] * sigma_t
+        _, slope = self._cumulative_optical(material, rho, with_slope=True)
+        return sigma_t**2 * slope / (2.0 * jnp.pi * rho**2)
 
     def pointwise(self, material: Material, r_min, r_max):
         dtype = material.sigma_a.dtype

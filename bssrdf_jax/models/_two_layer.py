@@ -179,7 +179,10 @@ class TwoLayerDiffusion(ProfileModel):
         """Itself, after checking that a fixed layer's index is the scene's: the renderer refracts
         and weighs Fresnel at the free material's eta, which with the base free is the base's, so
         the two must agree (with the layer free, an index step to the base is allowed)."""
-        if self.layer is not None and not isinstance(material.eta, jax.core.Tracer):
+        traced = isinstance(material.eta, jax.core.Tracer) or (
+            self.layer is not None and isinstance(self.layer.eta, jax.core.Tracer)
+        )
+        if self.layer is not None and not traced:
             if abs(float(self.layer.eta) - float(material.eta)) > 1e-6:
                 raise ValueError(
                     f"TwoLayerDiffusion.layer.eta = {float(self.layer.eta):.6g} differs from the free base's eta "

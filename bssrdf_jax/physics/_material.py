@@ -44,7 +44,9 @@ def _as_rgb(name: str, value, allow_scalar_only: bool = False) -> jax.Array:
             f"Material.{name} = {array.tolist()} does not fit the working precision ({jnp.dtype(dtype).name}, "
             f"largest {float(jnp.finfo(dtype).max):.3g}); enable float64 or rescale the units"
         )
-    return jnp.broadcast_to(jnp.asarray(cast), target)
+    # a constant stays a constant even while jit traces the caller (no tracer for a value)
+    with jax.ensure_compile_time_eval():
+        return jnp.broadcast_to(jnp.asarray(cast), target)
 
 
 _TRACED_CHECKS = (
@@ -57,7 +59,23 @@ _TRACED_CHECKS = (
 
 
 def _check_traced(sigma_a, sigma_s, g, eta):
-    """The concrete checks as one runtime error under jit (``eqx.branched_error_if``)."""
+    """The checks of the traced fields as one runtime error under jit (``eqx.branched_error_if``);
+    the concrete ones are checked at once (``ValueError``) and stay concrete, so that a material
+    built under ``jit`` from constants (``Material(traced, traced, 0.0, 1.5)``) keeps g and eta
+    as values: models tabulated per (g, eta) bind to them, and no check of them enters the program."""
+    fields = {"sigma_a": sigma_a, "sigma_s": sigma_s, "g": g, "eta": eta}
+    concrete = {k: np.asarray(v) for k, v in fields.items() if not _is_traced(v)}
+    if "g" in concrete and np.any(np.abs(concrete["g"]) >= 1.0):
+        raise ValueError(f"Material.g must lie in (-1, 1), got {concrete['g'].tolist()}")
+    if "eta" in concrete and not 1.0 <= float(concrete["eta"]) <= ETA_MAX:
+        raise ValueError(
+            f"Material.eta must lie in [1, {ETA_MAX:g}] (n_inside / n_outside), got {float(concrete['eta'])}"
+        )
+    for name in ("sigma_a", "sigma_s"):
+        if name in concrete and np.any(concrete[name] < 0):
+            raise ValueError(
+                f"Material.{name} must be >= 0 mm^-1 (allowed [0, inf)), got {concrete[name].tolist()}"
+            )
     failed = jnp.stack(
         [
             ~jnp.all(sigma_a >= 0),
@@ -67,9 +85,13 @@ def _check_traced(sigma_a, sigma_s, g, eta):
             ~((eta >= 1) & (eta <= ETA_MAX)),
         ]
     )
-    # on every field: the check must survive wherever any of them is used
-    fields = (sigma_a, sigma_s, g, eta)
-    return eqx.branched_error_if(fields, jnp.any(failed), jnp.argmax(failed), _TRACED_CHECKS)
+    # on every traced field: the check must survive wherever any of them is used
+    traced = tuple(k for k in fields if k not in concrete)
+    checked = eqx.branched_error_if(
+        tuple(fields[k] for k in traced), jnp.any(failed), jnp.argmax(failed), _TRACED_CHECKS
+    )
+    fields.update(zip(traced, checked, strict=True))
+    return fields["sigma_a"], fields["sigma_s"], fields["g"], fields["eta"]
 
 
 class Material(eqx.Module):

@@ -14,10 +14,11 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..models import DEFAULT_MODEL, ProfileModel, resolve_model
 from ..physics import single
-from ..physics._material import Material
+from ..physics._material import Material, _is_traced
 from ..scene._prepare import Prepared
 from ..transport import PathTable
 from ._diffusion import check_incidence, diffusion_binned, diffusion_exact
@@ -101,8 +102,31 @@ def check_render(prepared, material, terms, mode, model, single_table=None):
     return terms, model
 
 
+def static_medium(material: Material, model: ProfileModel):
+    """(g (3,) tuple or None, eta) of a material whose eta (and, for a model tabulated at one g,
+    g) are values, else None: a compiled render takes them as constants (static arguments), so
+    that no runtime check of them enters the program (a program with such a host callback is not
+    kept by JAX's persistent compilation cache) and a model tabulated per (g, eta) is bound to
+    them.  Another model keeps g as data: a sweep over g compiles once."""
+    if _is_traced(material.eta) or (model.fixed_g and _is_traced(material.g)):
+        return None
+    g = tuple(float(v) for v in np.asarray(material.g).reshape(-1)) if model.fixed_g else None
+    return g, float(np.asarray(material.eta))
+
+
+def with_medium(material: Material, medium) -> Material:
+    """``material`` with eta (and g, where given) the constants ``medium`` (:func:`static_medium`)."""
+    if medium is None:
+        return material
+    g, eta = medium
+    return Material.unchecked(
+        material.sigma_a, material.sigma_s, material.g if g is None else np.asarray(g), np.asarray(eta)
+    )
+
+
 @eqx.filter_jit
-def _pixels(prepared, material, terms, mode, chunk, model: ProfileModel, single_table=None):
+def _pixels(prepared, material, terms, mode, chunk, model: ProfileModel, single_table=None, medium=None):
+    material = with_medium(material, medium)
     material = check_eta(material, prepared.eta, "the scene was prepared with")
     out = prepared.constant
     if "diffusion" in terms:
@@ -139,7 +163,8 @@ def render_pixels(
             f"chunk must be a positive integer dividing the padded pixel count {prepared.position.shape[0]}, "
             f"got {chunk}"
         )
-    return _pixels(prepared, material, terms, mode, int(chunk), model, single_table)
+    medium = static_medium(material, model)
+    return _pixels(prepared, material, terms, mode, int(chunk), model, single_table, medium)
 
 
 def render(

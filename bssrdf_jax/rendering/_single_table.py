@@ -100,7 +100,7 @@ def tabulate_single_scattering(prepared: Prepared, g, n_intervals: int = 128) ->
         prepared: a prepared scene with its single-scattering term.
         g: scalar or (3,), in (-1, 1); the material's g must equal it when rendering.
         n_intervals: path-length intervals (accuracy/speed knob: the evaluation is a (P x 2J)
-            matrix product per channel; see ``benchmarks/tradeoff.py`` for its error).
+            matrix product per channel; its error: docs/validation.md).
     Returns:
         a :class:`SingleScatteringTable` to pass as ``single_table=`` to ``render``/``render_pixels``.
     """

@@ -2,8 +2,9 @@
 regions, :class:`LayeredScene`) and geometry preparation."""
 
 from ._layered import LayeredScene, Region
+from ._lights import DirectionalLight, EnvironmentLight, PointLight, RectLight, SphereLight, parse_light
 from ._prepare import Prepared, prepare
-from ._scene import Camera, DirectionalLight, EnvironmentLight, PointLight, Scene, parse_light
+from ._scene import Camera, Scene
 
 __all__ = [
     "Camera",
@@ -11,9 +12,11 @@ __all__ = [
     "EnvironmentLight",
     "LayeredScene",
     "PointLight",
+    "RectLight",
     "Region",
     "Prepared",
     "Scene",
+    "SphereLight",
     "parse_light",
     "prepare",
 ]

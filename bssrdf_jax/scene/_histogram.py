@@ -13,7 +13,7 @@ like log(samples) where samples are dense, and like samples (a brute-force sum) 
 finer than the sample spacing.  A compiled loop (numba: XLA has no fast scatter or tree walk on
 a CPU), parallel over pixels, float64, memory O(samples + pixels x bins).
 
-What makes it fast (benchmarks/prepare.py times it against the plain walk): bins found without a logarithm or a
+What makes it fast (docs/validation.md: timed against the plain walk): bins found without a logarithm or a
 search (``_bin``), and a cell of up to ``_LEAF_TWO_BINS`` samples that spans only one edge is
 summed by a branch-free loop that the compiler vectorises (``_beyond``: the power beyond the
 edge; the rest is the cell's total), instead of being opened.

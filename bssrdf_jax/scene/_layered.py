@@ -18,7 +18,8 @@ import numpy as np
 import trimesh
 
 from ..physics._material import Material
-from ._scene import Camera, DirectionalLight, EnvironmentLight, PointLight, open_edge_count
+from ._lights import DirectionalLight, PointLight
+from ._scene import Camera, check_lights, open_edge_count
 
 __all__ = ["LayeredScene", "Region"]
 
@@ -128,9 +129,7 @@ class LayeredScene:
         lights = tuple(self.lights) if isinstance(self.lights, list | tuple) else (self.lights,)
         if not lights:
             raise ValueError("LayeredScene.lights must hold at least one light")
-        for light in lights:
-            if not isinstance(light, DirectionalLight | PointLight | EnvironmentLight):
-                raise TypeError(f"unsupported light {type(light).__name__}")
+        check_lights(lights, "LayeredScene", [r.mesh for r in regions if r.inside is None])
         object.__setattr__(self, "lights", lights)
         for r in regions:
             siblings = [s for s in regions if s.inside == r.inside and s.name != r.name]
@@ -149,7 +148,8 @@ class LayeredScene:
                     raise ValueError(
                         f"LayeredScene: region {r.name!r} (eta {r.eta}) meets eta {around} at its boundary: "
                         "a directional or point light cannot be reached through a smooth dielectric; "
-                        "light the scene with an EnvironmentLight, or make every interface index-matched"
+                        "light the scene with an EnvironmentLight, a SphereLight or a RectLight, or make "
+                        "every interface index-matched"
                     )
 
     def region(self, name: str) -> Region:

@@ -28,7 +28,8 @@ from ._geometry import (
     stratified_surface_samples,
 )
 from ._histogram import RadialBins, radial_histogram
-from ._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
+from ._lights import DirectionalLight, EnvironmentLight, PointLight, RectLight, SphereLight
+from ._scene import Scene
 
 __all__ = ["Prepared", "prepare"]
 
@@ -152,7 +153,8 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
     """E_i (n, 3): Fresnel-transmitted irradiance at each surface sample, shadow rays included.
 
     With ``nodes`` (outside cosines, decreasing), (n, K, 3): the same irradiance split among them
-    by the cosine each light arrives at (:func:`incidence_hats`); its sum over K is E_i."""
+    by the cosine each light arrives at (:func:`incidence_hats`); its sum over K is E_i.  An
+    environment or a lamp is sampled with ``n_env_directions`` directions (points) per sample."""
     split = (
         (lambda cos: np.ones(cos.shape + (1,))) if nodes is None else (lambda cos: incidence_hats(cos, nodes))
     )
@@ -186,24 +188,128 @@ def _sample_irradiance(scene, positions, normals, eta, eps, rng, n_env_direction
                 scene.mesh, np.repeat(offset, n_env_directions, axis=0), dirs.reshape(-1, 3)
             ).reshape(cos.shape)
             t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
-            # E = int L T cos dw = pi L E_cos[T V] for cosine-weighted directions
-            amount = np.pi * np.mean(np.where(blocked, 0.0, t)[:, :, None] * split(cos), axis=1)
-            irradiance += amount[:, :, None] * light.radiance
+            # E = int L T cos dw = pi E_cos[L T V] for cosine-weighted directions
+            visible = np.where(blocked, 0.0, t)[:, :, None] * split(cos)  # (n, m, K)
+            if light.is_constant:
+                irradiance += np.pi * np.mean(visible, axis=1)[:, :, None] * (light.radiance * light.scale)
+            else:
+                radiance = light.eval(dirs)  # (n, m, 3)
+                irradiance += np.pi * np.einsum("nmk,nmc->nkc", visible, radiance) / n_env_directions
+        else:  # a lamp: points on it (a sphere's visible cone), shadow rays to each
+            dirs, dist, inv_pdf = _lamp_directions(light, positions, n_env_directions, rng)  # (n, m, ...)
+            cos = np.einsum("nmj,nj->nm", dirs, normals)
+            lit = cos > 0
+            if np.any(lit):
+                rows = np.nonzero(lit)
+                lit[rows] &= ~occluded(scene.mesh, offset[rows[0]], dirs[rows], dist[rows])
+            t = _fresnel(optics.fresnel_transmittance, np.clip(cos, 0, 1), eta)
+            amount = np.where(lit, t * cos * inv_pdf, 0.0)[:, :, None] * split(cos)  # (n, m, K)
+            irradiance += np.mean(amount, axis=1)[:, :, None] * light.radiance
     return irradiance[:, 0] if nodes is None else irradiance
 
 
+def _mirror_reflection(scene, origins, mirror) -> np.ndarray:
+    """(n, 3) the radiance the mirror rays see: the first lamp (its front) before the mesh, else
+    the environment where the mesh does not block them."""
+    radiance = np.zeros((len(origins), 3))
+    blocked = occluded(scene.mesh, origins, mirror)
+    nearest = np.where(blocked, 0.0, np.inf)  # a blocked ray: only a lamp in front of the mesh...
+    if np.any(blocked):
+        _, t_mesh, _ = first_hit(scene.mesh, origins[blocked], mirror[blocked])
+        nearest[blocked] = t_mesh
+    for light in scene.lights:
+        if isinstance(light, EnvironmentLight):
+            radiance[~blocked] += light.eval(mirror[~blocked])
+    for light in scene.lights:
+        if isinstance(light, SphereLight | RectLight):
+            t = light.distance(origins, mirror)
+            closer = t < nearest
+            front = np.ones(len(t), bool) if isinstance(light, SphereLight) else (mirror @ light.normal) < 0
+            radiance[closer] = np.where(front[closer, None], light.radiance, 0.0)
+            nearest = np.minimum(nearest, t)
+    return radiance
+
+
+def _lamp_directions(light, positions, m: int, rng):
+    """Directions (n, m, 3) from each position toward ``m`` points of the lamp, their distances
+    (n, m) and 1 / density (sr) of each direction; 0 where the point faces away (a rectangle's
+    back).  A sphere: uniform over the cone it subtends; a rectangle: uniform over its area."""
+    n = len(positions)
+    if isinstance(light, SphereLight):
+        axis = light.center - positions
+        d2 = np.einsum("ij,ij->i", axis, axis)
+        axis = axis / np.sqrt(d2)[:, None]
+        sin2 = np.minimum(light.radius**2 / d2, 1.0)
+        one_minus_max = sin2 / (1 + np.sqrt(1 - sin2))
+        cells = (np.arange(m)[None, :] + rng.random((n, m))) / m
+        one_minus_cos = cells * one_minus_max[:, None]
+        cos_t = 1 - one_minus_cos
+        sin_t = np.sqrt(np.maximum(0.0, one_minus_cos * (2 - one_minus_cos)))
+        phi = 2 * np.pi * rng.random((n, m))
+        helper = np.where(np.abs(axis[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+        tangent = np.cross(axis, helper)
+        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+        bitangent = np.cross(axis, tangent)
+        dirs = (
+            (sin_t * np.cos(phi))[..., None] * tangent[:, None]
+            + (sin_t * np.sin(phi))[..., None] * bitangent[:, None]
+            + cos_t[..., None] * axis[:, None]
+        )
+        proj = np.einsum("nmj,nj->nm", dirs, light.center - positions)
+        dist = proj - np.sqrt(np.maximum(0.0, proj**2 - (d2[:, None] - light.radius**2)))
+        inv_pdf = np.broadcast_to((2 * np.pi * one_minus_max)[:, None], (n, m))
+        return dirs, dist, inv_pdf
+    side = int(np.ceil(np.sqrt(m)))
+    cells = np.arange(m)[None, :]
+    s = ((cells % side) + rng.random((n, m))) / side * 2 - 1  # a jittered grid per position
+    q = ((cells // side) + rng.random((n, m))) / np.ceil(m / side) * 2 - 1
+    points = light.center + s[..., None] * light.u + q[..., None] * light.v
+    delta = points - positions[:, None]
+    dist = np.linalg.norm(delta, axis=-1)
+    dirs = delta / dist[..., None]
+    cos_l = -(dirs @ light.normal)
+    return dirs, dist, np.where(cos_l > 0, light.area * np.maximum(cos_l, 0.0) / dist**2, 0.0)
+
+
 def _single_scattering_lights(scene, n_env_directions):
-    """Each light as (kind, vector, rgb) for single scattering; the environment as directions."""
+    """Each light as (kind, vector, rgb, normal) for single scattering: a directional beam, a
+    point, or a patch of a lamp (a point whose intensity is rgb times the cosine to ``normal``);
+    the environment as directional beams."""
     out = []
+    rng = np.random.default_rng(12345)
     for light in scene.lights:
         if isinstance(light, DirectionalLight):
-            out.append(("directional", light.direction, light.irradiance))
+            out.append(("directional", light.direction, light.irradiance, None))
         elif isinstance(light, PointLight):
-            out.append(("point", light.position, light.intensity))
+            out.append(("point", light.position, light.intensity, None))
+        elif isinstance(light, EnvironmentLight):
+            directions = fibonacci_sphere(n_env_directions)
+            # an environment as directional beams of irradiance L(-d) 4 pi / n (d: their travel)
+            radiance = light.eval(-directions)
+            for d, rgb in zip(directions, radiance, strict=True):
+                out.append(("directional", d, rgb * 4 * np.pi / n_env_directions, None))
+        elif isinstance(light, SphereLight):
+            # a Lambertian sphere radiates L pi r^2 in every direction: points of its disk as the
+            # object's centre sees it, each an isotropic point light of an n-th of that
+            axis = scene.mesh.bounds.mean(axis=0) - light.center
+            axis /= np.linalg.norm(axis)
+            helper = np.array([1.0, 0, 0]) if abs(axis[0]) < 0.9 else np.array([0, 1.0, 0])
+            tangent = np.cross(axis, helper)
+            tangent /= np.linalg.norm(tangent)
+            bitangent = np.cross(axis, tangent)
+            k = np.arange(n_env_directions) + 0.5
+            radius = light.radius * np.sqrt(k / n_env_directions)  # a sunflower disk: even in area
+            angle = np.pi * (1 + 5**0.5) * k
+            for rho, phi in zip(radius, angle, strict=True):
+                rim = np.sqrt(max(light.radius**2 - rho**2, 0.0))
+                point = light.center + rho * (np.cos(phi) * tangent + np.sin(phi) * bitangent) + rim * axis
+                out.append(
+                    ("point", point, light.radiance * np.pi * light.radius**2 / n_env_directions, None)
+                )
         else:
-            for d in fibonacci_sphere(n_env_directions):
-                # a constant environment as directional beams of irradiance L * 4 pi / n
-                out.append(("directional", d, light.radiance * 4 * np.pi / n_env_directions))
+            points, normals = light.surface_points(n_env_directions, rng)
+            for point, normal in zip(points, normals, strict=True):
+                out.append(("patch", point, light.radiance * light.area / n_env_directions, normal))
     return out
 
 
@@ -235,7 +341,7 @@ def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_en
     cos_scatter = np.zeros_like(path)
     weight = np.zeros((n_pix, len(lights), n_nodes + 1, 3))
     flat = points.reshape(-1, 3)
-    for li, (kind, vector, rgb) in enumerate(lights):
+    for li, (kind, vector, rgb, facing) in enumerate(lights):
         if kind == "directional":
             travel = np.broadcast_to(vector, flat.shape)
         else:
@@ -255,6 +361,9 @@ def _single_geometry(scene, hit_pos, normals, view_dirs, eta, eps, n_nodes, n_en
             to_light = vector - entry
             dist = np.linalg.norm(to_light, axis=1)
             power = rgb[None, :] / np.maximum(dist, 1e-12)[:, None] ** 2
+            if facing is not None:  # a lamp's patch: Lambertian emission, its front only
+                cos_l = -np.einsum("ij,j->i", to_light, facing) / np.maximum(dist, 1e-12)
+                power = power * np.maximum(cos_l, 0.0)[:, None]
             visible = ok.copy()
             visible[ok] &= ~occluded(mesh, entry[ok] + eps * n_i[ok], -travel[ok], dist[ok])
         refracted, cos_i_out, cos_i_in = refract(travel, n_i, eta)
@@ -402,13 +511,9 @@ def prepare(
     pixel_direct = _sample_irradiance(scene, hit_pos, normals, 1.0, eps, rng, n_env_directions)
 
     constant = np.zeros((len(pixel_index), 3))
-    env = [light for light in scene.lights if isinstance(light, EnvironmentLight)]
-    if env and eta != 1.0:
-        mirror = view + 2.0 * cos_o[:, None] * normals
-        blocked = occluded(mesh, hit_pos + eps * normals, mirror)
-        reflect = _fresnel(optics.fresnel_reflectance, cos_o, eta)
-        for light in env:
-            constant += np.where(blocked, 0.0, reflect)[:, None] * light.radiance
+    if eta != 1.0:  # the smooth boundary's mirror image of the environment and of any lamp
+        constant = _mirror_reflection(scene, hit_pos + eps * normals, view + 2.0 * cos_o[:, None] * normals)
+        constant *= _fresnel(optics.fresnel_reflectance, cos_o, eta)[:, None]
 
     stage("pixel irradiance")
     ss = (None,) * 5

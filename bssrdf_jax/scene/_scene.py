@@ -1,12 +1,8 @@
 """Scene description: mesh (mm), camera, lights.  Conventions follow Mitsuba 3.
 
-- ``Camera``: Mitsuba's ``perspective`` sensor with ``fov_axis="x"`` and ``to_world =
-  look_at(origin, target, up)``; pixel (0, 0) is the top-left; images are (H, W, 3) float32
-  linear radiance.
-- ``DirectionalLight``: Mitsuba's ``directional``: ``direction`` is the direction of travel,
-  ``irradiance`` is received by a surface facing the beam.
-- ``PointLight``: Mitsuba's ``point``: ``intensity`` in W/sr (per unit of radiance units).
-- ``EnvironmentLight``: Mitsuba's ``constant``: uniform ``radiance`` from every direction.
+``Camera`` is Mitsuba's ``perspective`` sensor with ``fov_axis="x"`` and ``to_world =
+look_at(origin, target, up)``; pixel (0, 0) is the top-left; images are (H, W, 3) float32 linear
+radiance.  The lights and their conventions are in :mod:`._lights`.
 """
 
 from __future__ import annotations
@@ -16,33 +12,29 @@ import dataclasses
 import numpy as np
 import trimesh
 
+from ._lights import (
+    AREA_LIGHTS,
+    LIGHTS,
+    DirectionalLight,
+    EnvironmentLight,
+    PointLight,
+    RectLight,
+    SphereLight,
+    _vector,
+    parse_light,
+)
+
 __all__ = [
     "Camera",
     "DirectionalLight",
     "EnvironmentLight",
     "PointLight",
+    "RectLight",
     "Scene",
+    "SphereLight",
     "open_edge_count",
     "parse_light",
 ]
-
-
-def _vector(name: str, value, size: int = 3) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.shape == () and size == 3:
-        array = np.full(3, float(array))
-    if array.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {array.tolist()}")
-    return array
-
-
-def _color(name: str, value) -> np.ndarray:
-    array = _vector(name, value)
-    if np.any(array < 0):
-        raise ValueError(f"{name} must be >= 0 in every channel, got {array.tolist()}")
-    return array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,80 +97,6 @@ class Camera:
         return np.broadcast_to(self.origin, directions.shape).copy(), directions
 
 
-@dataclasses.dataclass(frozen=True)
-class DirectionalLight:
-    """Collimated light travelling along ``direction``; ``irradiance`` (RGB) on a facing surface."""
-
-    direction: np.ndarray
-    irradiance: np.ndarray
-
-    def __post_init__(self):
-        direction = _vector("DirectionalLight.direction", self.direction)
-        if np.linalg.norm(direction) == 0:
-            raise ValueError("DirectionalLight.direction must be non-zero")
-        object.__setattr__(self, "direction", direction / np.linalg.norm(direction))
-        object.__setattr__(self, "irradiance", _color("DirectionalLight.irradiance", self.irradiance))
-
-
-@dataclasses.dataclass(frozen=True)
-class PointLight:
-    """Isotropic point light at ``position`` (mm) with radiant ``intensity`` (RGB, W/sr)."""
-
-    position: np.ndarray
-    intensity: np.ndarray
-
-    def __post_init__(self):
-        object.__setattr__(self, "position", _vector("PointLight.position", self.position))
-        object.__setattr__(self, "intensity", _color("PointLight.intensity", self.intensity))
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvironmentLight:
-    """Constant environment of uniform ``radiance`` (RGB) from every direction."""
-
-    radiance: np.ndarray
-
-    def __post_init__(self):
-        object.__setattr__(self, "radiance", _color("EnvironmentLight.radiance", self.radiance))
-
-
-def parse_light(spec: str):
-    """A light from its text form (the command line's ``--light``):
-
-    ``dir:DX,DY,DZ[:E]`` (:class:`DirectionalLight`, direction of travel, irradiance E, default 1),
-    ``point:X,Y,Z[:I]`` (:class:`PointLight`, mm, intensity I, default 1000) or ``env[:L]``
-    (:class:`EnvironmentLight`, radiance L, default 1); E, I, L one number or R,G,B.
-
-    Raises:
-        ValueError: naming the part of ``spec`` that is wrong.
-    """
-    parts = str(spec).split(":")
-    kind = parts[0]
-
-    def triple(text, name):
-        try:
-            values = [float(v) for v in text.split(",")]
-        except ValueError:
-            raise ValueError(f"light {spec!r}: {name} must be numbers, got {text!r}") from None
-        if len(values) == 1:
-            values *= 3
-        if len(values) != 3:
-            raise ValueError(f"light {spec!r}: {name} needs 1 or 3 numbers")
-        return values
-
-    if kind == "dir" and len(parts) in (2, 3):
-        return DirectionalLight(
-            triple(parts[1], "direction"), triple(parts[2], "irradiance") if len(parts) == 3 else 1.0
-        )
-    if kind == "point" and len(parts) in (2, 3):
-        return PointLight(
-            triple(parts[1], "position"), triple(parts[2], "intensity") if len(parts) == 3 else 1000.0
-        )
-    if kind == "env" and len(parts) in (1, 2):
-        return EnvironmentLight(triple(parts[1], "radiance") if len(parts) == 2 else 1.0)
-    raise ValueError(f"light {spec!r}: expected dir:DX,DY,DZ[:E], point:X,Y,Z[:I] or env[:L]")
-
-
 def open_edge_count(mesh: trimesh.Trimesh) -> int:
     """Number of edges used by exactly one face (0 for a closed surface)."""
     edges = np.sort(mesh.edges, axis=1)
@@ -212,9 +130,38 @@ class Scene:
         lights = tuple(self.lights) if isinstance(self.lights, list | tuple) else (self.lights,)
         if not lights:
             raise ValueError("Scene.lights must hold at least one light")
-        for light in lights:
-            if not isinstance(light, DirectionalLight | PointLight | EnvironmentLight):
-                raise TypeError(f"unsupported light {type(light).__name__}")
+        check_lights(lights, "Scene", [self.mesh])
         object.__setattr__(self, "lights", lights)
         if bool(self.mesh.contains(self.camera.origin[None, :])[0]):
             raise ValueError("Scene.camera.origin is inside the mesh")
+
+
+def check_lights(lights, owner: str, meshes) -> None:
+    """Refuse unknown light types, more than one environment, and area lights that touch or lie
+    inside any of the (closed) ``meshes``."""
+    for light in lights:
+        if not isinstance(light, LIGHTS):
+            raise TypeError(f"{owner}.lights: unsupported light {type(light).__name__}")
+    if sum(isinstance(light, EnvironmentLight) for light in lights) > 1:
+        raise ValueError(f"{owner}.lights may hold at most one EnvironmentLight")
+    rng = np.random.default_rng(0)
+    for k, light in enumerate(lights):
+        if not isinstance(light, AREA_LIGHTS):
+            continue
+        points, _ = light.surface_points(256, rng)
+        if isinstance(light, SphereLight):
+            points = np.concatenate([points, light.center[None]])
+        for mesh in meshes:
+            inside = np.any(mesh.contains(points))
+            if isinstance(light, SphereLight) and not inside:
+                # a sphere that cuts the surface between the sampled points: the surface's distance
+                triangles = mesh.triangles
+                closest = trimesh.triangles.closest_point(
+                    triangles, np.broadcast_to(light.center, (len(triangles), 3))
+                )
+                inside = bool(np.min(np.linalg.norm(closest - light.center, axis=1)) <= light.radius)
+            if inside:
+                raise ValueError(
+                    f"{owner}.lights[{k}] ({type(light).__name__}) lies inside or across the object: an "
+                    "area light must be outside every mesh of the scene"
+                )

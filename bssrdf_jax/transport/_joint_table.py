@@ -46,7 +46,7 @@ class JointPathTable(eqx.Module):
     Attributes:
         table: (J1, J2, K1, K2, C * P * S) Monte Carlo means; variance: the same shape, their
             variances.
-        light_color: (S, 3); pixel_index: (P,) rows of the flattened image; background: (3,).
+        light_color: (S, 3); pixel_index: (P,) rows of the flattened image; background: (3,) or (H * W, 3).
         regions: the two free regions' names; log_sigma_t, s_nodes: per region, the nodes.
         alpha0: per region the top albedo walked; g, eta: per region, fixed.
         stats: settings and cost of the trace.
@@ -157,7 +157,7 @@ class JointPathTable(eqx.Module):
         if check and not any(_is_traced(m.sigma_a) for m in materials):
             self.check_materials(materials)
         coordinates = self._coordinates(materials)
-        if check:
+        if check and any(_is_traced(m.sigma_a) for m in materials):  # (checked above when concrete)
             first = eqx.error_if(
                 coordinates[0][0],
                 ~self._inside(coordinates),
@@ -339,7 +339,7 @@ def trace_joint_paths(
         jnp.asarray(var.reshape(flat_shape), dtype),
         jnp.asarray(colors, dtype),
         jnp.asarray(rows, jnp.int32),
-        jnp.asarray(colors[-1] if walker.has_env else np.zeros(3), dtype),
+        jnp.asarray(walker.background(scene.camera, seed), dtype),
         regions,
         tuple(tuple(float(v) for v in np.log(ladder)) for ladder in ladders),
         tuple(tuple(float(v) for v in nodes) for nodes in s_grids),

@@ -14,9 +14,12 @@ scatterings multiplies its weights w_k by albedo_k / alpha0 (exact at every albe
 :mod:`._walk`), so a path adds its contribution times w1_k * w2_l to every pair of nodes (k, l);
 the other regions absorb by weight (each scattering multiplies the path's weight by their
 albedo; Russian roulette once it falls below 0.05: unbiased, and far less noisy than roulette at
-every scattering: the table's noise is what limits a layered fit).  Next-event connections to delta lights (only with every interface
-index-matched: the caller checks) count the optical depth of every region the shadow ray
-crosses.
+every scattering: the table's noise is what limits a layered fit).  Lights are reached as in
+:mod:`._walk` (see :mod:`._emitters`): with every interface index-matched by next-event
+connections at every scattering vertex, whose shadow rays count the optical depth of every region
+they cross (delta lights need them: the caller checks), lamps and a map combined with the path's
+own hits by MIS; through any smooth dielectric only by the paths that leave and hit a lamp or
+escape.
 """
 
 from __future__ import annotations
@@ -25,6 +28,17 @@ import numba
 import numpy as np
 
 from ._bvh import closest_hit
+from ._emitters import (
+    env_eval,
+    env_pdf,
+    env_sample,
+    nearest_lamp,
+    power_heuristic,
+    rect_pdf,
+    sample_rect,
+    sample_sphere,
+    sphere_cone_pdf,
+)
 from ._walk import _GOLDEN, _M1, _hg, _interface, _mix, _sample_hg, _uniform
 
 __all__ = ["walk_layered_pixels"]
@@ -114,7 +128,13 @@ def walk_layered_pixels(
     ratios2,
     light_dirs,
     point_positions,
-    has_env,
+    spheres,
+    rects,
+    env_kind,
+    env_texture,
+    env_cdf_rows,
+    env_cdf_cells,
+    nee,
     eps,
     max_scatter,
     face_inner,
@@ -136,7 +156,8 @@ def walk_layered_pixels(
     first free region's index and node ratios albedo_k / alpha0; ``free2``, ``ratios2`` (L,):
     the second's (-1 and [1.0] for one free region).
     ``face_inner``, ``face_outer``: (T,) per face in BVH order, the regions on its two sides.
-    Slots as in :func:`._walk.walk_pixels`.  Also returns per pixel the scattering events, the
+    Lights and slots as in :func:`._walk.walk_pixels`; ``nee``: whether every interface is
+    index-matched (next-event connections).  Also returns per pixel the scattering events, the
     paths cut at ``max_scatter`` scatterings or interface hits, and the paths that lost their
     region (leaks).
     """
@@ -145,7 +166,10 @@ def walk_layered_pixels(
     n_nodes2 = ratios2.shape[0]
     n_dir = light_dirs.shape[0]
     n_point = point_positions.shape[0]
-    n_slots = n_dir + n_point + (1 if has_env else 0)
+    n_lamps = spheres.shape[0] + rects.shape[0]
+    lamp_slot = n_dir + n_point
+    env_slot = lamp_slot + n_lamps
+    n_slots = env_slot + (1 if env_kind == 1 else 3 if env_kind == 2 else 0)
     sums = np.zeros((n_pixels, n_slots, n_nodes, n_nodes2))
     squares = np.zeros((n_pixels, n_slots, n_nodes, n_nodes2))
     events = np.zeros(n_pixels, np.int64)
@@ -178,12 +202,36 @@ def walk_layered_pixels(
             region = 0
             n = 0
             hits = 0
+            vx, vy, vz, p_phase = x, y, z, 0.0  # the last scattering vertex, its phase density
             while True:
                 t_hit, face = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
+                if region == 0 and n_lamps:
+                    t_lamp, lamp, front = nearest_lamp(x, y, z, dx, dy, dz, spheres, rects)
+                    if t_lamp < t_hit:  # a lamp first: its light, and the path ends (lamps are black)
+                        if front:
+                            weight = 1.0
+                            if nee and n > 0:
+                                if lamp < spheres.shape[0]:
+                                    p_lamp = sphere_cone_pdf(vx, vy, vz, spheres[lamp])
+                                else:
+                                    hx, hy, hz = x + t_lamp * dx, y + t_lamp * dy, z + t_lamp * dz
+                                    p_lamp = rect_pdf(vx, vy, vz, hx, hy, hz, rects[lamp - spheres.shape[0]])
+                                weight = power_heuristic(p_phase, p_lamp)
+                            _add(acc, lamp_slot + lamp, weight * fixed_weight, w, w2)
+                        break
                 if t_hit == np.inf:
                     if region == 0:  # escapes: the environment
-                        if has_env:
-                            _add(acc, n_slots - 1, fixed_weight, w, w2)
+                        if env_kind == 1:
+                            _add(acc, env_slot, fixed_weight, w, w2)
+                        elif env_kind == 2:
+                            radiance = env_eval(env_texture, dx, dy, dz)
+                            weight = 1.0
+                            if nee and n > 0:
+                                weight = power_heuristic(
+                                    p_phase, env_pdf(env_cdf_rows, env_cdf_cells, dx, dy, dz)
+                                )
+                            for c in range(3):
+                                _add(acc, env_slot + c, weight * radiance[c] * fixed_weight, w, w2)
                     else:  # lost the mesh from inside (a crack): drop the path
                         leaks[ip] += 1
                     break
@@ -250,6 +298,47 @@ def walk_layered_pixels(
                             / (r * r)
                         )
                         _add(acc, n_dir + j, c, w, w2)
+                if nee:
+                    for j in range(n_lamps):  # each lamp: a point on it, MIS against the phase function
+                        u1, state = _uniform(state)
+                        u2, state = _uniform(state)
+                        if j < spheres.shape[0]:
+                            lx, ly, lz, dist, p_lamp = sample_sphere(x, y, z, spheres[j], u1, u2)
+                        else:
+                            lx, ly, lz, dist, p_lamp = sample_rect(
+                                x, y, z, rects[j - spheres.shape[0]], u1, u2
+                            )
+                        if p_lamp <= 0.0:
+                            continue
+                        t_lamp, lamp, front = nearest_lamp(x, y, z, lx, ly, lz, spheres, rects)
+                        if lamp != j or not front:
+                            continue
+                        depth = _optical_depth(
+                            x, y, z, lx, ly, lz, region, t_lamp, sigma_t, face_inner, face_outer, eps,
+                            lower, upper, first, count, v0, e1, e2,
+                        )  # fmt: skip
+                        if depth <= 40.0:
+                            f = _hg(lx * dx + ly * dy + lz * dz, g[region])
+                            c = a_weight * f * np.exp(-depth) * power_heuristic(p_lamp, f) / p_lamp
+                            _add(acc, lamp_slot + j, c, w, w2)
+                    if env_kind == 2:
+                        u1, state = _uniform(state)
+                        u2, state = _uniform(state)
+                        u3, state = _uniform(state)
+                        u4, state = _uniform(state)
+                        lx, ly, lz, p_env = env_sample(env_cdf_rows, env_cdf_cells, u1, u2, u3, u4)
+                        t_lamp, _, _ = nearest_lamp(x, y, z, lx, ly, lz, spheres, rects)
+                        if p_env > 0.0 and t_lamp == np.inf:
+                            depth = _optical_depth(
+                                x, y, z, lx, ly, lz, region, np.inf, sigma_t, face_inner, face_outer, eps,
+                                lower, upper, first, count, v0, e1, e2,
+                            )  # fmt: skip
+                            if depth <= 40.0:
+                                f = _hg(lx * dx + ly * dy + lz * dz, g[region])
+                                c = a_weight * f * np.exp(-depth) * power_heuristic(p_env, f) / p_env
+                                radiance = env_eval(env_texture, lx, ly, lz)
+                                for ch in range(3):
+                                    _add(acc, env_slot + ch, c * radiance[ch], w, w2)
                 if region == free or region == free2:  # walked at alpha0: absorption by roulette
                     u, state = _uniform(state)
                     if u > a:
@@ -266,7 +355,9 @@ def walk_layered_pixels(
                     break
                 u1, state = _uniform(state)
                 u2, state = _uniform(state)
+                ox, oy, oz = dx, dy, dz
                 dx, dy, dz = _sample_hg(dx, dy, dz, g[region], u1, u2)
+                vx, vy, vz, p_phase = x, y, z, _hg(ox * dx + oy * dy + oz * dz, g[region])
             for j in range(n_slots):
                 for k in range(n_nodes):
                     for m in range(n_nodes2):

@@ -15,9 +15,11 @@ entry's node values are first replaced by their least-squares cubic spline in ln
 pieces (:func:`sigma_t_smoothing`).  The three channels read the same table (the lights' colours
 multiply).
 
-Supported: any closed mesh; eta = 1 (index-matched) with directional, point and environment
-lights; eta != 1 (a smooth dielectric boundary: Fresnel reflection and refraction, total internal
-reflection) with an environment light.  Units: mm, mm^-1.
+Supported: any closed mesh; eta = 1 (index-matched) with directional, point, area (sphere,
+rectangle) and environment lights (constant or a map), connected by next-event estimation with
+MIS; eta != 1 (a smooth dielectric boundary: Fresnel reflection and refraction, total internal
+reflection) with area and environment lights, found by the paths that refract out (a delta light
+cannot be reached through a delta interface).  Units: mm, mm^-1.
 """
 
 from __future__ import annotations
@@ -34,8 +36,9 @@ import numpy as np
 from ..physics._material import Material, _is_traced
 from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
-from ..scene._scene import DirectionalLight, EnvironmentLight, PointLight, Scene
+from ..scene._scene import Scene
 from ._bvh import build_bvh
+from ._emitters import Emitters
 from ._layered_walk import walk_layered_pixels
 from ._walk import walk_pixels
 
@@ -50,7 +53,7 @@ __all__ = [
     "walk_direct",
 ]
 
-DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (benchmarks/own_shape.py measures it)
+DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (measured: docs/validation.md)
 DEFAULT_ALBEDO_NODES = 48
 DEFAULT_SPP = 256
 DEFAULT_RELATIVE_STD = 0.05  # what max_spp refines a pixel's estimate towards
@@ -68,7 +71,8 @@ class PathTable(eqx.Module):
         variance: (J, K, C * P * S) the variance of each entry's Monte Carlo mean.
         light_color: (S, 3) RGB of each light slot (irradiance, intensity or radiance).
         pixel_index: (P,) rows of the flattened (height * width) image.
-        background: (3,) radiance of pixels that miss the object (the environment's).
+        background: (3,) or (H * W, 3) radiance of pixels that miss the object (the
+            environment's, and any lamp in view).
         log_sigma_t: (J,) ln of the extinction nodes (mm^-1); s_nodes: (K,) albedo nodes in s.
         alpha0: the top albedo walked; g, eta: the fixed phase asymmetry and index.
         stats: settings and cost of the trace (spp, events, seconds, leaks, cut paths).
@@ -162,7 +166,7 @@ class PathTable(eqx.Module):
         if check and not _is_traced(material.sigma_a):
             self.check_material(material)
         log_sigma_t, s = self._coordinates(material)
-        if check:
+        if check and _is_traced(material.sigma_a):  # (checked above when concrete)
             log_sigma_t = eqx.error_if(
                 log_sigma_t,
                 ~jnp.all(self._inside(log_sigma_t, s)),
@@ -306,35 +310,37 @@ def _pixels_of_object(mesh, camera) -> np.ndarray:
     return np.flatnonzero(grown.reshape(-1))
 
 
-def _lights(scene):
-    """(directions (D, 3), positions (Q, 3), has_env, colours (S, 3)): slots in the walk's order."""
-    directional = [x for x in scene.lights if isinstance(x, DirectionalLight)]
-    point = [x for x in scene.lights if isinstance(x, PointLight)]
-    env = [x for x in scene.lights if isinstance(x, EnvironmentLight)]
-    if len(env) > 1:
-        raise ValueError("a scene may have at most one EnvironmentLight")
-    if len(directional) + len(point) + len(env) != len(scene.lights):
-        raise TypeError("scene lights must be DirectionalLight, PointLight or EnvironmentLight")
-    colors = [x.irradiance for x in directional] + [x.intensity for x in point] + [x.radiance for x in env]
-    return (
-        np.asarray([x.direction for x in directional], np.float64).reshape(-1, 3),
-        np.asarray([x.position for x in point], np.float64).reshape(-1, 3),
-        bool(env),
-        np.asarray(colors, np.float64).reshape(-1, 3),
-    )
+def _emitters(scene, eta_matched: bool) -> Emitters:
+    """The scene's lights for the walk, refusing delta lights behind a smooth dielectric."""
+    emitters = Emitters(scene.lights)
+    if not eta_matched and emitters.has_delta:
+        raise ValueError(
+            "a directional or point light cannot be reached through a smooth dielectric boundary "
+            "(a delta light seen through a delta interface): light the scene with an EnvironmentLight, "
+            "a SphereLight or a RectLight, or make the boundary index-matched (eta = 1)"
+        )
+    return emitters
 
 
-class _Walker:
+def _background(emitters: Emitters, camera, seed: int) -> np.ndarray:
+    """(3,) for a scene whose background is uniform, else (H * W, 3) (see Emitters.background)."""
+    image = emitters.background(camera, np.random.default_rng([int(seed), 7]))
+    return image[0] if np.all(image == image[:1]) else image
+
+
+class _WalkerBase:
+    emitters: Emitters
+
+    def background(self, camera, seed: int) -> np.ndarray:
+        return _background(self.emitters, camera, seed)
+
+
+class _Walker(_WalkerBase):
     """The material-independent set-up of a scene's walks: BVH, pixels, camera frame, lights."""
 
     def __init__(self, scene: Scene, eta: float = 1.0):
-        self.dirs, self.points, self.has_env, self.colors = _lights(scene)
-        if eta != 1.0 and len(self.dirs) + len(self.points):
-            raise ValueError(
-                f"with eta = {eta} (a smooth dielectric boundary) a path cannot reach a directional "
-                "or point light (a delta light seen through a delta interface): light the scene "
-                "with an EnvironmentLight, or use eta = 1"
-            )
+        self.emitters = _emitters(scene, eta == 1.0)
+        self.colors = self.emitters.colors
         self.eta = float(eta)
         self.bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
         self.rows = _pixels_of_object(scene.mesh, scene.camera).astype(np.int64)
@@ -345,8 +351,7 @@ class _Walker:
     def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0, channel=0):
         return walk_pixels(
             rows, *self.camera, int(spp), int(first_sample), int(seed), float(sigma_t), float(alpha0),
-            float(g), self.eta, ratios,
-            self.dirs, self.points, self.has_env, self.eps, int(max_scatter), *self.bvh.arrays(),
+            float(g), self.eta, ratios, *self.emitters.arrays(), self.eps, int(max_scatter), *self.bvh.arrays(),
         )  # fmt: skip
 
 
@@ -354,13 +359,18 @@ def _camera_arguments(cam):
     return (cam.width, cam.height, cam.origin, *cam.frame(), float(np.tan(np.radians(cam.fov_deg) / 2)))
 
 
-class _LayeredWalker:
+class _LayeredWalker(_WalkerBase):
     """The same for a :class:`LayeredScene` with one or two free regions: every region's faces in
     one BVH, labelled with the regions on their two sides; the fixed regions' coefficients per
     channel (``n_channels`` 1 when they are grey)."""
 
     def __init__(self, scene: LayeredScene, region):
-        self.dirs, self.points, self.has_env, self.colors = _lights(scene)
+        matched = all(
+            r.eta == (1.0 if r.inside is None else scene.region(r.inside).eta) for r in scene.regions
+        )
+        self.emitters = _emitters(scene, matched)
+        self.colors = self.emitters.colors
+        self.nee = bool(matched)
         names = scene.names
         free = (region,) if isinstance(region, str) else tuple(region)
         for name in free:
@@ -425,7 +435,7 @@ class _LayeredWalker:
             rows, *self.camera, int(spp), int(first_sample), int(seed), sigma_t_regions, albedo_regions,
             g_regions, self.eta, int(first), np.asarray(ratios1, np.float64), int(second),
             np.asarray(ratios2, np.float64),
-            self.dirs, self.points, self.has_env, self.eps, int(max_scatter), self.face_inner, self.face_outer,
+            *self.emitters.arrays(), self.nee, self.eps, int(max_scatter), self.face_inner, self.face_outer,
             *self.bvh.arrays(),
         )  # fmt: skip
 
@@ -480,9 +490,11 @@ def walk_direct(
     max_scatter: int = 10**6,
     region: str | None = None,
     progress: bool = False,
+    pixels=None,
 ):
     """The walk at ``material``'s exact per-channel extinction and albedo, no table: (values (P,
-    3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order).
+    3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order),
+    or for ``pixels`` ((P,) rows of the flattened H * W image) alone.
 
     What a :class:`PathTable` interpolates, for checking it; with a :class:`LayeredScene`, its
     exact render: with ``region`` (and ``material``, default the region's own medium) that
@@ -501,6 +513,11 @@ def walk_direct(
             raise ValueError("the LayeredScene has no region with a medium")
         return _walk_layered_media(scene, spp, seed, max_scatter, progress)
     walker, g, material = _walker_for(scene, material, region)
+    if pixels is not None:
+        walker.rows = np.asarray(pixels, np.int64).reshape(-1)
+        size = scene.camera.height * scene.camera.width
+        if np.any((walker.rows < 0) | (walker.rows >= size)):
+            raise ValueError(f"pixels must be rows of the {size}-pixel image")
     values = np.zeros((len(walker.rows), 3))
     variance = np.zeros_like(values)
     from tqdm.auto import tqdm
@@ -563,9 +580,7 @@ def render_direct(scene, spp: int = DEFAULT_SPP, seed: int = 0, progress: bool =
     rows = _pixels_of_object(scene.outer_mesh, scene.camera)
     cam = scene.camera
     image = np.zeros((cam.height * cam.width, 3))
-    env = [x for x in scene.lights if isinstance(x, EnvironmentLight)]
-    if env:
-        image[:] = env[0].radiance
+    image[:] = _background(Emitters(scene.lights), cam, seed)
     std = np.zeros_like(image)
     image[rows] = values
     std[rows] = np.sqrt(variance)
@@ -591,11 +606,11 @@ def trace_paths(
     """Trace the path table of ``scene`` for materials near ``around``.
 
     Args:
-        scene: a :class:`Scene` (closed mesh in mm, camera, lights: directional, point, at most
-            one environment), or a :class:`LayeredScene` with ``region``: the table varies that
+        scene: a :class:`Scene` (closed mesh in mm, camera, lights: directional, point, sphere,
+            rectangle, at most one environment), or a :class:`LayeredScene` with ``region``: the table varies that
             region's material, the other regions keep the scene's.
-        around: a material guess (mm^-1): its g and eta are the table's (eta != 1: environment
-            light only, the boundary a smooth dielectric; for a layered region, eta must be the
+        around: a material guess (mm^-1): its g and eta are the table's (eta != 1: area and
+            environment lights only, the boundary a smooth dielectric; for a layered region, eta must be the
             region's index); its extinctions set the default ladder and its albedos the default
             alpha0.  For a layered scene, None: the region's own medium.
         sigma_t_range: (low, high) extinction covered, mm^-1 (default: the guess's lowest sigma_t
@@ -611,7 +626,7 @@ def trace_paths(
             nodes, worst channel) gets more paths, up to ``max_spp``, at every node (the same
             paths at every node, so the interpolation stays smooth).  Dim pixels far from the
             light need them: there a camera path rarely reaches the lit region and the estimate
-            is heavy-tailed (see benchmarks/own_shape.py).
+            is heavy-tailed (docs/validation.md).
         region: with a :class:`LayeredScene`, the name of the region whose material varies.
             When the other regions' coefficients differ between channels, each channel is
             walked (and tabulated) separately: three times the cost.
@@ -752,7 +767,7 @@ def trace_paths(
         jnp.asarray(flat_var, dtype),
         jnp.asarray(colors, dtype),
         jnp.asarray(rows, jnp.int32),
-        jnp.asarray(colors[-1] if walker.has_env else np.zeros(3), dtype),
+        jnp.asarray(walker.background(scene.camera, seed), dtype),
         tuple(float(v) for v in np.log(nodes)),
         tuple(float(v) for v in s_nodes),
         int(scene.camera.height),

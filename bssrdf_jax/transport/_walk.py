@@ -2,13 +2,15 @@
 
 One walk per (pixel, sample), in optical length ``sigma_t`` (mm^-1) and at the top albedo
 ``alpha0``: free flights ``-ln(u) / sigma_t``, Henyey-Greenstein scattering, Russian roulette with
-survival ``alpha0`` at every scattering, and a next-event connection to every delta light at every
-scattering vertex (the transmittance along the shadow ray counts every in-mesh segment).  The
-boundary is index-matched (eta = 1: crossed straight) or a smooth dielectric of relative index
-eta: at every hit the path reflects with the Fresnel reflectance's probability (total internal
-reflection included) or refracts (Snell), weight 1 either way.  A delta light cannot be reached
-through a smooth dielectric, so with eta != 1 the only light is the environment, picked up when a
-path leaves (the eta^2 radiance factors of entering and leaving cancel).  A path of n scatterings that a medium of albedo
+survival ``alpha0`` at every scattering.  The boundary is index-matched (eta = 1: crossed
+straight) or a smooth dielectric of relative index eta: at every hit the path reflects with the
+Fresnel reflectance's probability (total internal reflection included) or refracts (Snell),
+weight 1 either way.  How each kind of light is reached is in :mod:`._emitters`: at eta = 1 by
+next-event connections at every scattering vertex (the transmittance along the shadow ray counts
+every in-mesh segment; lamps and an environment map combined with the path's own hits by MIS);
+through a smooth dielectric only by the paths that leave and hit a lamp or escape to the
+environment (the eta^2 radiance factors of entering and leaving cancel), so there a delta light
+cannot be reached at all.  A path of n scatterings that a medium of albedo
 alpha would weight alpha^n is drawn with probability alpha0^(n-1) (or alpha0^n for an escape), so
 its contribution at alpha is exactly (alpha / alpha0)^n times the tallied one: the walk keeps
 w_k = (alpha_k / alpha0)^n for every albedo node k and adds each contribution to all of them at
@@ -26,6 +28,17 @@ import numba
 import numpy as np
 
 from ._bvh import closest_hit
+from ._emitters import (
+    env_eval,
+    env_pdf,
+    env_sample,
+    nearest_lamp,
+    power_heuristic,
+    rect_pdf,
+    sample_rect,
+    sample_sphere,
+    sphere_cone_pdf,
+)
 
 __all__ = ["walk_pixels"]
 
@@ -157,6 +170,21 @@ def _inside_length(x, y, z, dx, dy, dz, t_stop, sigma_t, eps, lower, upper, firs
         inside = not inside
 
 
+@numba.njit(cache=True)
+def _shadow(
+    x, y, z, dx, dy, dz, t_stop, sigma_t, eps, spheres, rects, lower, upper, first, count, v0, e1, e2
+):
+    """exp(-sigma_t x the in-mesh length) along the ray up to ``t_stop`` (inf: to infinity), 0 where
+    a lamp blocks it first (closer than ``t_stop`` less a relative 1e-7) or the depth exceeds 40."""
+    t_lamp, _, _ = nearest_lamp(x, y, z, dx, dy, dz, spheres, rects)
+    if t_lamp < t_stop * (1.0 - 1e-7):
+        return 0.0
+    length = _inside_length(x, y, z, dx, dy, dz, t_stop, sigma_t, eps, lower, upper, first, count, v0, e1, e2)
+    if length * sigma_t > 40.0:
+        return 0.0
+    return np.exp(-sigma_t * length)
+
+
 @numba.njit(parallel=True, cache=True)
 def walk_pixels(
     pixel_rows,
@@ -177,7 +205,12 @@ def walk_pixels(
     ratios,
     light_dirs,
     point_positions,
-    has_env,
+    spheres,
+    rects,
+    env_kind,
+    env_texture,
+    env_cdf_rows,
+    env_cdf_cells,
     eps,
     max_scatter,
     lower,
@@ -191,17 +224,21 @@ def walk_pixels(
     """Sums and sums of squares (P, slots, K) of the paths' totals per light slot and albedo node,
     over samples ``first_sample .. first_sample + spp - 1`` of each pixel.
 
-    Slots: the directional lights (unit irradiance), then the point lights (unit intensity), then
-    the environment (unit radiance) if ``has_env``.  Also returns per pixel the number of
-    scattering events, of paths cut at ``max_scatter`` scatterings or boundary hits, and of paths
-    that lost the mesh (leaks).  ``eta``: the boundary's relative index (1: index-matched; else
-    the caller passes no delta light).
+    Lights and slots as :class:`._emitters.Emitters` describes them (``light_dirs`` ...
+    ``env_cdf_cells``: its :meth:`~._emitters.Emitters.arrays`).  Also returns per pixel the
+    number of scattering events, of paths cut at ``max_scatter`` scatterings or boundary hits,
+    and of paths that lost the mesh (leaks).  ``eta``: the boundary's relative index (1:
+    index-matched, with next-event connections; else the caller passes no delta light).
     """
     n_pixels = pixel_rows.shape[0]
     n_nodes = ratios.shape[0]
     n_dir = light_dirs.shape[0]
     n_point = point_positions.shape[0]
-    n_slots = n_dir + n_point + (1 if has_env else 0)
+    n_lamps = spheres.shape[0] + rects.shape[0]
+    lamp_slot = n_dir + n_point
+    env_slot = lamp_slot + n_lamps
+    n_slots = env_slot + (1 if env_kind == 1 else 3 if env_kind == 2 else 0)
+    nee = eta == 1.0  # next-event connections reach lamps and the map only through a matched boundary
     sums = np.zeros((n_pixels, n_slots, n_nodes))
     squares = np.zeros((n_pixels, n_slots, n_nodes))
     events = np.zeros(n_pixels, np.int64)
@@ -231,13 +268,42 @@ def walk_pixels(
             inside = False
             n = 0
             hits = 0
+            # the last scattering vertex and its phase density of the direction taken (for MIS)
+            vx, vy, vz, p_phase = x, y, z, 0.0
             while True:
                 t_hit, face = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
                 if not inside:
+                    if n_lamps:
+                        t_lamp, lamp, front = nearest_lamp(x, y, z, dx, dy, dz, spheres, rects)
+                        if t_lamp < t_hit:  # a lamp first: its light, and the path ends (lamps are black)
+                            if front:
+                                weight = 1.0
+                                if nee and n > 0:
+                                    if lamp < spheres.shape[0]:
+                                        p_lamp = sphere_cone_pdf(vx, vy, vz, spheres[lamp])
+                                    else:
+                                        hx, hy, hz = x + t_lamp * dx, y + t_lamp * dy, z + t_lamp * dz
+                                        p_lamp = rect_pdf(
+                                            vx, vy, vz, hx, hy, hz, rects[lamp - spheres.shape[0]]
+                                        )
+                                    weight = power_heuristic(p_phase, p_lamp)
+                                for k in range(n_nodes):
+                                    acc[lamp_slot + lamp, k] += weight * w[k]
+                            break
                     if t_hit == np.inf:  # escapes: the environment, weighted (alpha/alpha0)^n
-                        if has_env:
+                        if env_kind == 1:
                             for k in range(n_nodes):
-                                acc[n_slots - 1, k] += w[k]
+                                acc[env_slot, k] += w[k]
+                        elif env_kind == 2:
+                            radiance = env_eval(env_texture, dx, dy, dz)
+                            weight = 1.0
+                            if nee and n > 0:
+                                weight = power_heuristic(
+                                    p_phase, env_pdf(env_cdf_rows, env_cdf_cells, dx, dy, dz)
+                                )
+                            for c in range(3):
+                                for k in range(n_nodes):
+                                    acc[env_slot + c, k] += weight * radiance[c] * w[k]
                         break
                     u = 0.0
                     if eta != 1.0:  # (no draw at eta = 1: its random streams stay as they were)
@@ -301,6 +367,48 @@ def walk_pixels(
                         )
                         for k in range(n_nodes):
                             acc[n_dir + j, k] += c * w[k]
+                if nee:
+                    for j in range(n_lamps):  # each lamp: a point on it, MIS against the phase function
+                        u1, state = _uniform(state)
+                        u2, state = _uniform(state)
+                        if j < spheres.shape[0]:
+                            lx, ly, lz, dist, p_lamp = sample_sphere(x, y, z, spheres[j], u1, u2)
+                        else:
+                            lx, ly, lz, dist, p_lamp = sample_rect(
+                                x, y, z, rects[j - spheres.shape[0]], u1, u2
+                            )
+                        if p_lamp <= 0.0:
+                            continue
+                        t_lamp, lamp, front = nearest_lamp(x, y, z, lx, ly, lz, spheres, rects)
+                        if lamp != j or not front:
+                            continue
+                        transmit = _shadow(
+                            x, y, z, lx, ly, lz, t_lamp, sigma_t, eps, spheres[:0], rects[:0],
+                            lower, upper, first, count, v0, e1, e2,
+                        )  # fmt: skip
+                        if transmit > 0.0:
+                            f = _hg(lx * dx + ly * dy + lz * dz, g)
+                            c = alpha0 * f * transmit * power_heuristic(p_lamp, f) / p_lamp
+                            for k in range(n_nodes):
+                                acc[lamp_slot + j, k] += c * w[k]
+                    if env_kind == 2:
+                        u1, state = _uniform(state)
+                        u2, state = _uniform(state)
+                        u3, state = _uniform(state)
+                        u4, state = _uniform(state)
+                        lx, ly, lz, p_env = env_sample(env_cdf_rows, env_cdf_cells, u1, u2, u3, u4)
+                        if p_env > 0.0:
+                            transmit = _shadow(
+                                x, y, z, lx, ly, lz, np.inf, sigma_t, eps, spheres, rects,
+                                lower, upper, first, count, v0, e1, e2,
+                            )  # fmt: skip
+                            if transmit > 0.0:
+                                f = _hg(lx * dx + ly * dy + lz * dz, g)
+                                c = alpha0 * f * transmit * power_heuristic(p_env, f) / p_env
+                                radiance = env_eval(env_texture, lx, ly, lz)
+                                for ch in range(3):
+                                    for k in range(n_nodes):
+                                        acc[env_slot + ch, k] += c * radiance[ch] * w[k]
                 u, state = _uniform(state)
                 if u > alpha0:
                     break
@@ -309,7 +417,9 @@ def walk_pixels(
                     break
                 u1, state = _uniform(state)
                 u2, state = _uniform(state)
+                ox, oy, oz = dx, dy, dz
                 dx, dy, dz = _sample_hg(dx, dy, dz, g, u1, u2)
+                vx, vy, vz, p_phase = x, y, z, _hg(ox * dx + oy * dy + oz * dz, g)
             for j in range(n_slots):
                 for k in range(n_nodes):
                     sums[ip, j, k] += acc[j, k]

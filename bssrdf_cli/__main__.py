@@ -1,0 +1,7 @@
+"""python -m bssrdf_cli: the same as the bssrdf command."""
+
+import sys
+
+from .main import main
+
+sys.exit(main())

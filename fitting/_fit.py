@@ -1,0 +1,753 @@
+"""One fit for every scene: the scene picks the rung of the ladder.
+
+``fit(targets, scene)`` fits the cheapest rung that explains the image and climbs only when the
+scene requires it:
+
+1. a profile model on the prepared scene (``"tabulated"``, exact for a half-space; ``"pbd"`` where
+   g is free): milliseconds per evaluation;
+2. judged by the adequacy verdict (reduced chi^2 and the residuals' structure) and by the model's
+   own error on this scene at the fitted material, from a cheap exact walk of a few pixels, in units
+   of the target's noise: where both pass, it is the answer;
+3. else exact transport in the object's own shape (path tables traced around the profile fit, a
+   new table wherever the fit walks out; the tables' correlated error from re-traces where their
+   noise matters);
+4. a :class:`bssrdf_jax.LayeredScene` goes to the layered rung (tables of its free regions).
+
+Every fit then checks its intervals along flat directions (:mod:`._intervals`): a coefficient the
+image does not constrain is reported as a bound or unconstrained, not with a confident error bar.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+
+import bssrdf_jax as bj
+from bssrdf_jax.transport import JointPathTable, PathTable
+
+from ._adequacy import adequacy
+from ._guess import brightness_guess, model_error
+from ._intervals import profile_intervals
+from ._options import Render, Tables
+from ._parameters import CHANNELS, COEFFICIENTS, Parameters
+from ._problem import as_target, build_problem, floored_mask, noise_known
+from ._renderable import ProfileRenderable, as_renderable
+from ._renderer_error import RendererError, estimate_renderer_error
+from ._result import FitResult, IdentifiabilityWarning, InadequateModelWarning
+from ._solve import Solver, identifiability, laplace, solve
+from ._tables import Tracer, fit_on_tables, outside, table_bounds, table_error
+
+__all__ = ["EXACT", "MODEL_CHOICES", "fit"]
+
+EXACT = "own-shape"  # exact transport in the object's own shape (path tables)
+MODEL_CHOICES = ("auto", EXACT, *bj.models.MODELS, *bj.models.OPT_IN_MODELS)
+# the profile rung is the answer when its own error on the scene is below this many noise sigmas
+# (RMS per pixel): a model error that small moves chi^2 per pixel by under 10%
+MODEL_ERROR_LIMIT = 0.3
+# the tables' correlated error is estimated ("auto") when their variance is this large a part of
+# the noise's at the fitted pixels (median)
+TABLE_VARIANCE_SHARE = 0.05
+_GUESS_RANGE = 30.0  # a fast fit this far from the brightness guess is not a table's start
+
+
+def fit(
+    targets,
+    scene,
+    *,
+    model="auto",
+    free=("sigma_a", "sigma_s"),
+    init=None,
+    eta: float | None = None,
+    solver: Solver | None = None,
+    render: Render | None = None,
+    tables: Tables | None = None,
+    progress: bool = False,
+) -> FitResult:
+    """Fit the coefficients (mm^-1) of a material, or of a layered object's regions, to images.
+
+    Args:
+        targets: an (H, W, 3) linear-radiance image, a ``data_synth`` target (with ``mask`` and
+            ``noise_std``), or a list of them (views or lights of one material).
+        scene: what made them: a :class:`bssrdf_jax.Scene` (the fit prepares and traces what it
+            needs), a :class:`bssrdf_jax.LayeredScene`, a prepared scene
+            (:func:`bssrdf_jax.prepare`; profile models only), a :class:`bssrdf_jax.PathTable` or
+            :class:`bssrdf_jax.JointPathTable`; one, or one per target.
+        model: ``"auto"`` (the cheapest rung that explains the image, module docstring), a
+            profile model's name or :class:`bssrdf_jax.models.ProfileModel`, or ``"own-shape"``
+            (exact transport in the object's own shape).
+        free: what is fitted: ``"sigma_a"``, ``"sigma_s"``, ``"g"`` (profile models without a
+            table), ``"scale"`` (an unknown positive image factor per channel, as a photograph's
+            exposure) or ``"overall_scale"`` (one factor); for a layered object also the free
+            regions' names (default: every region with a medium, at most two).
+        init: the starting material (or, for a layered object, {region: material}); its g and
+            eta are the fixed ones.  Default: from the images' mean brightness.
+        eta: the material's relative index when neither ``init`` nor the scene gives it.
+        solver: a :class:`fitting.Solver` (default Levenberg-Marquardt).
+        render: a :class:`fitting.Render`: the profile rungs' preparation and likelihood
+            (samples, single-scattering table, the renderer's own error, a model discrepancy).
+        tables: a :class:`fitting.Tables`: the exact rungs' tables (paths, ladder, rounds, their
+            own error).
+        progress: show progress bars.
+    Returns:
+        a :class:`fitting.FitResult`.
+    Raises:
+        ValueError: naming the argument, before any work (tracing, preparing, rendering).
+    """
+    solver = solver or Solver()
+    render = render or Render()
+    tables = tables or Tables()
+    if not isinstance(solver, Solver) or not isinstance(render, Render) or not isinstance(tables, Tables):
+        raise TypeError("solver, render and tables take fitting.Solver, fitting.Render and fitting.Tables")
+    target_list = list(targets) if isinstance(targets, list | tuple) else [targets]
+    if not target_list:
+        raise ValueError("targets must be one image or target, or a non-empty list of them")
+    scene_list = list(scene) if isinstance(scene, list | tuple) else [scene]
+    if not scene_list:
+        raise ValueError("scene must be one scene (or prepared scene, or table), or a list")
+    if len(scene_list) == 1 and len(target_list) > 1:
+        scene_list = scene_list * len(target_list)
+    if len(scene_list) != len(target_list):
+        raise ValueError(f"got {len(target_list)} targets but {len(scene_list)} scenes")
+    kinds = {type(s) for s in scene_list}
+    allowed = (bj.Scene, bj.LayeredScene, bj.Prepared, PathTable, JointPathTable)
+    for s in scene_list:
+        if not isinstance(s, allowed):
+            raise TypeError(
+                "scene must be a bssrdf_jax.Scene, LayeredScene, Prepared, PathTable or JointPathTable, got "
+                f"{type(s).__name__}"
+            )
+    if len(kinds) > 1:
+        raise ValueError(f"every target's scene must be of one kind, got {sorted(k.__name__ for k in kinds)}")
+    for k, target in enumerate(target_list):
+        image, _, _ = as_target(target)
+        floored_mask(target)
+        shape = _shape_of(scene_list[k])
+        if image.shape[:2] != shape:
+            raise ValueError(f"target {k} has shape {image.shape[:2]} but its scene renders {shape}")
+    noise_known(target_list)
+    coefficients, scale, regions = _free(free, scene_list[0])
+    plan = _plan(model, scene_list[0], coefficients)
+    start = _start(init, eta, scene_list[0], target_list, regions, coefficients)
+    if tables.table_error not in (0, "auto") and not noise_known(target_list):
+        raise ValueError("Tables(table_error=...) needs targets with a noise model (noise_std > 0)")
+    if isinstance(render.renderer_error, RendererError) and plan[0][0] != "profile":
+        raise ValueError(
+            "Render(renderer_error=...) is the binned renderer's own error: it applies to profile models"
+        )
+    bj.enable_compilation_cache()
+
+    rungs = []
+    outcome = None
+    for step, (kind, chosen_model) in enumerate(plan):
+        t0 = time.perf_counter()
+        if kind == "profile":
+            outcome = _profile_rung(target_list, scene_list, chosen_model, coefficients, scale, start, solver,
+                                    render, progress)  # fmt: skip
+        else:
+            guess = None if outcome is None else outcome
+            outcome = _table_rung(target_list, scene_list, regions, coefficients, scale, start, guess, solver,
+                                  tables, progress)  # fmt: skip
+        report = {"name": outcome.name, "seconds": time.perf_counter() - t0, "adequacy": outcome.verdict.verdict,
+                  "reduced_chi2": outcome.verdict.reduced_chi2, "model_error": None, "chosen": True}  # fmt: skip
+        unreachable = _exact_unreachable(scene_list, float(np.asarray(start.materials[0].eta)))
+        if step + 1 < len(plan) and unreachable:  # the top rung cannot render this scene
+            report.update({"enough": True, "why": unreachable})
+            outcome.notes.append(unreachable)
+            rungs.append(report)
+            break
+        if step + 1 < len(plan):  # may climb: judge this rung on the scene
+            judged = _judge(outcome, target_list, scene_list)
+            report.update(judged)
+            if judged["enough"]:
+                rungs.append(report)
+                break
+            report["chosen"] = False
+        rungs.append(report)
+    return _finish(outcome, rungs, target_list, scene_list, solver, tables, progress)
+
+
+def _shape_of(scene) -> tuple[int, int]:
+    if isinstance(scene, bj.Scene | bj.LayeredScene):
+        return scene.camera.height, scene.camera.width
+    return scene.height, scene.width
+
+
+def _free(free, scene):
+    """(coefficients, scale, regions) from ``free``."""
+    items = (free,) if isinstance(free, str) else tuple(free)
+    coefficients = tuple(x for x in items if x in COEFFICIENTS)
+    scale = "channel" if "scale" in items else "overall" if "overall_scale" in items else None
+    if "scale" in items and "overall_scale" in items:
+        raise ValueError("free: give 'scale' (one per channel) or 'overall_scale', not both")
+    others = [x for x in items if x not in COEFFICIENTS and x not in ("scale", "overall_scale")]
+    if isinstance(scene, bj.LayeredScene | JointPathTable) or (isinstance(scene, PathTable) and scene.region):
+        names = (
+            scene.names
+            if isinstance(scene, bj.LayeredScene)
+            else list(scene.regions)
+            if isinstance(scene, JointPathTable)
+            else [scene.region]
+        )
+        for x in others:
+            if x not in names:
+                raise ValueError(
+                    f"free: {x!r} is neither a coefficient {COEFFICIENTS} nor a region of {names}"
+                )
+        if isinstance(scene, bj.LayeredScene):
+            media = [r.name for r in scene.regions if r.medium is not None]
+            regions = tuple(others) or tuple(media)
+            for name in regions:
+                if scene.region(name).medium is None:
+                    raise ValueError(f"free region {name!r} is clear (no medium): nothing to fit")
+            if len(regions) > 2:
+                raise ValueError(
+                    f"free: at most two regions of a layered object at once, got {list(regions)}"
+                )
+        else:
+            regions = tuple(names)
+            if others and tuple(others) != regions:
+                raise ValueError(f"free: this table varies regions {regions}, not {others}")
+    else:
+        if others:
+            raise ValueError(
+                f"free must be drawn from {COEFFICIENTS + ('scale', 'overall_scale')}, got {others[0]!r}"
+            )
+        regions = ("medium",)
+    if not coefficients:
+        coefficients = ("sigma_a", "sigma_s") if not items or others or scale else ()
+    if not coefficients:
+        raise ValueError("free must name at least one coefficient (sigma_a, sigma_s, g)")
+    if "g" in coefficients and regions != ("medium",):
+        raise ValueError("free 'g' is for a profile model of one medium")
+    return coefficients, scale, regions
+
+
+def _plan(model, scene, coefficients) -> list:
+    """The rungs to try, cheapest first: [(kind, model)]."""
+    named = not (isinstance(model, str) and model in ("auto", EXACT))
+    if named:
+        model = bj.models.resolve_model(model)  # a clear error for an unknown name
+    g_free = "g" in coefficients
+    default = bj.models.resolve_model("pbd" if g_free else bj.models.DEFAULT_MODEL)
+    if named and g_free and model.fixed_g:
+        raise ValueError(
+            f"free includes 'g', but model {model.name!r} is tabulated at one g (its table's): "
+            "fit g with model='pbd' (or another model without a table)"
+        )
+    if isinstance(scene, bj.LayeredScene | PathTable | JointPathTable):
+        if named:
+            raise ValueError(
+                f"a {type(scene).__name__} is fitted by exact transport: model must be 'auto' or {EXACT!r}"
+            )
+        if g_free:
+            raise ValueError("a path table is traced for one g: free may not include 'g'")
+        return [("table", None)]
+    if isinstance(scene, bj.Prepared):
+        if model == EXACT:
+            raise ValueError(
+                f"model={EXACT!r} traces the object's own shape: pass the Scene, not a prepared scene"
+            )
+        return [("profile", model if named else default)]
+    if model == EXACT:
+        if g_free:
+            raise ValueError(
+                "a path table is traced for one g: free may not include 'g' with model='own-shape'"
+            )
+        return [("table", None)]
+    if named:
+        return [("profile", model)]
+    if g_free:
+        return [("profile", default)]
+    return [("profile", default), ("table", None)]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Start:
+    """Per free region the starting material; ``guess``: none was given (one medium: the
+    brightness guess replaces ``materials``, which then only carry g and eta)."""
+
+    materials: list
+    guess: bool
+
+
+def _start(init, eta, scene, targets, regions, coefficients) -> _Start:
+    """The starting materials, with eta and g checked before any work."""
+    if isinstance(scene, bj.LayeredScene):
+        init = dict(init or {}) if not isinstance(init, bj.Material) else {regions[0]: init}
+        out = []
+        for name in regions:
+            region = scene.region(name)
+            m = init.get(name, region.medium)
+            if not isinstance(m, bj.Material):
+                raise TypeError(f"init[{name!r}] must be a bssrdf_jax.Material, got {type(m).__name__}")
+            if abs(float(np.asarray(m.eta)) - region.eta) > 1e-9:
+                raise ValueError(
+                    f"init[{name!r}].eta = {float(np.asarray(m.eta))} must be the region's index {region.eta}"
+                )
+            _positive(m, f"init[{name!r}]")
+            out.append(m)
+        for name in init:
+            if name not in regions:
+                raise ValueError(f"init gives region {name!r}, which is not free ({list(regions)})")
+        return _Start(out, False)
+    known_eta = _eta_of(scene)
+    if init is not None:
+        if not isinstance(init, bj.Material):
+            raise TypeError(f"init must be a bssrdf_jax.Material, got {type(init).__name__}")
+        if known_eta is not None and abs(float(init.eta) - known_eta) > 1e-6:
+            raise ValueError(f"init.eta = {float(init.eta)} differs from the eta of the scene ({known_eta})")
+        if eta is not None and abs(float(init.eta) - float(eta)) > 1e-6:
+            raise ValueError(f"init.eta = {float(init.eta)} differs from eta = {eta}")
+        _positive(init, "init")
+        return _Start([init], False)
+    eta = known_eta if known_eta is not None else eta
+    if eta is None:
+        eta = _target_eta(targets)
+    if eta is None:
+        raise ValueError("eta is unknown: pass eta= (the material's relative index) or init=")
+    if not 1.0 <= float(eta) <= 3.0:
+        raise ValueError(f"eta must lie in [1, 3], got {eta}")
+    g = float(getattr(scene, "g", 0.0)) if isinstance(scene, PathTable) else 0.0
+    return _Start([bj.Material(1.0, 1.0, g, float(eta))], True)
+
+
+def _positive(material, what):
+    if not (np.all(np.asarray(material.sigma_a) > 0) and np.all(np.asarray(material.sigma_s) > 0)):
+        raise ValueError(
+            f"{what} must have sigma_a > 0 and sigma_s > 0 in every channel (the fit works in logs)"
+        )
+
+
+def _eta_of(scene):
+    if isinstance(scene, bj.Prepared | PathTable):
+        return float(scene.eta)
+    return None
+
+
+def _target_eta(targets):
+    for target in targets:
+        material = (getattr(target, "metadata", None) or {}).get("material")
+        if isinstance(material, dict) and "eta" in material:
+            return float(material["eta"])
+    return None
+
+
+@dataclasses.dataclass
+class _Outcome:
+    """One rung's fit: what it rendered, its problem and estimate, Laplace, verdict and notes."""
+
+    name: str
+    problem: object
+    theta: np.ndarray
+    lap: object
+    verdict: object
+    notes: list
+    renderables: list
+    converged: bool
+    steps: int
+    seconds: float
+    trace_seconds: float = 0.0
+    model: object = None
+    extra: np.ndarray | None = None
+    table_error: dict | None = None
+    renderer_error: object = None
+    discrepancy: object = None
+    tracer: object = None
+
+
+def _assess(problem, theta, targets):
+    lap = laplace(problem, theta)
+    data = np.concatenate(
+        [
+            np.asarray(d, np.float64).reshape(-1) * np.asarray(w).reshape(-1)
+            for d, w in zip(problem.data, problem.weight, strict=True)
+        ]
+    )
+    relative_rms = float(np.sqrt(np.mean(lap.residuals**2)) / max(np.sqrt(np.mean(data**2)), 1e-300))
+    verdict = adequacy(
+        problem.residual_images(lap.residuals / np.sqrt(lap.scale)),
+        len(theta),
+        problem.noise_known,
+        relative_rms,
+        [floored_mask(t) for t in targets],
+    )
+    return lap, verdict
+
+
+def _profile_rung(targets, scenes, model, coefficients, scale, start, solver, render, progress) -> _Outcome:
+    model = bj.models.resolve_model(model)
+    base = start.materials[0]
+    prepared = []
+    cache = {}
+    for s in scenes:
+        if isinstance(s, bj.Prepared):
+            prepared.append(s)
+            continue
+        if id(s) not in cache:
+            cache[id(s)] = bj.prepare(
+                s, eta=float(base.eta), n_samples=render.n_samples, seed=render.seed, progress=progress,
+                incidence_nodes=model.incidence_nodes,
+            )  # fmt: skip
+        prepared.append(cache[id(s)])
+    eta = prepared[0].eta
+    if any(p.eta != eta for p in prepared):
+        raise ValueError("all prepared scenes of one fit must share one eta")
+    g = float(np.mean(np.asarray(base.g)))
+    bound = model.for_material(bj.Material(1.0, 1.0, g, eta))
+    terms = None if render.terms is None else bj.rendering.resolve_terms(render.terms, bound)
+    tabulate = (
+        render.single_intervals is not None and render.mode == "binned" and "g" not in coefficients
+        and "single" in (terms or ("single",)) and bound.separates_single
+    )  # fmt: skip
+    tables_of = {}
+    renderables = []
+    for p in prepared:
+        table = None
+        if tabulate and p.has_single:
+            if id(p) not in tables_of:
+                tables_of[id(p)] = bj.tabulate_single_scattering(p, g, int(render.single_intervals))
+            table = tables_of[id(p)]
+        renderables.append(ProfileRenderable(p, bound, table, render.mode, terms))
+    t0 = time.perf_counter()
+    low_rank = (
+        render.renderer_error if isinstance(render.renderer_error, RendererError) else None,
+        render.discrepancy,
+    )
+    # the targets against what renders them (shapes, masks, NaN, noise) before the guess renders
+    build_problem(
+        targets, renderables, Parameters.of(("medium",), [base], coefficients, scale), low_rank=low_rank
+    )
+    if start.guess:
+        base = brightness_guess(targets, renderables, g, eta)
+    parameters = Parameters.of(("medium",), [base], coefficients, scale)
+    problem = build_problem(targets, renderables, parameters, low_rank=low_rank)
+    theta0 = parameters.theta_of([base])
+    theta, converged, steps = solve(theta0, problem, solver)
+    if not np.all(np.isfinite(theta)):
+        raise FloatingPointError(f"the {solver.name} solver produced non-finite parameters; try solver='lm'")
+    notes = []
+    error = low_rank[0]
+    if render.renderer_error == "auto" and problem.noise_known:
+        if all(isinstance(s, bj.Scene) for s in scenes):
+            estimated = estimate_renderer_error(
+                problem, theta, scenes, render.error_preparations, progress=progress
+            )
+            if estimated.matters:
+                error = estimated
+                problem = build_problem(
+                    targets, renderables, parameters, low_rank=(error, render.discrepancy)
+                )
+        else:
+            notes.append(
+                "the intervals omit the binned renderer's own sampling error (it needs re-preparations: "
+                "pass the Scene, or Render(renderer_error=fitting.renderer_error(...)))"
+            )
+    lap, verdict = _assess(problem, theta, targets)
+    return _Outcome(
+        bound.name, problem, theta, lap, verdict, notes, renderables, converged, steps, time.perf_counter() - t0,
+        model=bound, renderer_error=error, discrepancy=render.discrepancy,
+    )  # fmt: skip
+
+
+def _exact_unreachable(scenes, eta: float) -> str | None:
+    """Why the exact rung cannot render these scenes (a delta light behind a smooth dielectric), or None."""
+    if eta == 1.0:
+        return None
+    for scene in scenes:
+        if isinstance(scene, bj.Scene) and any(
+            isinstance(light, bj.DirectionalLight | bj.PointLight) for light in scene.lights
+        ):
+            return (
+                f"the exact rung cannot see a directional or point light through a smooth eta = {eta:g} boundary: "
+                "the profile model's own error on this object is unchecked (light it with an area light or an "
+                "environment map to let the fit check and climb)"
+            )
+    return None
+
+
+def _judge(outcome, targets, scenes) -> dict:
+    """Whether the profile rung is enough on this scene: its adequacy verdict, and its own error at
+    the fitted material against a cheap exact walk, in the target's noise sigmas."""
+    material = outcome.problem.parameters.concrete_materials(outcome.theta)[0]
+    errors = []
+    for target, scene, renderable in zip(targets[:2], scenes[:2], outcome.renderables[:2], strict=False):
+        if isinstance(scene, bj.Scene):
+            estimate = model_error(scene, material, renderable, target)
+            if estimate is not None:
+                errors.append(estimate)
+    worst = max((e["rms_noise_sigma"] for e in errors), default=None)
+    adequate = outcome.verdict.verdict == "consistent"
+    small = worst is not None and worst <= MODEL_ERROR_LIMIT
+    if worst is None:  # no noise model: the verdict alone
+        enough, why = (
+            adequate,
+            f"adequacy {outcome.verdict.verdict}; no noise model to weigh the model's error",
+        )
+    else:
+        enough = adequate and small
+        why = (
+            f"adequacy {outcome.verdict.verdict}; its error on this scene {worst:.2f} noise sigma per pixel "
+            f"({'within' if small else 'above'} {MODEL_ERROR_LIMIT})"
+        )
+    return {"model_error": worst, "model_error_detail": errors, "enough": bool(enough), "why": why}
+
+
+def _table_rung(
+    targets, scenes, regions, coefficients, scale, start, previous, solver, options, progress
+) -> _Outcome:
+    layered = isinstance(scenes[0], bj.LayeredScene)
+    given = isinstance(scenes[0], PathTable | JointPathTable)
+    notes = []
+    if given:
+        renderables = [as_renderable(s) for s in scenes]
+        base = None if start.guess else start.materials
+        if base is None:
+            stats = renderables[0].table.stats_dict()
+            around = stats.get("around")
+            if around is None:
+                raise ValueError("fitting a PathTable needs init (the table was traced around a guess)")
+            base = [
+                bj.Material(
+                    np.asarray(around[0]),
+                    np.asarray(around[1]),
+                    renderables[0].table.g,
+                    renderables[0].table.eta,
+                )
+            ]
+        parameters = Parameters.of(regions, base, coefficients, scale)
+        screen = options.screen_for(layered or len(regions) == 2)
+        from ._tables import irls, project
+
+        t0 = time.perf_counter()
+        theta, converged, steps, problem, at = irls(
+            targets, renderables, parameters, parameters.theta_of(base), screen, solver
+        )
+        why = outside(parameters.concrete_materials(theta), renderables)
+        if why:
+            notes.append(f"the optimum lay outside the given table ({why}); held at its edge")
+            theta = project(parameters, theta, renderables)
+            theta, converged, more, problem, at = irls(
+                targets, renderables, parameters, theta, screen, solver
+            )
+            theta = project(parameters, theta, renderables)
+            steps += more
+        lap, verdict = _assess(problem, theta, targets)
+        return _Outcome("layered" if layered else EXACT, problem, theta, lap, verdict, notes, renderables,
+                        converged, steps, time.perf_counter() - t0)  # fmt: skip
+    if layered:
+        base = start.materials
+    else:
+        base = _table_start(targets, scenes, start, previous, coefficients, solver, progress, notes)
+    parameters = Parameters.of(regions, base, coefficients, scale)
+    tracer = Tracer(scenes, regions, options, progress)
+    screen = options.screen_for(layered)
+    t0 = time.perf_counter()
+    state = fit_on_tables(targets, tracer, parameters, base, solver, screen, options.seed, progress)
+    notes += state.notes
+    n_tables = options.table_error
+    if n_tables == "auto":  # without a noise model there is no scale to weigh the tables' noise by
+        n_tables = 4 if state.problem.noise_known and _tables_matter(state) else 0
+        if n_tables:
+            notes.append("the tables' own noise is a sizeable part of the likelihood: their correlated error "
+                         "was estimated from 4 tables and the fit repeated on them pooled")  # fmt: skip
+    table_info = None
+    if n_tables:
+        state = table_error(targets, tracer, parameters, state, int(n_tables), solver, screen, options.seed,
+                            options.noise_correction, progress)  # fmt: skip
+        notes = list(dict.fromkeys([*notes, *state.notes]))
+        table_info = {
+            "tables": int(n_tables),
+            "covariance": state.extra,
+            "single_table_covariance": state.single,
+            "bias": state.bias,
+            "pooled": state.pooled,
+        }
+    seconds = time.perf_counter() - t0 - tracer.seconds
+    lap, verdict = _assess(state.problem, state.theta, targets)
+    return _Outcome(
+        "layered" if layered else EXACT, state.problem, state.theta, lap, verdict, notes, state.renderables,
+        state.converged, state.steps, seconds, tracer.seconds, extra=state.extra, table_error=table_info, tracer=tracer,
+    )  # fmt: skip
+
+
+def _tables_matter(state) -> bool:
+    """Whether the tables' variance is a sizeable part of the likelihood's at the fitted pixels."""
+    shares = []
+    for r, s, w in zip(state.problem.renderables, state.problem.select, state.problem.weight, strict=True):
+        variance = np.asarray(r.pixel_variance(state.at), np.float64)[np.asarray(s)]
+        shares.append((variance * np.asarray(w, np.float64) ** 2).reshape(-1))
+    return bool(np.median(np.concatenate(shares)) > TABLE_VARIANCE_SHARE)
+
+
+def _table_start(targets, scenes, start, previous, coefficients, solver, progress, notes):
+    """The first table's material: ``init``, else the profile rung's fit, else a fast pbd fit
+    (the brightness guess where that runs off)."""
+    if not start.guess:
+        return start.materials
+    eta, g = float(start.materials[0].eta), float(np.mean(np.asarray(start.materials[0].g)))
+    if previous is None:
+        previous = _profile_rung(
+            targets, scenes, "pbd", coefficients, None, start, solver, Render(renderer_error=None), progress
+        )
+    fast = previous.problem.parameters.concrete_materials(previous.theta)[0]
+    brightness = brightness_guess(targets, previous.renderables, g, eta)
+    ratios = np.concatenate(
+        [
+            np.asarray(fast.sigma_a) / np.asarray(brightness.sigma_a),
+            np.asarray(fast.sigma_s) / np.asarray(brightness.sigma_s),
+        ]
+    )
+    if not previous.converged or not np.all((ratios > 1 / _GUESS_RANGE) & (ratios < _GUESS_RANGE)):
+        notes.append(
+            f"the {previous.name} fit ran {np.round(ratios, 3).tolist()} x from the brightness guess (or did not "
+            "converge); the path tables start from the brightness guess"
+        )
+        return [brightness]
+    return [bj.Material(fast.sigma_a, fast.sigma_s, g, eta)]
+
+
+def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitResult:
+    problem, theta, lap = outcome.problem, outcome.theta, outcome.lap
+    parameters = problem.parameters
+    names = parameters.names
+    notes, cond = identifiability(names, lap, solver.condition_threshold)
+    if not outcome.converged:
+        notes.append(f"the solver did not converge in {outcome.steps} steps")
+    covariance = lap.covariance
+    domain = bounds = None
+    if outcome.renderables[0].is_table:
+        bounds = table_bounds(parameters, outcome.renderables)
+
+        def domain(t):
+            return outside(parameters.concrete_materials(t), outcome.renderables)
+
+    labels = _labels(parameters)
+    t0 = time.perf_counter()
+    intervals = profile_intervals(
+        problem, theta, covariance, solver, labels=labels, domain=domain, scale=lap.scale, bounds=bounds
+    )
+    widened = [name for name, iv in intervals.items() if iv.edge and iv.kind != "interval"]
+    if widened and tables.widen and outcome.tracer is not None:
+        intervals.update(
+            _widened(outcome, widened, labels, intervals, targets, solver, tables, lap.scale, progress)
+        )
+    interval_seconds = time.perf_counter() - t0
+    for interval in intervals.values():
+        if interval.kind != "interval":
+            # where the tables, not the likelihood, stopped the profile the image may well constrain it
+            why = "" if interval.edge else ": the image does not constrain it there"
+            notes.append(f"{interval.describe()}{why}")
+    materials_list = parameters.concrete_materials(theta)
+    materials = dict(zip(parameters.regions, materials_list, strict=True))
+    stderr = _stderr(parameters, theta, covariance)
+    warnings_list = [*outcome.notes, *notes]
+    for message in notes:
+        warnings.warn(message, IdentifiabilityWarning, stacklevel=3)
+    if outcome.verdict.verdict != "consistent":
+        warnings.warn(outcome.verdict.message, InadequateModelWarning, stacklevel=3)
+    for message in outcome.notes:
+        warnings.warn(message, UserWarning, stacklevel=3)
+    if rungs:
+        rungs[-1]["interval_seconds"] = interval_seconds
+    return FitResult(
+        materials=materials,
+        params=np.asarray(theta, np.float64),
+        names=names,
+        covariance=covariance,
+        stderr=stderr,
+        intervals=intervals,
+        scale=np.asarray(parameters.scales(jnp.asarray(theta, jnp.result_type(float))), np.float64),
+        adequacy=outcome.verdict,
+        identifiability=notes,
+        rung=outcome.name,
+        rungs=rungs,
+        warnings=warnings_list,
+        residual_norm=float(np.linalg.norm(lap.residuals)),
+        iterations=int(outcome.steps),
+        converged=bool(outcome.converged),
+        seconds=float(outcome.seconds),
+        trace_seconds=float(outcome.trace_seconds),
+        condition_number=cond,
+        singular_values=lap.singular_values,
+        jacobian=lap.jacobian,
+        noise_known=problem.noise_known,
+        residual_scale=lap.scale,
+        problem=problem,
+        renderables=list(outcome.renderables),
+        model=outcome.model,
+        table_error=outcome.table_error,
+        renderer_error=outcome.renderer_error,
+        discrepancy=outcome.discrepancy,
+    )
+
+
+def _labels(parameters) -> list[str]:
+    labels = []
+    for _, region, key, c in parameters.coefficient_index():
+        prefix = "" if region in ("medium", "image") else f"{region}."
+        if key == "g":
+            labels.append(f"{prefix}g")
+        elif key == "scale" and parameters.scale == "overall":
+            labels.append("scale")
+        else:
+            labels.append(f"{prefix}{key}[{CHANNELS[c]}]")
+    return labels
+
+
+def _stderr(parameters, theta, covariance) -> dict:
+    var = np.diag(covariance)
+    materials = parameters.concrete_materials(theta)
+    out = {}
+    for index, region, key, c in parameters.coefficient_index():
+        prefix = "" if region in ("medium", "image") else f"{region}."
+        name = f"{prefix}{key}"
+        if key == "scale":
+            value = float(np.exp(theta[index]))
+        else:
+            m = materials[parameters.regions.index(region)]
+            value = float(np.asarray(getattr(m, key))[c])
+        error = np.sqrt(var[index]) * (value if key != "g" else (1 - value**2))
+        out.setdefault(name, np.zeros(3))
+        if key in ("g",) or (key == "scale" and parameters.scale == "overall"):
+            out[name][:] = error
+        else:
+            out[name][c] = error
+    for region in parameters.regions:
+        prefix = "" if region == "medium" else f"{region}."
+        for key in ("sigma_a", "sigma_s", "g"):
+            out.setdefault(f"{prefix}{key}", np.zeros(3))
+    return out
+
+
+def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, progress) -> dict:
+    """Profiles of the coefficients whose interval ran off the tables' ladder, on tables traced
+    over a ladder wide enough to see the valley (a factor 8 beyond the last either way)."""
+    problem, theta = outcome.problem, outcome.theta
+    parameters = problem.parameters
+    materials = parameters.concrete_materials(theta)
+    ranges = []
+    factor = 8.0 * tables.spread
+    for m in materials:
+        sigma_t = np.asarray(m.sigma_t, np.float64)
+        ranges.append((float(sigma_t.min()) / factor, float(sigma_t.max()) * factor))
+    if progress:
+        print(f"fit: {', '.join(names)} ran off the tables' ladder: tracing a wider one", flush=True)
+    wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges)
+    screen = tables.screen_for(outcome.name == "layered")
+    at = tuple(materials)
+    wide_problem = build_problem(targets, wide, parameters, weigh_at=at, screen=screen)
+    lap = laplace(wide_problem, theta)
+
+    def domain(t):
+        return outside(parameters.concrete_materials(t), wide)
+
+    indices = [labels.index(name) for name in names]
+    again = profile_intervals(
+        wide_problem, theta, lap.covariance, solver, indices=indices, labels=labels, domain=domain, scale=scale,
+        bounds=table_bounds(parameters, wide),
+    )  # fmt: skip
+    return {name: again[name] for name in names}

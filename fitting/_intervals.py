@@ -1,0 +1,180 @@
+"""Intervals that hold along flat directions: the profile likelihood of every coefficient.
+
+The Laplace covariance is the curvature of chi^2 at one point.  Where the image hardly constrains a
+coefficient (sigma_s of a convex object under uniform light: the mean path length inside a
+scattering object does not depend on its scattering coefficient, Blanco & Fournier 2003) that
+curvature says little about the likelihood a factor of two away, and on a noisy path table it
+measures the table's wiggles rather than the valley.  So each coefficient's interval comes from its
+profile: chi^2 minimised over every other parameter with the coefficient held at a ladder of values
+from the estimate out to a factor ``max_factor`` either way (steps of the Laplace sigma first, then
+growing factors: the scale that matters; a side stops once it has passed its 95% limit), and the 68% and 95% limits are where the profile rises
+by 1 and 3.84 (Wilks).  A side whose profile stays below 3.84 out to the ladder's end (or to the
+edge of what the renderer can evaluate) has no limit there: the coefficient is reported as a bound
+(``"lower bound"``: above the other side's limit) or ``"unconstrained"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._solve import solve, value_and_jacobian
+
+__all__ = ["Interval", "profile_intervals"]
+
+DELTA_68, DELTA_95 = 1.0, 3.841458820694124  # chi^2 of one degree of freedom
+# the profile's steps beyond the Laplace sigmas: factors 1.1 .. max_factor on each side
+_FACTORS = (1.1, 1.25, 1.6, 2.5, 5.0, 10.0, 30.0, 100.0, 1000.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Interval:
+    """One coefficient's interval from its profile likelihood (module docstring).
+
+    Attributes:
+        name: e.g. ``sigma_s[R]`` or ``core.sigma_a[B]``; estimate: the fit's value (mm^-1, or the
+            scale); kind: ``"interval"``, ``"lower bound"`` (no upper limit within the ladder),
+            ``"upper bound"`` or ``"unconstrained"``.
+        low68, high68, low95, high95: the limits (None where the profile stays under the level:
+            no limit on that side); laplace_std: the Laplace standard error, for comparison.
+        reach: (lowest, highest) value the profile was evaluated at; edge: the side(s) where the
+            renderer's domain (a table's ladder or albedo grid), not the factor ladder, stopped it.
+    """
+
+    name: str
+    estimate: float
+    kind: str
+    low68: float | None
+    high68: float | None
+    low95: float | None
+    high95: float | None
+    laplace_std: float
+    reach: tuple
+    edge: tuple = ()
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def contains(self, value: float, level: int = 95) -> bool:
+        low, high = (self.low95, self.high95) if level == 95 else (self.low68, self.high68)
+        return (low is None or value >= low) and (high is None or value <= high)
+
+    def describe(self) -> str:
+        edge = (
+            f"; the tables end on the {' and '.join(self.edge)} side (a wider ladder: Tables(spread=...))"
+            if self.edge
+            else ""
+        )
+        if self.kind != "interval" and self.reach[0] == self.reach[1]:
+            return f"{self.name} = {self.estimate:.4g} not profiled: the tables end at the estimate (a wider ladder: Tables(spread=...))"
+        return self._describe() + ("" if self.kind == "interval" else edge)
+
+    def _describe(self) -> str:
+        if self.kind == "interval":
+            return f"{self.name} = {self.estimate:.4g} (95%: {self.low95:.4g} .. {self.high95:.4g})"
+        if self.kind == "lower bound":
+            return f"{self.name} > {self.low95:.4g} (95%; no upper limit up to {self.reach[1]:.4g})"
+        if self.kind == "upper bound":
+            return f"{self.name} < {self.high95:.4g} (95%; no lower limit down to {self.reach[0]:.4g})"
+        return f"{self.name} unconstrained over {self.reach[0]:.4g} .. {self.reach[1]:.4g}"
+
+
+def _chi2(problem, theta) -> float:
+    # through the fit's one compiled program (an eager evaluation would trace the render anew)
+    r, _ = value_and_jacobian(jnp.asarray(theta, jnp.result_type(float)), problem)
+    r = np.asarray(r, np.float64)
+    return float(r @ r)
+
+
+def profile_intervals(problem, theta, covariance, solver, *, indices=None, labels=None, max_factor: float = 1000.0,
+                      domain=None, transform=np.exp, scale: float = 1.0, bounds=None) -> dict:  # fmt: skip
+    """The profile-likelihood :class:`Interval` of each parameter in ``indices`` (default all).
+
+    Args:
+        problem: the fitted :class:`fitting._problem_core.Problem` (its chi^2, less its noise
+            correction where it carries draws, is profiled as |r|^2).
+        theta, covariance: the estimate and its Laplace covariance.
+        solver: a :class:`fitting.Solver`.
+        labels: per parameter, the name an interval gets (default the problem's, ``log_`` dropped).
+        max_factor: how far either side the profile reaches (a factor in the coefficient).
+        domain: ``theta -> str | None``, why a point lies outside what the renderer evaluates
+            (tables), or None for everywhere.
+        transform: the parameter to the reported value (exp: log coefficients).
+        scale: the residual variance standing in for the noise's (no noise model), else 1.
+        bounds: ((p,) lower, (p,) upper) a box the other parameters stay in (tables), or None.
+    Returns:
+        {name: Interval}.
+    """
+    theta = np.asarray(theta, np.float64)
+    names = labels or [n.replace("log_", "").replace("atanh_", "") for n in problem.names]
+    indices = range(len(theta)) if indices is None else indices
+    base = _chi2(problem, theta)
+    held_solver = dataclasses.replace(solver, name="lm", max_steps=min(int(solver.max_steps), 60))
+    std = np.sqrt(np.clip(np.diag(covariance), 0.0, np.inf))
+    out = {}
+    for i in indices:
+        sigma = float(std[i]) if np.isfinite(std[i]) else np.inf
+        steps = sorted({*(s for s in (sigma, 2 * sigma) if s < np.log(1.1)), *np.log(_FACTORS)})
+        steps = [s for s in steps if s <= np.log(max_factor) + 1e-12]
+        sides, edges, reach = {}, [], [theta[i], theta[i]]
+        for sign in (-1.0, 1.0):
+            points = [(0.0, 0.0)]
+            start = theta.copy()
+            for step in steps:
+                value = theta[i] + sign * step
+                trial = theta.copy()
+                trial[i] = value
+                if domain is not None and domain(trial):
+                    edges.append("low" if sign < 0 else "high")
+                    break
+                trial_start = start.copy()
+                trial_start[i] = value
+                held, _, _ = solve(trial_start, problem, held_solver, held=int(i), bounds=bounds)
+                chi2 = _chi2(problem, held)
+                if domain is not None and domain(held):  # the others ran out of the domain
+                    edges.append("low" if sign < 0 else "high")
+                    break
+                rise = max(float(chi2) - base, 0.0) / scale
+                points.append((step, rise))
+                reach[0 if sign < 0 else 1] = value
+                start = held
+                if rise > DELTA_95:  # past the 95% limit: both crossings are bracketed
+                    break
+            sides[sign] = points
+        limits = {}
+        for sign, points in sides.items():
+            for level, key in ((DELTA_68, "68"), (DELTA_95, "95")):
+                limits[(sign, key)] = _crossing(points, level, theta[i], sign)
+        low95, high95 = limits[(-1.0, "95")], limits[(1.0, "95")]
+        kind = (
+            "interval"
+            if low95 is not None and high95 is not None
+            else "lower bound"
+            if low95 is not None
+            else "upper bound"
+            if high95 is not None
+            else "unconstrained"
+        )
+        out[names[i]] = Interval(
+            names[i], float(transform(theta[i])), kind,
+            _value(limits[(-1.0, "68")], transform), _value(limits[(1.0, "68")], transform),
+            _value(low95, transform), _value(high95, transform),
+            float(transform(theta[i]) * sigma) if transform is np.exp else sigma,
+            (float(transform(reach[0])), float(transform(reach[1]))), tuple(edges),
+        )  # fmt: skip
+    return out
+
+
+def _value(x, transform):
+    return None if x is None else float(transform(x))
+
+
+def _crossing(points, level, centre, sign):
+    """Where the profile's rise first reaches ``level`` (linear between points), or None."""
+    for (s0, r0), (s1, r1) in zip(points[:-1], points[1:], strict=True):
+        if r1 >= level:
+            frac = (level - r0) / max(r1 - r0, 1e-300) if r1 > r0 else 1.0
+            return centre + sign * (s0 + np.clip(frac, 0.0, 1.0) * (s1 - s0))
+    return None

@@ -1,0 +1,469 @@
+"""The exact rungs' loop, shared by one-object and layered fits: trace path tables around a guess,
+fit on them, trace again where the fit walks out, and (optionally) estimate the tables' own
+correlated error from re-traces, pool them and correct the objective for their noise.
+
+A table's Monte Carlo variance depends on the material (long paths weigh more as sigma_a falls, and
+so does which pixels are reliable), so each fit on fixed tables is reweighted at its optimum until
+it settles (IRLS).  Its per-pixel variance cannot describe an error the same paths share across
+pixels, nodes and channels: re-traced tables (other seeds) refitted from the optimum measure it
+(their spread C joins the likelihood as a low-rank covariance, Woodbury), and N pooled tables hold N
+times the paths, which divides by N the bias a table's noise gives a weakly constrained fit.  The
+noise-corrected objective |r|^2 - (the draws' spread) removes that bias at the cost of its own noise
+(a leave-one-draw-out jackknife measures it); ``"auto"`` keeps the estimate of the smaller estimated
+mean square error (b^T S^-1 b against tr(S^-1 A)).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+import warnings
+
+import equinox as eqx
+import numpy as np
+from tqdm.auto import tqdm
+
+import bssrdf_jax as bj
+from bssrdf_jax.transport import pool_joint_tables, pool_tables
+
+from ._problem import ScreenedOut, build_problem, whitening_of
+from ._renderable import JointTableRenderable, Renderable, TableRenderable
+from ._solve import laplace, solve, solve_corrected
+
+__all__ = ["TableFit", "Tracer", "fit_on_tables", "retrace_seed", "table_error"]
+
+_REWEIGHTS = 4
+_EDGE_STEPS = 2  # an optimum within this many node steps of a ladder's end gets a new table
+
+
+def retrace_seed(seed: int) -> int:
+    """The first seed of the tables a fit of ``seed`` re-traces for its tables' own error, from
+    ``numpy.random.SeedSequence`` (fits of consecutive seeds share no re-traced table)."""
+    return int(np.random.SeedSequence([int(seed), 1_000_003]).generate_state(1, np.uint32)[0] >> 1)
+
+
+class Tracer:
+    """Traces the tables of a fit: one per distinct scene, around the free regions' materials."""
+
+    def __init__(self, scenes, regions, options, progress: bool):
+        self.scenes = list(scenes)
+        self.unique = {id(s): s for s in self.scenes}
+        self.layered = isinstance(self.scenes[0], bj.LayeredScene)
+        self.regions = tuple(regions)
+        self.options = options
+        self.progress = progress
+        self.seconds = 0.0
+
+    def trace(self, around, seed: int, ranges=None, progress=None) -> list[Renderable]:
+        """Per target, the table around ``around`` (one material per region); ``ranges``: per
+        region the (low, high) sigma_t ladder (default: the materials' extinctions / spread ..
+        x spread)."""
+        spread = self.options.spread
+        if ranges is None:
+            ranges = []
+            for m in around:
+                sigma_t = np.asarray(m.sigma_t, np.float64)
+                ranges.append((float(sigma_t.min()) / spread, float(sigma_t.max()) * spread))
+        progress = self.progress if progress is None else progress
+        self.last = (list(around), ranges)  # what a re-trace repeats (the same ladder, albedo grid)
+        t0 = time.perf_counter()
+        traced = {}
+        for key, scene in self.unique.items():
+            if len(self.regions) == 2:
+                table = bj.trace_joint_paths(
+                    scene, self.regions, list(around), sigma_t_ranges=ranges, spp=self.options.spp, seed=seed,
+                    progress=progress, n_albedos=self.options.joint_albedos,
+                )  # fmt: skip
+                traced[key] = JointTableRenderable(table)
+            else:
+                table = bj.trace_paths(
+                    scene, around[0], sigma_t_range=ranges[0], spp=self.options.spp, seed=seed, progress=progress,
+                    max_spp=self.options.max_spp, region=self.regions[0] if self.layered else None,
+                )  # fmt: skip
+                traced[key] = TableRenderable(table)
+        self.seconds += time.perf_counter() - t0
+        return [traced[id(s)] for s in self.scenes]
+
+
+def ladders(renderable) -> list[tuple[str, np.ndarray]]:
+    """Per free region (name, its ladder's log sigma_t nodes)."""
+    table = renderable.table
+    if isinstance(renderable, JointTableRenderable):
+        return [(name, np.asarray(table.log_sigma_t[i])) for i, name in enumerate(table.regions)]
+    return [(renderable.regions[0], np.asarray(table.log_sigma_t))]
+
+
+def why_retrace(materials, renderables) -> str | None:
+    """Why the optimum needs new tables (outside one, or within two node steps of a ladder's end)."""
+    for renderable in renderables[:1]:
+        for (name, nodes), m in zip(ladders(renderable), materials, strict=True):
+            sigma_t = np.asarray(m.sigma_t, np.float64)
+            low, high = float(np.exp(nodes[0])), float(np.exp(nodes[-1]))
+            step = float(np.exp(_EDGE_STEPS * np.max(np.diff(nodes))))
+            if np.any(sigma_t < low * step) or np.any(sigma_t > high / step):
+                where = "" if name == "medium" else f"region {name!r}: "
+                return (
+                    f"{where}the optimum's sigma_t {np.round(sigma_t, 4).tolist()} mm^-1 lies within {_EDGE_STEPS} "
+                    f"node steps of the ladder's ends [{low:.4g}, {high:.4g}]"
+                )
+    return outside(materials, renderables)
+
+
+def outside(materials, renderables) -> str | None:
+    for renderable in renderables:
+        why = renderable.outside(materials)
+        if why:
+            return why
+    return None
+
+
+@dataclasses.dataclass
+class TableFit:
+    """The state of a fit on tables: its estimate, problem (weighed at ``at``), tables, solver
+    outcome, rounds traced, the notes it keeps; after :func:`table_error`, the covariance the
+    tables' correlated error adds (``extra``) and what pooling chose (``pooled``)."""
+
+    theta: np.ndarray
+    problem: object
+    renderables: list
+    at: tuple
+    converged: bool
+    steps: int
+    rounds: int
+    notes: list
+    extra: np.ndarray | None = None
+    bias: np.ndarray | None = None
+    pooled: dict | None = None
+    draws: tuple | None = None
+    single: np.ndarray | None = None  # C, the single tables' correlated error
+
+
+def table_bounds(parameters, renderables):
+    """((p,) lower, (p,) upper) box on theta that the tables cover: per region, log sigma_a and
+    log sigma_s at most the ladder's top extinction, log sigma_a at least its bottom extinction
+    times (1 - the top albedo), log sigma_s at least 1e-3 of the bottom; the scale within e^+-10."""
+    table = renderables[0].table
+    lower, upper = [], []
+    for i in range(len(parameters.regions)):
+        if isinstance(renderables[0], JointTableRenderable):
+            low, high = table.sigma_t_range(i)
+            top = -np.expm1(-table.s_nodes[i][-1])
+        else:
+            low, high = table.sigma_t_range
+            top = table.alpha0
+        if "sigma_a" in parameters.free:
+            lower += [np.log(low * (1 - top))] * 3
+            upper += [np.log(high)] * 3
+        if "sigma_s" in parameters.free:
+            lower += [np.log(low * 1e-3)] * 3
+            upper += [np.log(high)] * 3
+    n_scale = len(parameters.names) - len(lower)
+    return np.array(lower + [-10.0] * n_scale), np.array(upper + [10.0] * n_scale)
+
+
+def irls(targets, renderables, parameters, theta, screen, solver, low_rank=(), bar=None):
+    """Least squares on fixed tables (inside :func:`table_bounds`), reweighted by their variance
+    (and screen) at the current optimum until it settles: (theta, converged, steps, problem,
+    materials weighed at)."""
+    steps, converged = 0, False
+    problem = at = None
+    bounds = table_bounds(parameters, renderables)
+    theta = np.clip(np.asarray(theta, np.float64), bounds[0] + 1e-9, bounds[1] - 1e-9)
+    for _ in range(_REWEIGHTS + 1):
+        weigh = tuple(parameters.concrete_materials(theta))
+        try:
+            problem = build_problem(
+                targets, renderables, parameters, weigh_at=weigh, screen=screen, low_rank=low_rank
+            )
+        except ScreenedOut:
+            if problem is not None:  # the optimum moved where no pixel is reliable: keep the last weights
+                break
+            # no pixel reliable at the start (a far guess or few paths): fit them all, reweigh there
+            problem = build_problem(
+                targets, renderables, parameters, weigh_at=weigh, screen=None, low_rank=low_rank
+            )
+        at = weigh
+        previous = theta
+        theta, converged, more = solve(theta, problem, solver, bounds=bounds)
+        steps += more
+        if not np.all(np.isfinite(theta)):
+            raise FloatingPointError(
+                f"the {solver.name} solver produced non-finite parameters; try solver='lm'"
+            )
+        change = float(np.max(np.abs(theta - previous)))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(steps=steps, change=f"{change:.1e}")
+        if change < 1e-3:
+            break
+    return theta, converged, steps, problem, at
+
+
+def fit_on_tables(
+    targets, tracer: Tracer, parameters, start, solver, screen, seed: int, progress: bool
+) -> TableFit:
+    """Trace around ``start`` (materials per region), fit, and trace again around the optimum
+    while it lies outside a table or near a ladder's end, up to ``tracer.options.max_rounds``
+    tables.  An optimum still outside the last tables is projected onto their domain (a
+    coefficient at an edge the image does not fix: the intervals report it as a bound)."""
+    around = list(start)
+    theta = parameters.theta_of(around)
+    notes = []
+    max_rounds = int(tracer.options.max_rounds)
+    for round_ in range(1, max_rounds + 1):
+        renderables = tracer.trace(around, seed)
+        with tqdm(
+            total=_REWEIGHTS + 1, desc=f"fit: solve on table {round_}", unit="round", disable=not progress
+        ) as bar:
+            theta, converged, steps, problem, at = irls(
+                targets, renderables, parameters, parameters.theta_of(around, _scale_of(parameters, theta)),
+                screen, solver, bar=bar,
+            )  # fmt: skip
+        optimum = parameters.concrete_materials(theta)
+        reason = why_retrace(optimum, renderables)
+        if reason is None:
+            break
+        if round_ == max_rounds:
+            if outside(optimum, renderables):
+                theta = project(parameters, theta, renderables)
+                notes.append(
+                    f"after {round_} tables the optimum lay outside them ({reason}); held at their edge"
+                )
+                theta, converged, more, problem, at = irls(
+                    targets, renderables, parameters, theta, screen, solver
+                )
+                theta = project(parameters, theta, renderables)
+            else:
+                notes.append(f"after {round_} tables, {reason}")
+            break
+        around = optimum
+        if progress:
+            print(f"fit: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
+    return TableFit(theta, problem, renderables, at, converged, steps, round_, notes)
+
+
+def _scale_of(parameters, theta):
+    if parameters.scale is None or theta is None:
+        return None
+    return np.asarray(parameters.scales(theta), np.float64)
+
+
+def project(parameters, theta, renderables) -> np.ndarray:
+    """``theta`` with each region's extinction moved into its ladder and its albedo below its
+    table's top (or inside its window), per channel: the nearest point the tables can evaluate."""
+    materials = parameters.concrete_materials(theta)
+    table = renderables[0].table
+    moved = []
+    for i, m in enumerate(materials):
+        sigma_a = np.asarray(m.sigma_a, np.float64).copy()
+        sigma_s = np.asarray(m.sigma_s, np.float64).copy()
+        sigma_t = sigma_a + sigma_s
+        if isinstance(renderables[0], JointTableRenderable):
+            low, high = table.sigma_t_range(i)
+            s_low, s_high = table.s_nodes[i][0], table.s_nodes[i][-1]
+        else:
+            low, high = table.sigma_t_range
+            s_low, s_high = 0.0, table.s_nodes[-1]
+        inside_t = np.clip(sigma_t, low * (1 + 1e-6), high * (1 - 1e-6))
+        s = np.clip(np.log(sigma_t) - np.log(np.maximum(sigma_a, 1e-300)), s_low + 1e-6, s_high - 1e-6)
+        sigma_a = inside_t * np.exp(-s)
+        moved.append(bj.Material(sigma_a, inside_t - sigma_a, m.g, m.eta))
+    scale = _scale_of(parameters, theta)
+    return parameters.theta_of(moved, scale)
+
+
+def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: int, solver, screen,
+                seed: int, noise_correction: str, progress: bool) -> TableFit:  # fmt: skip
+    """Re-trace ``n_tables - 1`` tables around the last ones' guess, refit on each from the
+    optimum (their spread: the tables' correlated error C), pool the N and fit again on them (C / N
+    + b b^T, or the noise-corrected estimate), the error in the likelihood (module docstring)."""
+    lap = laplace(state.problem, state.theta)
+    estimates = [np.asarray(state.theta, np.float64)]
+    first = retrace_seed(seed)
+    around, ranges = tracer.last  # the last tables' own settings: re-traces pool with them
+    retraced, failed = [], []
+    for j in tqdm(range(1, n_tables), desc="fit: tables for the tables' error", disable=not progress):
+        again = tracer.trace(around, first + j, ranges=ranges, progress=False)
+        retraced.append(again)
+        try:
+            theta_j, *_ = irls(targets, again, parameters, state.theta, screen, solver)
+        except (FloatingPointError, ValueError) as error:  # a noisier draw: its pixels screened out
+            failed.append(str(error))
+            continue
+        estimates.append(theta_j)
+    if len(estimates) < 3:
+        note = (f"the tables' error needs fits on >= 3 tables; {len(failed)} of {n_tables - 1} re-traced "
+                f"tables could not be fitted ({failed[0] if failed else ''}): kept the single table's fit")  # fmt: skip
+        warnings.warn(note, stacklevel=3)
+        return dataclasses.replace(state, notes=[*state.notes, note])
+    if failed:
+        notes_failed = [f"{len(failed)} of {n_tables - 1} re-traced tables could not be fitted ({failed[0]}); "
+                        f"the tables' error is estimated from the other {len(estimates)}"]  # fmt: skip
+    else:
+        notes_failed = []
+    estimates = np.array(estimates)
+    diagonal = _table_diagonal(state.problem, state.at)
+    covariance, _ = shift_covariance(lap.jacobian, estimates, diagonal)
+    # pooled: N times the paths
+    draws = [tuple([state.renderables[k]] + [again[k] for again in retraced]) for k in range(len(targets))]
+    pooled = _pool_all(draws)
+    n = n_tables
+    try:
+        theta_p, converged, steps, problem, at = irls(
+            targets, pooled, parameters, state.theta, screen, solver
+        )
+    except (FloatingPointError, ValueError) as error:
+        note = f"the fit on the pooled tables failed ({error}); kept the single table's with its error"
+        warnings.warn(note, stacklevel=3)
+        whiten = whitening_of(lap.jacobian @ psd_root(covariance), len(parameters.names))
+        problem = eqx.tree_at(lambda p: p.whiten, state.problem, whiten, is_leaf=lambda x: x is None)
+        return dataclasses.replace(
+            state, problem=problem, extra=covariance, single=covariance, notes=[*state.notes, note]
+        )
+    if outside(parameters.concrete_materials(theta_p), pooled):
+        theta_p = project(parameters, theta_p, pooled)
+    bias = (estimates.mean(axis=0) - theta_p) / (n - 1)
+    scaled = covariance / n
+    info = {"uncorrected": theta_p, "chosen": "uncorrected"}
+    notes = [*state.notes, *notes_failed]
+
+    def finish(theta, base_problem, error, chosen_draws, info):
+        jac = laplace(base_problem, theta).jacobian
+        root = psd_root(error)
+        whiten = whitening_of(jac @ root, len(parameters.names))
+        problem = eqx.tree_at(lambda p: p.whiten, base_problem, whiten, is_leaf=lambda x: x is None)
+        return TableFit(
+            theta, problem, pooled, at, converged, state.steps + steps, state.rounds, notes, root @ root.T, bias,
+            info, chosen_draws, covariance,
+        )  # fmt: skip
+
+    uncorrected_error = scaled + np.outer(bias, bias)
+    if noise_correction == "never":
+        return finish(theta_p, problem, uncorrected_error, None, info)
+    carrier = eqx.tree_at(lambda p: p.draws, problem, tuple(draws), is_leaf=lambda x: x is None)
+    try:
+        theta_c, _, more = solve_corrected(theta_p, carrier, solver.max_steps)
+        if not np.all(np.isfinite(theta_c)):
+            raise FloatingPointError("the noise-corrected fit produced non-finite parameters")
+        why = outside(parameters.concrete_materials(theta_c), pooled)
+        if why:
+            raise ValueError(why)
+        jackknife = _jackknife(carrier, theta_c, solver.max_steps, parameters)
+    except (ValueError, FloatingPointError) as failure:
+        # |r|^2 less a variance that grows with the image is not bounded below
+        if noise_correction == "always":
+            raise
+        note = (
+            f"the noise-corrected objective has no minimum inside the tables ({failure}); the pooled "
+            "least squares is reported"
+        )
+        warnings.warn(note, stacklevel=3)
+        notes.append(note)
+        return finish(theta_p, problem, uncorrected_error, None, info)
+    root = psd_root(jackknife - scaled)  # what C / N does not already hold, its PSD part
+    added = root @ root.T
+    jac = laplace(carrier, theta_c).jacobian
+    squared_bias, added_variance, use_corrected = choose_corrected(
+        np.linalg.pinv(jac.T @ jac) + scaled + added, bias, added, noise_correction
+    )
+    info = {
+        "uncorrected": theta_p,
+        "corrected": np.asarray(theta_c, np.float64),
+        "uncorrected_squared_bias": squared_bias,
+        "correction_added_variance": added_variance,
+        "chosen": "corrected" if use_corrected else "uncorrected",
+    }
+    if use_corrected:
+        steps += more
+        return finish(np.asarray(theta_c, np.float64), carrier, scaled + added, tuple(draws), info)
+    return finish(theta_p, problem, uncorrected_error, None, info)
+
+
+def _pool_all(draws) -> list:
+    cache, out = {}, []
+    for d in draws:
+        key = id(d[0])
+        if key not in cache:
+            tables = [r.table for r in d]
+            if isinstance(d[0], JointTableRenderable):
+                cache[key] = JointTableRenderable(pool_joint_tables(tables))
+            else:
+                cache[key] = TableRenderable(pool_tables(tables))
+        out.append(cache[key])
+    return out
+
+
+def _table_diagonal(problem, at) -> np.ndarray:
+    """(n,) the per-pixel table variance the weights already hold, in weighted units."""
+    return np.concatenate(
+        [
+            (
+                np.asarray(r.pixel_variance(at), np.float64)[np.asarray(s)] * np.asarray(w, np.float64) ** 2
+            ).reshape(-1)
+            for r, s, w in zip(problem.renderables, problem.select, problem.weight, strict=True)
+        ]
+    )
+
+
+def _jackknife(problem, theta, max_steps: int, parameters) -> np.ndarray:
+    """(p, p) the leave-one-draw-out jackknife covariance of the noise-corrected estimate: refit
+    with each draw left out (the others pooled, the weights held), (N - 1) / N times their scatter."""
+    n = len(problem.draws[0])
+    estimates = []
+    for left in range(n):
+        rest = tuple(tuple(t for k, t in enumerate(d) if k != left) for d in problem.draws)
+        loo = _pool_all(rest)
+        sub = eqx.tree_at(lambda p: (p.renderables, p.draws), problem, (tuple(loo), rest))
+        theta_left, _, _ = solve_corrected(theta, sub, max_steps)
+        if not np.all(np.isfinite(theta_left)):
+            raise FloatingPointError(f"the fit without draw {left} produced non-finite parameters")
+        why = outside(parameters.concrete_materials(theta_left), loo)
+        if why:
+            raise ValueError(f"the fit without draw {left}: {why}")
+        estimates.append(theta_left)
+    estimates = np.array(estimates)
+    deviations = estimates - estimates.mean(axis=0)
+    return (n - 1) / n * deviations.T @ deviations
+
+
+def choose_corrected(covariance, bias, added, noise_correction: str) -> tuple[float, float, bool]:
+    """(b^T S^-1 b, tr(S^-1 A), use the corrected estimate): the uncorrected estimate's squared
+    bias against the variance the correction adds, both in the corrected estimate's metric S^-1.
+
+    Args:
+        covariance: (p, p) S, the corrected estimate's Laplace covariance with its low-rank term.
+        bias: (p,) b, the uncorrected (pooled least squares) estimate's estimated bias.
+        added: (p, p) A, what the jackknife adds to C / N.
+        noise_correction: ``"always"`` takes the corrected estimate; ``"auto"`` the one with the
+            smaller estimated mean square error (ties go to the corrected one)."""
+    metric = np.linalg.pinv(covariance)
+    squared_bias = float(bias @ metric @ bias)
+    added_variance = float(np.trace(metric @ added))
+    return squared_bias, added_variance, noise_correction == "always" or squared_bias >= added_variance
+
+
+def shift_covariance(jac: np.ndarray, shifts: np.ndarray, diagonal: np.ndarray | None = None):
+    """(C, V): the covariance C (p, p) of the estimate over the renderer's error draws and
+    V = J L (n, p), L L^T = C.
+
+    Args:
+        jac: (n, p) the weighted Jacobian at the optimum.
+        shifts: (m, p) the estimate under m independent renderers (or tables), m >= 3.
+        diagonal: (n,) the per-residual variance (weighted units) of the renderer's error that the
+            weights already include: its contribution A diag A^T, A = (J^T J)^-1 J^T, is subtracted.
+    Negative eigenvalues (from the subtraction or the estimate's own noise) are dropped.
+    """
+    deviations = shifts - shifts.mean(axis=0)
+    covariance = deviations.T @ deviations / (len(deviations) - 1)
+    if diagonal is not None:
+        projector = np.linalg.pinv(jac)  # A = (J^T J)^-1 J^T, (p, n)
+        covariance = covariance - (projector * diagonal) @ projector.T
+    root = psd_root(covariance)
+    return root @ root.T, jac @ root
+
+
+def psd_root(covariance: np.ndarray) -> np.ndarray:
+    """L with L L^T = C for a symmetric C, its negative eigenvalues dropped."""
+    values, vectors = np.linalg.eigh(covariance)
+    return vectors * np.sqrt(np.clip(values, 0.0, None))
