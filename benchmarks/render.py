@@ -46,7 +46,7 @@ def _steady(fn, repeats):
 def _errors(image, exact, variance):
     values = np.asarray(image, np.float64)
     mean_ratio = values.sum(0) / exact.sum(0)
-    precise = np.all(variance < (0.02 * exact) ** 2, axis=1) & np.all(exact > 0, axis=1)
+    precise = np.all(variance < (0.1 * exact) ** 2, axis=1) & np.all(exact > 0, axis=1)
     rel = values[precise] / exact[precise] - 1.0
     return {
         "mean_ratio": mean_ratio.tolist(),
@@ -119,7 +119,7 @@ def section(record: dict) -> str:
         f"prepared with {s['n_samples']:,} samples ({r['prepare_seconds']:.1f} s), the exact rung traced at "
         f"{s['spp']} paths per pixel and node; error against the exact walk at {s['reference_spp']} spp "
         f"(another seed): mean radiance over the object (R, G, B) and rms per-pixel relative difference "
-        "where the walk is within 2%.",
+        "where the walk is within 10% (its own error is in the figure).",
         "",
         "| rung | compile | render | value + Jacobian | trace | mean ratio to exact (R, G, B) | rms pixel error |",
         "|---|---|---|---|---|---|---|",

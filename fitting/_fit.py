@@ -34,7 +34,7 @@ from ._guess import brightness_guess, model_error
 from ._intervals import profile_intervals
 from ._options import Render, Tables
 from ._parameters import CHANNELS, COEFFICIENTS, Parameters
-from ._problem import as_target, build_problem, floored_mask, noise_known
+from ._problem import ScreenedOut, as_target, build_problem, floored_mask, noise_known
 from ._renderable import ProfileRenderable, as_renderable
 from ._renderer_error import RendererError, estimate_renderer_error
 from ._result import FitResult, IdentifiabilityWarning, InadequateModelWarning
@@ -739,7 +739,12 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
     wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges)
     screen = tables.screen_for(outcome.name == "layered")
     at = tuple(materials)
-    wide_problem = build_problem(targets, wide, parameters, weigh_at=at, screen=screen)
+    try:
+        wide_problem = build_problem(targets, wide, parameters, weigh_at=at, screen=screen)
+    except ScreenedOut as error:  # the wide ladder's nodes are too sparse for a reliable pixel here
+        outcome.notes.append(f"the wider table for the intervals could not be fitted ({error}); "
+                             "the intervals stop at the tables' edge")  # fmt: skip
+        return {}
     lap = laplace(wide_problem, theta)
 
     def domain(t):
