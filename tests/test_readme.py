@@ -19,8 +19,9 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 FAST = {
     "render": ["--size", "16", "--samples", "512"],
     "synth": ["--size", "16", "--samples", "1024", "--spp", "16", "--passes", "2"],
-    "fit": ["--samples", "512", "--paths", "64"],
-    "mcmc": ["--samples", "512", "--paths", "64", "--walkers", "12", "--steps", "20"],
+    # the tables' own error (4 tables) is tested elsewhere: one table here
+    "fit": ["--samples", "512", "--paths", "64", "--table-error", "0"],
+    "mcmc": ["--samples", "512", "--paths", "64", "--table-error", "0", "--walkers", "12", "--steps", "20"],
     "demo": ["--size", "20", "--steps", "24"],
     "materials": [],
     "models": [],
