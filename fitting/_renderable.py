@@ -113,14 +113,8 @@ class ProfileRenderable(Renderable):
         )  # fmt: skip
 
 
-class TableRenderable(Renderable):
-    """A :class:`bssrdf_jax.PathTable` (one medium, or one region of a layered object)."""
-
-    table: PathTable
-
-    @property
-    def regions(self):
-        return (self.table.region or "medium",)
+class _TableBacked(Renderable):
+    """What a path table's renderables share: the table's pixels and image shape."""
 
     @property
     def pixel_index(self):
@@ -137,6 +131,16 @@ class TableRenderable(Renderable):
     @property
     def is_table(self):
         return True
+
+
+class TableRenderable(_TableBacked):
+    """A :class:`bssrdf_jax.PathTable` (one medium, or one region of a layered object)."""
+
+    table: PathTable
+
+    @property
+    def regions(self):
+        return (self.table.region or "medium",)
 
     def render_pixels(self, materials):
         return self.table.render_pixels(materials[0], check=False)
@@ -152,7 +156,7 @@ class TableRenderable(Renderable):
         return None
 
 
-class JointTableRenderable(Renderable):
+class JointTableRenderable(_TableBacked):
     """A :class:`bssrdf_jax.JointPathTable`: two regions of a layered object at once."""
 
     table: JointPathTable
@@ -160,22 +164,6 @@ class JointTableRenderable(Renderable):
     @property
     def regions(self):
         return tuple(self.table.regions)
-
-    @property
-    def pixel_index(self):
-        return self.table.pixel_index
-
-    @property
-    def shape(self):
-        return self.table.height, self.table.width
-
-    @property
-    def n_pixels(self):
-        return self.table.n_pixels
-
-    @property
-    def is_table(self):
-        return True
 
     def render_pixels(self, materials):
         return self.table.render_pixels(list(materials), check=False)

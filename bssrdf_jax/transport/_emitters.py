@@ -214,6 +214,24 @@ def sphere_cone_pdf(x, y, z, sphere):
     return 1.0 / (2.0 * np.pi * one_minus_cos)
 
 
+@numba.njit(cache=True, inline="always")
+def orthonormal_frame(x, y, z):
+    """Two unit vectors completing the unit vector (x, y, z) to an orthonormal frame (Duff et al. 2017)."""
+    sign = 1.0 if z >= 0.0 else -1.0
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    return 1.0 + sign * x * x * a, sign * b, -sign * x, b, sign + y * y * a, -y
+
+
+@numba.njit(cache=True, inline="always")
+def sample_lamp(x, y, z, spheres, rects, j, u1, u2):
+    """A direction from (x, y, z) towards lamp ``j`` (the spheres first, then the rectangles):
+    (dx, dy, dz, distance, solid-angle pdf)."""
+    if j < spheres.shape[0]:
+        return sample_sphere(x, y, z, spheres[j], u1, u2)
+    return sample_rect(x, y, z, rects[j - spheres.shape[0]], u1, u2)
+
+
 @numba.njit(cache=True)
 def sample_sphere(x, y, z, sphere, u1, u2):
     """A direction toward the sphere, uniform over the cone it subtends from (x, y, z) (outside
@@ -228,11 +246,7 @@ def sample_sphere(x, y, z, sphere, u1, u2):
     cos_t = 1.0 - one_minus_cos
     sin_t = np.sqrt(max(0.0, one_minus_cos * (2.0 - one_minus_cos)))
     phi = 2.0 * np.pi * u2
-    sign = 1.0 if az >= 0.0 else -1.0
-    a = -1.0 / (sign + az)
-    b = ax * ay * a
-    tx, ty, tz = 1.0 + sign * ax * ax * a, sign * b, -sign * ax
-    bx, by, bz = b, sign + ay * ay * a, -ay
+    tx, ty, tz, bx, by, bz = orthonormal_frame(ax, ay, az)
     c, s = sin_t * np.cos(phi), sin_t * np.sin(phi)
     dx = c * tx + s * bx + cos_t * ax
     dy = c * ty + s * by + cos_t * ay

@@ -35,8 +35,7 @@ from ._emitters import (
     nearest_lamp,
     power_heuristic,
     rect_pdf,
-    sample_rect,
-    sample_sphere,
+    sample_lamp,
     sphere_cone_pdf,
 )
 from ._walk import _GOLDEN, _M1, _hg, _interface, _mix, _sample_hg, _uniform
@@ -302,12 +301,7 @@ def walk_layered_pixels(
                     for j in range(n_lamps):  # each lamp: a point on it, MIS against the phase function
                         u1, state = _uniform(state)
                         u2, state = _uniform(state)
-                        if j < spheres.shape[0]:
-                            lx, ly, lz, dist, p_lamp = sample_sphere(x, y, z, spheres[j], u1, u2)
-                        else:
-                            lx, ly, lz, dist, p_lamp = sample_rect(
-                                x, y, z, rects[j - spheres.shape[0]], u1, u2
-                            )
+                        lx, ly, lz, dist, p_lamp = sample_lamp(x, y, z, spheres, rects, j, u1, u2)
                         if p_lamp <= 0.0:
                             continue
                         t_lamp, lamp, front = nearest_lamp(x, y, z, lx, ly, lz, spheres, rects)

@@ -33,10 +33,10 @@ from ._emitters import (
     env_pdf,
     env_sample,
     nearest_lamp,
+    orthonormal_frame,
     power_heuristic,
     rect_pdf,
-    sample_rect,
-    sample_sphere,
+    sample_lamp,
     sphere_cone_pdf,
 )
 
@@ -82,11 +82,7 @@ def _sample_hg(dx, dy, dz, g, u1, u2):
     sin_t = np.sqrt(max(0.0, 1.0 - mu * mu))
     phi = 2.0 * np.pi * u2
     # orthonormal frame (Duff et al. 2017)
-    sign = 1.0 if dz >= 0.0 else -1.0
-    a = -1.0 / (sign + dz)
-    b = dx * dy * a
-    tx, ty, tz = 1.0 + sign * dx * dx * a, sign * b, -sign * dx
-    bx, by, bz = b, sign + dy * dy * a, -dy
+    tx, ty, tz, bx, by, bz = orthonormal_frame(dx, dy, dz)
     c, s_ = sin_t * np.cos(phi), sin_t * np.sin(phi)
     nx = c * tx + s_ * bx + mu * dx
     ny = c * ty + s_ * by + mu * dy
@@ -371,12 +367,7 @@ def walk_pixels(
                     for j in range(n_lamps):  # each lamp: a point on it, MIS against the phase function
                         u1, state = _uniform(state)
                         u2, state = _uniform(state)
-                        if j < spheres.shape[0]:
-                            lx, ly, lz, dist, p_lamp = sample_sphere(x, y, z, spheres[j], u1, u2)
-                        else:
-                            lx, ly, lz, dist, p_lamp = sample_rect(
-                                x, y, z, rects[j - spheres.shape[0]], u1, u2
-                            )
+                        lx, ly, lz, dist, p_lamp = sample_lamp(x, y, z, spheres, rects, j, u1, u2)
                         if p_lamp <= 0.0:
                             continue
                         t_lamp, lamp, front = nearest_lamp(x, y, z, lx, ly, lz, spheres, rects)
