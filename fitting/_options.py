@@ -92,6 +92,9 @@ class Tables:
         joint_albedos: albedo nodes per region of a two-region table.
         widen: trace a wider table where an interval runs off the ladder (the honest interval
             needs the likelihood beyond it).
+        executor: a :class:`concurrent.futures.Executor` that runs the walks (None: a thread
+            pool over this machine's cores; ``dask.distributed.Client(...).get_executor()``: a
+            cluster).  The tables, hence the fit, do not depend on it.
     """
 
     spp: int = 256
@@ -104,6 +107,7 @@ class Tables:
     screen: float | None | str = "default"
     joint_albedos: int = 12
     widen: bool = True
+    executor: object = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):
         if int(self.spp) != self.spp or self.spp < 2:

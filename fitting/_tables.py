@@ -73,13 +73,14 @@ class Tracer:
             if len(self.regions) == 2:
                 table = bj.trace_joint_paths(
                     scene, self.regions, list(around), sigma_t_ranges=ranges, spp=self.options.spp, seed=seed,
-                    progress=progress, n_albedos=self.options.joint_albedos,
+                    progress=progress, n_albedos=self.options.joint_albedos, executor=self.options.executor,
                 )  # fmt: skip
                 traced[key] = JointTableRenderable(table)
             else:
                 table = bj.trace_paths(
                     scene, around[0], sigma_t_range=ranges[0], spp=self.options.spp, seed=seed, progress=progress,
                     max_spp=self.options.max_spp, region=self.regions[0] if self.layered else None,
+                    executor=self.options.executor,
                 )  # fmt: skip
                 traced[key] = TableRenderable(table)
         self.seconds += time.perf_counter() - t0

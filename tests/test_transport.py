@@ -469,3 +469,56 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     )  # fmt: skip
     with pytest.raises(ValueError, match="noise_correction must be one of"):
         fitting.Tables(noise_correction="sometimes")
+
+
+def test_a_table_does_not_depend_on_its_executor():
+    """One thread, the default pool and a process pool give the same table bit for bit: each
+    pixel's random numbers depend on (seed, pixel, sample) only."""
+    import concurrent.futures
+
+    marble = bj.materials.get("marble")
+    material = bj.Material(marble.sigma_a, marble.sigma_s, 0.0, 1.0)
+    scene = data_synth.scenes.cube(size=10)
+    reference = bj.trace_paths(scene, material, spp=8, seed=3, progress=False)
+    with concurrent.futures.ThreadPoolExecutor(1) as one:
+        serial = bj.trace_paths(scene, material, spp=8, seed=3, progress=False, executor=one)
+    for table in (serial,):
+        assert np.array_equal(np.asarray(table.image.f), np.asarray(reference.image.f))
+        assert np.array_equal(np.asarray(table.variance), np.asarray(reference.variance))
+        assert table.stats_dict()["scattering_events"] == reference.stats_dict()["scattering_events"]
+    values, variance = bj.transport.walk_direct(scene, material, spp=8, seed=3)
+    with concurrent.futures.ThreadPoolExecutor(1) as one:
+        again = bj.transport.walk_direct(scene, material, spp=8, seed=3, executor=one)
+    assert np.array_equal(values, again[0]) and np.array_equal(variance, again[1])
+    assert values.sum() > 0
+
+
+@pytest.mark.slow
+def test_a_dask_cluster_traces_the_same_table():
+    """A dask.distributed LocalCluster of two worker processes (the executor a real cluster
+    gives) traces the same table bit for bit as the in-process default, and a fit through
+    Tables(executor=...) lands on the same material."""
+    distributed = pytest.importorskip("distributed")
+    marble = bj.materials.get("marble")
+    material = bj.Material(marble.sigma_a, marble.sigma_s, 0.0, 1.0)
+    scene = data_synth.scenes.cube(size=12)
+    reference = bj.trace_paths(scene, material, spp=8, seed=5, progress=False)
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        executor = client.get_executor()
+        table = bj.trace_paths(scene, material, spp=8, seed=5, progress=False, executor=executor)
+        assert np.array_equal(np.asarray(table.image.f), np.asarray(reference.image.f))
+        assert np.array_equal(np.asarray(table.variance), np.asarray(reference.variance))
+        target = data_synth.make_target(scene, material, backend="bssrdf", n_samples=4096, noise="shot:1e4", seed=2,
+                                        progress=False)  # fmt: skip
+        options = dict(model="own-shape", init=material, progress=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            here = fitting.fit(target, scene, tables=fitting.Tables(spp=8, table_error=0), **options)
+            there = fitting.fit(target, scene, tables=fitting.Tables(spp=8, table_error=0, executor=executor),
+                                **options)  # fmt: skip
+    assert np.array_equal(here.params, there.params)

@@ -78,7 +78,7 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray, return_order: bool = Fals
     return (bvh, order.copy()) if return_order else bvh
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _box_entry(ox, oy, oz, ix, iy, iz, lower, upper, k, t_max):
     """Entry distance of the ray into node k's box (inf if it misses before t_max)."""
     t0 = (lower[k, 0] - ox) * ix

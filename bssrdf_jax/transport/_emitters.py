@@ -161,7 +161,7 @@ def _env_distribution(texture):
 # ---------------------------------------------------------------- numba helpers of the walkers
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def power_heuristic(a, b):
     """a^2 / (a^2 + b^2) (0 where both are 0)."""
     a2, b2 = a * a, b * b
@@ -214,7 +214,7 @@ def sphere_cone_pdf(x, y, z, sphere):
     return 1.0 / (2.0 * np.pi * one_minus_cos)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def orthonormal_frame(x, y, z):
     """Two unit vectors completing the unit vector (x, y, z) to an orthonormal frame (Duff et al. 2017)."""
     sign = 1.0 if z >= 0.0 else -1.0
@@ -223,7 +223,7 @@ def orthonormal_frame(x, y, z):
     return 1.0 + sign * x * x * a, sign * b, -sign * x, b, sign + y * y * a, -y
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def sample_lamp(x, y, z, spheres, rects, j, u1, u2):
     """A direction from (x, y, z) towards lamp ``j`` (the spheres first, then the rectangles):
     (dx, dy, dz, distance, solid-angle pdf)."""

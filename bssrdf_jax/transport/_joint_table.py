@@ -25,6 +25,7 @@ import numpy as np
 from ..physics._material import Material, _is_traced
 from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
+from ._dispatch import pixel_chunks, run_tasks
 from ._path_table import DEFAULT_SIGMA_T_RATIO, _check_material, _LayeredWalker, ladder_nodes, pooled_stats
 
 __all__ = ["JointPathTable", "pool_joint_tables", "trace_joint_paths"]
@@ -218,6 +219,7 @@ def trace_joint_paths(
     seed: int = 0,
     max_scatter: int = 10**6,
     progress: bool = True,
+    executor=None,
 ) -> JointPathTable:
     """Trace the joint path table of two free regions of ``scene`` around a guess.
 
@@ -232,6 +234,7 @@ def trace_joint_paths(
         n_albedos: albedo nodes per region (>= 4), uniform in s over the guess's channels
             widened by ``s_margin`` on each side (a factor e^s_margin in sigma_a near albedo 1).
         spp: camera paths per pixel and node pair.
+        executor: where the walks run (:func:`bssrdf_jax.trace_paths`).
     The walks number J1 x J2 (x 3 when the fixed regions are coloured).
     """
     if not isinstance(scene, LayeredScene):
@@ -298,26 +301,29 @@ def trace_joint_paths(
     sums = np.zeros(shape)
     squares = np.zeros(shape)
     tally = {"events": 0, "cut": 0, "lost": 0}
-    chunks = np.array_split(np.arange(len(rows)), max(1, min(8, len(rows) // 64)))
+    chunks = pixel_chunks(len(rows), len(ladders[0]) * len(ladders[1]) * n_channels, executor)
     from tqdm.auto import tqdm
 
+    tasks, where = [], []
+    for i, sigma_t1 in enumerate(ladders[0]):
+        for j, sigma_t2 in enumerate(ladders[1]):
+            for c in range(n_channels):
+                for chunk in chunks:
+                    tasks.append(
+                        (rows[chunk], spp, seed, (sigma_t1, sigma_t2), alpha0, g, ratios, max_scatter, 0, c)
+                    )
+                    where.append((i, j, c, chunk))
     start = time.perf_counter()
-    total = len(ladders[0]) * len(ladders[1]) * n_channels * len(chunks)
-    with tqdm(total=total, desc="tracing joint paths", disable=not progress, leave=False) as bar:
-        for i, sigma_t1 in enumerate(ladders[0]):
-            for j, sigma_t2 in enumerate(ladders[1]):
-                for c in range(n_channels):
-                    for chunk in chunks:
-                        part, part_sq, ev, cut, lost = walker.walk_joint(
-                            rows[chunk], spp, seed, (sigma_t1, sigma_t2), alpha0, g, ratios, max_scatter, 0, c
-                        )
-                        # (pixels, slots, K1, K2) -> (K1, K2, pixels, slots)
-                        sums[i, j, :, :, c, chunk] = part.transpose(0, 2, 3, 1)
-                        squares[i, j, :, :, c, chunk] = part_sq.transpose(0, 2, 3, 1)
-                        tally["events"] += int(ev.sum())
-                        tally["cut"] += int(cut.sum())
-                        tally["lost"] += int(lost.sum())
-                        bar.update()
+    with tqdm(total=len(tasks), desc="tracing joint paths", disable=not progress, leave=False) as bar:
+        for k, (part, part_sq, ev, cut, lost) in run_tasks(walker.walk_joint, tasks, executor):
+            i, j, c, chunk = where[k]
+            # (pixels, slots, K1, K2) -> (K1, K2, pixels, slots)
+            sums[i, j, :, :, c, chunk] = part.transpose(0, 2, 3, 1)
+            squares[i, j, :, :, c, chunk] = part_sq.transpose(0, 2, 3, 1)
+            tally["events"] += int(ev.sum())
+            tally["cut"] += int(cut.sum())
+            tally["lost"] += int(lost.sum())
+            bar.update()
     seconds = time.perf_counter() - start
     mean = sums / spp
     var = np.maximum(squares / spp - mean * mean, 0.0) / (spp - 1)

@@ -45,7 +45,7 @@ __all__ = ["walk_layered_pixels"]
 _ROULETTE_BELOW = 0.05
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _other_side(region, face, face_inner, face_outer):
     """The region across ``face`` from ``region`` (-1: the path was not on either side: lost)."""
     if region == face_inner[face]:
@@ -95,7 +95,7 @@ def _optical_depth(
         region = _other_side(region, face, face_inner, face_outer)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _add(acc, slot, c, w, w2):
     """acc[slot, k, l] += c * w[k] * w2[l]."""
     for k in range(w.shape[0]):
@@ -104,7 +104,7 @@ def _add(acc, slot, c, w, w2):
             acc[slot, k, m] += ck * w2[m]
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True, nogil=True)
 def walk_layered_pixels(
     pixel_rows,
     width,
@@ -175,7 +175,7 @@ def walk_layered_pixels(
     truncated = np.zeros(n_pixels, np.int64)
     leaks = np.zeros(n_pixels, np.int64)
     aspect = width / height
-    for ip in numba.prange(n_pixels):
+    for ip in range(n_pixels):
         row = pixel_rows[ip] // width
         col = pixel_rows[ip] % width
         acc = np.zeros((n_slots, n_nodes, n_nodes2))

@@ -38,6 +38,7 @@ from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
 from ..scene._scene import Scene
 from ._bvh import build_bvh
+from ._dispatch import pixel_chunks, run_tasks
 from ._emitters import Emitters
 from ._layered_walk import walk_layered_pixels
 from ._walk import walk_pixels
@@ -491,6 +492,7 @@ def walk_direct(
     region: str | None = None,
     progress: bool = False,
     pixels=None,
+    executor=None,
 ):
     """The walk at ``material``'s exact per-channel extinction and albedo, no table: (values (P,
     3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order),
@@ -502,7 +504,7 @@ def walk_direct(
     weight (the least noisy estimate: what renders and targets use).  ``alpha0``: the top albedo
     walked (default: each channel's albedo itself, no reweighting); with a table's ``alpha0``,
     ``seed`` and ``spp`` the walks are the table's own, so the two differ only by the
-    interpolation in sigma_t.
+    interpolation in sigma_t.  ``executor``: where the walks run (:func:`trace_paths`).
     """
     if isinstance(scene, LayeredScene) and region is None:
         if material is not None:
@@ -511,7 +513,7 @@ def walk_direct(
             )
         if not any(r.medium is not None for r in scene.regions):
             raise ValueError("the LayeredScene has no region with a medium")
-        return _walk_layered_media(scene, spp, seed, max_scatter, progress)
+        return _walk_layered_media(scene, spp, seed, max_scatter, progress, executor)
     walker, g, material = _walker_for(scene, material, region)
     if pixels is not None:
         walker.rows = np.asarray(pixels, np.int64).reshape(-1)
@@ -522,49 +524,55 @@ def walk_direct(
     variance = np.zeros_like(values)
     from tqdm.auto import tqdm
 
-    chunks = np.array_split(np.arange(len(walker.rows)), max(1, min(16, len(walker.rows) // 64)))
-    with tqdm(total=3 * len(chunks), desc="walking paths", disable=not progress, leave=False) as bar:
-        for c in range(3):
-            albedo = float(material.albedo[c])
-            top = albedo if alpha0 is None else float(alpha0)
-            if albedo > top:
-                raise ValueError(f"alpha0 = {top} is below the material's albedo {albedo} (channel {c})")
-            for chunk in chunks:
-                sums, squares, *_ = walker.walk(
-                    walker.rows[chunk], spp, seed, material.sigma_t[c], top, g[0], np.array([albedo / top]),
-                    max_scatter, channel=min(c, getattr(walker, "n_channels", 1) - 1),
-                )  # fmt: skip
-                m = sums[:, :, 0] / spp
-                values[chunk, c] = m @ walker.colors[:, c]
-                spread = np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)
-                variance[chunk, c] = spread @ walker.colors[:, c] ** 2
-                bar.update()
+    tops = []
+    for c in range(3):
+        albedo = float(material.albedo[c])
+        top = albedo if alpha0 is None else float(alpha0)
+        if albedo > top:
+            raise ValueError(f"alpha0 = {top} is below the material's albedo {albedo} (channel {c})")
+        tops.append((albedo, top))
+    chunks = pixel_chunks(len(walker.rows), 3, executor)
+    n_channels = getattr(walker, "n_channels", 1)
+    tasks = [
+        (walker.rows[chunk], spp, seed, material.sigma_t[c], tops[c][1], g[0], np.array([tops[c][0] / tops[c][1]]),
+         max_scatter, 0, min(c, n_channels - 1))
+        for c in range(3) for chunk in chunks
+    ]  # fmt: skip
+    with tqdm(total=len(tasks), desc="walking paths", disable=not progress, leave=False) as bar:
+        for i, (sums, squares, *_) in run_tasks(walker.walk, tasks, executor):
+            c, chunk = divmod(i, len(chunks))
+            chunk = chunks[chunk]
+            m = sums[:, :, 0] / spp
+            values[chunk, c] = m @ walker.colors[:, c]
+            spread = np.maximum(squares[:, :, 0] / spp - m * m, 0) / (spp - 1)
+            variance[chunk, c] = spread @ walker.colors[:, c] ** 2
+            bar.update()
     return values, variance
 
 
-def _walk_layered_media(scene, spp, seed, max_scatter, progress):
+def _walk_layered_media(scene, spp, seed, max_scatter, progress, executor):
     """walk_direct of a LayeredScene with every region fixed (no free region)."""
     from tqdm.auto import tqdm
 
     walker = _LayeredWalker(scene, ())
     values = np.zeros((len(walker.rows), 3))
     variance = np.zeros_like(values)
-    chunks = np.array_split(np.arange(len(walker.rows)), max(1, min(16, len(walker.rows) // 64)))
-    with tqdm(
-        total=walker.n_channels * len(chunks), desc="walking paths", disable=not progress, leave=False
-    ) as bar:
-        for c in range(walker.n_channels):
-            for chunk in chunks:
-                sums, squares, *_ = walker.walk_joint(
-                    walker.rows[chunk], spp, seed, (), (), (), (), max_scatter, 0, c
-                )
-                m = sums[:, :, 0, 0] / spp  # (pixels, slots)
-                spread = np.maximum(squares[:, :, 0, 0] / spp - m * m, 0) / (spp - 1)
-                channels = range(3) if walker.n_channels == 1 else (c,)
-                for k in channels:
-                    values[chunk, k] = m @ walker.colors[:, k]
-                    variance[chunk, k] = spread @ walker.colors[:, k] ** 2
-                bar.update()
+    chunks = pixel_chunks(len(walker.rows), walker.n_channels, executor)
+    tasks = [
+        (walker.rows[chunk], spp, seed, (), (), (), (), max_scatter, 0, c)
+        for c in range(walker.n_channels) for chunk in chunks
+    ]  # fmt: skip
+    with tqdm(total=len(tasks), desc="walking paths", disable=not progress, leave=False) as bar:
+        for i, (sums, squares, *_) in run_tasks(walker.walk_joint, tasks, executor):
+            c, chunk = divmod(i, len(chunks))
+            chunk = chunks[chunk]
+            m = sums[:, :, 0, 0] / spp  # (pixels, slots)
+            spread = np.maximum(squares[:, :, 0, 0] / spp - m * m, 0) / (spp - 1)
+            channels = range(3) if walker.n_channels == 1 else (c,)
+            for k in channels:
+                values[chunk, k] = m @ walker.colors[:, k]
+                variance[chunk, k] = spread @ walker.colors[:, k] ** 2
+            bar.update()
     return values, variance
 
 
@@ -602,6 +610,7 @@ def trace_paths(
     relative_std: float = DEFAULT_RELATIVE_STD,
     region: str | None = None,
     smooth_sigma_t: bool = True,
+    executor=None,
 ) -> PathTable:
     """Trace the path table of ``scene`` for materials near ``around``.
 
@@ -634,6 +643,10 @@ def trace_paths(
             ln sigma_t (:func:`sigma_t_smoothing`); False: the spline interpolates the nodes'
             Monte Carlo estimates exactly.  A smoothed entry's variance is the larger of its
             node's own and the independent-node propagation (sum_l H_jl^2 var_l).
+        executor: a :class:`concurrent.futures.Executor` that runs the walk's tasks (pixel
+            chunks x extinction nodes); None: a thread pool over this machine's cores.  A
+            ``dask.distributed`` client's ``get_executor()`` spreads them over a cluster.  The
+            table does not depend on it: the same seed gives the same table bit for bit.
     Raises:
         ValueError: naming the argument, for delta lights with eta != 1, a non-uniform g, or
             values out of range.
@@ -679,27 +692,40 @@ def trace_paths(
     counts = np.full(len(rows), int(spp))
     tally = {"events": 0, "cut": 0, "lost": 0}
 
-    def n_chunks(select):
-        return max(1, min(8, len(select) // 64))
-
     def walk(select, n, first, bar):
-        chunks = np.array_split(select, n_chunks(select))
+        chunks = pixel_chunks(len(select), len(nodes) * n_channels, executor)
+        tasks, where = [], []
         for j, sigma_t_node in enumerate(nodes):
             for c in range(n_channels):
                 for chunk in chunks:
-                    part, part_sq, ev, cut, lost = walker.walk(
-                        rows[chunk], n, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter, first, c
+                    tasks.append(
+                        (
+                            rows[select[chunk]],
+                            n,
+                            seed,
+                            sigma_t_node,
+                            alpha0,
+                            g[0],
+                            ratios,
+                            max_scatter,
+                            first,
+                            c,
+                        )
                     )
-                    sums[j, :, c, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
-                    squares[j, :, c, chunk] += part_sq.transpose(0, 2, 1)
-                    tally["events"] += int(ev.sum())
-                    tally["cut"] += int(cut.sum())
-                    tally["lost"] += int(lost.sum())
-                    bar.update()
+                    where.append((j, c, select[chunk]))
+        bar.total += len(tasks)
+        bar.refresh()
+        for i, (part, part_sq, ev, cut, lost) in run_tasks(walker.walk, tasks, executor):
+            j, c, chunk = where[i]
+            sums[j, :, c, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
+            squares[j, :, c, chunk] += part_sq.transpose(0, 2, 1)
+            tally["events"] += int(ev.sum())
+            tally["cut"] += int(cut.sum())
+            tally["lost"] += int(lost.sum())
+            bar.update()
 
     start = time.perf_counter()
     with tqdm(total=0, desc="tracing paths", disable=not progress, leave=False) as bar:
-        bar.total = len(nodes) * n_channels * n_chunks(rows)
         walk(np.arange(len(rows)), int(spp), 0, bar)
     refined = {}
     if max_spp is not None and max_spp > spp:
@@ -717,7 +743,6 @@ def trace_paths(
         level = np.minimum(level * spp, max_spp).astype(np.int64)
         groups = [(int(n), np.flatnonzero(level == n)) for n in np.unique(level) if n > spp]
         with tqdm(total=0, desc="more paths", disable=not progress, leave=False) as bar:
-            bar.total = sum(len(nodes) * n_channels * n_chunks(sel) for _, sel in groups)
             for n, select in groups:
                 walk(select, n - int(spp), int(spp), bar)
                 counts[select] = n
@@ -782,7 +807,7 @@ def trace_paths(
     )
 
 
-def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True) -> PathTable:
+def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True, executor=None) -> PathTable:
     """The path table ``table`` traced again with other random numbers: the same scene, guess,
     extinction ladder, albedo grid, paths per pixel and refinement, walked from ``seed``.
 
@@ -794,6 +819,7 @@ def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True) -> 
         table: a :class:`PathTable` from :func:`trace_paths`.
         scene: the :class:`Scene` or :class:`bssrdf_jax.LayeredScene` it was traced from.
         seed: the new seed (another than the table's own gives an independent table).
+        executor: where the walks run (:func:`trace_paths`).
     """
     if not isinstance(table, PathTable):
         raise TypeError(f"table must be a bssrdf_jax.PathTable, got {type(table).__name__}")
@@ -822,4 +848,5 @@ def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True) -> 
         relative_std=stats["relative_std"],
         region=table.region,
         smooth_sigma_t=stats.get("smooth_sigma_t", False),
+        executor=executor,
     )

@@ -49,28 +49,28 @@ _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(
 _INV53 = 1.0 / 9007199254740992.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _mix(z):
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
     return z ^ (z >> _S31)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _uniform(state):
     """A uniform in (0, 1] and the next state."""
     state = state + _GOLDEN
     return ((_mix(state) >> _S11) + np.uint64(1)) * _INV53, state
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _hg(cos_theta, g):
     """Henyey-Greenstein phase function (1/sr)."""
     denom = 1.0 + g * g - 2.0 * g * cos_theta
     return (1.0 - g * g) / (4.0 * np.pi * denom * np.sqrt(denom))
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _sample_hg(dx, dy, dz, g, u1, u2):
     """A direction about (dx, dy, dz) with HG-distributed cosine."""
     if abs(g) < 1e-4:
@@ -91,7 +91,7 @@ def _sample_hg(dx, dy, dz, g, u1, u2):
     return nx * norm, ny * norm, nz * norm
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _fresnel(cos_i, ratio):
     """(unpolarised Fresnel reflectance of a smooth dielectric, cos of the refracted angle) for
     incidence cosine ``cos_i`` >= 0 and ``ratio`` = eta_incident / eta_transmitted; (1, 0) under
@@ -105,7 +105,7 @@ def _fresnel(cos_i, ratio):
     return 0.5 * (r_s * r_s + r_p * r_p), cos_t
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _interface(x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2):
     """The path at the interface hit ``t_hit`` along (dx, dy, dz) on ``face``, ``ratio`` =
     eta_from / eta_to: reflected (with the Fresnel probability, ``u`` uniform) or refracted.
@@ -134,7 +134,7 @@ def _interface(x, y, z, dx, dy, dz, t_hit, face, ratio, u, eps, e1, e2):
     return hx + eps * tx, hy + eps * ty, hz + eps * tz, tx, ty, tz, True
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _boundary(x, y, z, dx, dy, dz, t_hit, face, entering, eta, u, eps, e1, e2):
     """The path at the mesh boundary hit ``t_hit`` along (dx, dy, dz) on ``face``, entering or
     leaving a medium of relative index ``eta``: :func:`_interface` with ratio 1/eta or eta."""
@@ -181,7 +181,7 @@ def _shadow(
     return np.exp(-sigma_t * length)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True, nogil=True)
 def walk_pixels(
     pixel_rows,
     width,
@@ -241,7 +241,7 @@ def walk_pixels(
     truncated = np.zeros(n_pixels, np.int64)
     leaks = np.zeros(n_pixels, np.int64)
     aspect = width / height
-    for ip in numba.prange(n_pixels):
+    for ip in range(n_pixels):
         row = pixel_rows[ip] // width
         col = pixel_rows[ip] % width
         acc = np.zeros((n_slots, n_nodes))
