@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ._record import RESULTS, ROOT, TIERS, load, stamp
 
-NAMES = ("render", "fit", "lights", "demo")
+NAMES = ("render", "fit", "lights", "executor", "demo")
 DOC = ROOT / "docs" / "benchmarks.md"
 
 

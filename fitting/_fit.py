@@ -51,6 +51,11 @@ MODEL_ERROR_LIMIT = 0.3
 # the tables' correlated error is estimated ("auto") when their variance is this large a part of
 # the noise's at the fitted pixels (median)
 TABLE_VARIANCE_SHARE = 0.05
+# tables noisier than the image (median per-pixel variance share above this, after pooling):
+# along a direction the image barely constrains, the tables' noise, not the image, shapes the
+# likelihood (measured: docs/validation.md, the uniform-light sphere), so the coefficients of
+# that direction are reported unconstrained
+TABLES_NOISIER = 1.0
 _GUESS_RANGE = 30.0  # a fast fit this far from the brightness guess is not a table's start
 
 
@@ -357,6 +362,7 @@ class _Outcome:
     renderer_error: object = None
     discrepancy: object = None
     tracer: object = None
+    variance_share: float | None = None
 
 
 def _assess(problem, theta, targets):
@@ -568,19 +574,26 @@ def _table_rung(
         }
     seconds = time.perf_counter() - t0 - tracer.seconds
     lap, verdict = _assess(state.problem, state.theta, targets)
+    share = _variance_share(state) if state.problem.noise_known else None
     return _Outcome(
         "layered" if layered else EXACT, state.problem, state.theta, lap, verdict, notes, state.renderables,
         state.converged, state.steps, seconds, tracer.seconds, extra=state.extra, table_error=table_info, tracer=tracer,
+        variance_share=share,
     )  # fmt: skip
 
 
-def _tables_matter(state) -> bool:
-    """Whether the tables' variance is a sizeable part of the likelihood's at the fitted pixels."""
+def _variance_share(state) -> float:
+    """The median over the fitted pixels of the tables' variance over the image's."""
     shares = []
     for r, s, w in zip(state.problem.renderables, state.problem.select, state.problem.weight, strict=True):
         variance = np.asarray(r.pixel_variance(state.at), np.float64)[np.asarray(s)]
         shares.append((variance * np.asarray(w, np.float64) ** 2).reshape(-1))
-    return bool(np.median(np.concatenate(shares)) > TABLE_VARIANCE_SHARE)
+    return float(np.median(np.concatenate(shares)))
+
+
+def _tables_matter(state) -> bool:
+    """Whether the tables' variance is a sizeable part of the likelihood's at the fitted pixels."""
+    return _variance_share(state) > TABLE_VARIANCE_SHARE
 
 
 def _table_start(targets, scenes, start, previous, coefficients, solver, progress, notes):
@@ -636,10 +649,11 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
             _widened(outcome, widened, labels, intervals, targets, solver, tables, lap.scale, progress)
         )
     interval_seconds = time.perf_counter() - t0
+    intervals.update(_noisier_tables(outcome, labels, intervals, solver.condition_threshold, notes))
     for interval in intervals.values():
         if interval.kind != "interval":
             # where the tables, not the likelihood, stopped the profile the image may well constrain it
-            why = "" if interval.edge else ": the image does not constrain it there"
+            why = "" if interval.edge or interval.reason else ": the image does not constrain it there"
             notes.append(f"{interval.describe()}{why}")
     materials_list = parameters.concrete_materials(theta)
     materials = dict(zip(parameters.regions, materials_list, strict=True))
@@ -683,6 +697,46 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
         renderer_error=outcome.renderer_error,
         discrepancy=outcome.discrepancy,
     )
+
+
+def _noisier_tables(outcome, labels, intervals, threshold, notes) -> dict:
+    """Where the tables are noisier than the image, or their noise moved a leave-one-table-out fit
+    off the ladder, the coefficients of the directions the image barely constrains (weight > 0.3
+    in a right singular vector below s_max / threshold), as unconstrained intervals; the rest keep
+    theirs."""
+    share = outcome.variance_share
+    ran_off = int(((outcome.table_error or {}).get("pooled") or {}).get("ran_off", 0))
+    if share is None or (share <= TABLES_NOISIER and not ran_off):
+        return {}
+    s, vt = outcome.lap.singular_values, outcome.lap.directions
+    weak = {int(i) for k in np.flatnonzero(s < s[0] / threshold) for i in np.flatnonzero(np.abs(vt[k]) > 0.3)}
+    if not weak:
+        return {}
+    names = [labels[i] for i in sorted(weak)]
+    evidence = (
+        f"a leave-one-table-out fit ran off the ladder (the tables' variance {share:.2g} x the image's)"
+        if ran_off
+        else f"the tables are noisier than the image (their variance {share:.2g} x the image's, median over the pixels)"
+    )
+    notes.append(
+        f"{evidence}: along the direction the image barely constrains their noise, not the image, shapes the "
+        f"likelihood, so {', '.join(names)} are reported unconstrained; more paths (Tables(spp=...)) can "
+        "constrain them"
+    )
+    out = {}
+    for name in names:
+        old = intervals[name]
+        out[name] = dataclasses.replace(
+            old,
+            kind="unconstrained",
+            low68=None,
+            high68=None,
+            low95=None,
+            high95=None,
+            edge=(),
+            reason="the tables' noise, not the image, shapes the likelihood along this direction",
+        )
+    return out
 
 
 def _labels(parameters) -> list[str]:

@@ -41,6 +41,8 @@ class Interval:
             no limit on that side); laplace_std: the Laplace standard error, for comparison.
         reach: (lowest, highest) value the profile was evaluated at; edge: the side(s) where the
             renderer's domain (a table's ladder or albedo grid), not the factor ladder, stopped it.
+        reason: why an interval is reported unconstrained whatever its profile (e.g. tables
+            noisier than the image), or "".
     """
 
     name: str
@@ -53,6 +55,7 @@ class Interval:
     laplace_std: float
     reach: tuple
     edge: tuple = ()
+    reason: str = ""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -62,6 +65,8 @@ class Interval:
         return (low is None or value >= low) and (high is None or value <= high)
 
     def describe(self) -> str:
+        if self.reason:
+            return f"{self.name} = {self.estimate:.4g} unconstrained ({self.reason})"
         edge = (
             f"; the tables end on the {' and '.join(self.edge)} side (a wider ladder: Tables(spread=...))"
             if self.edge
@@ -93,8 +98,8 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
     """The profile-likelihood :class:`Interval` of each parameter in ``indices`` (default all).
 
     Args:
-        problem: the fitted :class:`fitting._problem_core.Problem` (its chi^2, less its noise
-            correction where it carries draws, is profiled as |r|^2).
+        problem: the fitted :class:`fitting._problem_core.Problem` (its |r|^2 is profiled, the
+            nuisance parameters refitted by least squares).
         theta, covariance: the estimate and its Laplace covariance.
         solver: a :class:`fitting.Solver`.
         labels: per parameter, the name an interval gets (default the problem's, ``log_`` dropped).

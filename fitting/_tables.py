@@ -350,7 +350,14 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
         why = outside(parameters.concrete_materials(theta_c), pooled)
         if why:
             raise ValueError(why)
-        jackknife = _jackknife(carrier, theta_c, solver.max_steps, parameters)
+        ran_off = []
+        jackknife = _jackknife(carrier, theta_c, solver.max_steps, parameters, ran_off)
+        if ran_off:
+            notes.append(
+                f"{len(ran_off)} of {n} leave-one-table-out fits ran off the tables ({ran_off[0]}): the tables' "
+                "noise moves the fit that far along a direction the image barely constrains; the "
+                "intervals hold their spread (held at the ladder's edge, a lower bound)"
+            )
     except (ValueError, FloatingPointError) as failure:
         # |r|^2 less a variance that grows with the image is not bounded below
         if noise_correction == "always":
@@ -365,6 +372,13 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
     root = psd_root(jackknife - scaled)  # what C / N does not already hold, its PSD part
     added = root @ root.T
     jac = laplace(carrier, theta_c).jacobian
+    # the pooled least squares' bias: the draws' 1/N scaling estimates it where it is small; where
+    # the tables' noise drags the fit along a flat valley the scaling fails (every draw is dragged
+    # about as far) and the corrected estimate's own offset is the estimate (it also carries the
+    # corrected estimate's noise, which errs toward choosing the corrected estimate)
+    offset = np.asarray(theta_p, np.float64) - np.asarray(theta_c, np.float64)
+    if ran_off or float(offset @ offset) > float(bias @ bias):
+        bias = offset
     squared_bias, added_variance, use_corrected = choose_corrected(
         np.linalg.pinv(jac.T @ jac) + scaled + added, bias, added, noise_correction
     )
@@ -374,11 +388,12 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
         "uncorrected_squared_bias": squared_bias,
         "correction_added_variance": added_variance,
         "chosen": "corrected" if use_corrected else "uncorrected",
+        "ran_off": len(ran_off),
     }
     if use_corrected:
         steps += more
         return finish(np.asarray(theta_c, np.float64), carrier, scaled + added, tuple(draws), info)
-    return finish(theta_p, problem, uncorrected_error, None, info)
+    return finish(theta_p, problem, scaled + np.outer(bias, bias), None, info)
 
 
 def _pool_all(draws) -> list:
@@ -407,9 +422,10 @@ def _table_diagonal(problem, at) -> np.ndarray:
     )
 
 
-def _jackknife(problem, theta, max_steps: int, parameters) -> np.ndarray:
+def _jackknife(problem, theta, max_steps: int, parameters, ran_off: list) -> np.ndarray:
     """(p, p) the leave-one-draw-out jackknife covariance of the noise-corrected estimate: refit
-    with each draw left out (the others pooled, the weights held), (N - 1) / N times their scatter."""
+    with each draw left out (the others pooled, the weights held), (N - 1) / N times their scatter.
+    A refit that leaves the tables is held at their edge and its reason appended to ``ran_off``."""
     n = len(problem.draws[0])
     estimates = []
     for left in range(n):
@@ -421,7 +437,10 @@ def _jackknife(problem, theta, max_steps: int, parameters) -> np.ndarray:
             raise FloatingPointError(f"the fit without draw {left} produced non-finite parameters")
         why = outside(parameters.concrete_materials(theta_left), loo)
         if why:
-            raise ValueError(f"the fit without draw {left}: {why}")
+            # the corrected objective of these draws falls beyond the ladder: kept at the ladder's
+            # edge, so the spread is a lower bound (noted by the caller)
+            ran_off.append(f"the fit without draw {left}: {why}")
+            theta_left = project(parameters, theta_left, loo)
         estimates.append(theta_left)
     estimates = np.array(estimates)
     deviations = estimates - estimates.mean(axis=0)

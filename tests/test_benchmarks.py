@@ -28,6 +28,9 @@ def test_benchmarks_smoke_tier(tmp_path):
     # the default profile model's own target: the fit stays on that rung
     assert records["fit"]["results"]["profile_cube"]["rung"] == "tabulated"
     assert records["demo"]["results"]["warm_seconds"] > 0
+    # the default pool and a dask cluster trace the one-thread table bit for bit
+    rows = records["executor"]["results"]["rows"]
+    assert all(row["same"] for name, row in rows.items() if name != "1 thread") and len(rows) == 3
     doc = report("smoke", tmp_path, tmp_path / "benchmarks.md")
     text = doc.read_text()
     assert all(f"benchmarks.{name}" in text for name in NAMES) and "not run" not in text

@@ -3,9 +3,14 @@
 layered object (:class:`bssrdf_jax.LayeredScene`) the same per free region, or for two regions at
 once (:class:`JointPathTable`, made by :func:`trace_joint_paths`).
 
+Every walk runs as independent tasks on a :class:`concurrent.futures.Executor` (``executor=``:
+default a thread pool over :func:`default_workers` cores; a ``dask.distributed`` client's
+``get_executor()`` for a cluster); a table does not depend on where it ran.
+
 Units: mm, mm^-1.
 """
 
+from ._dispatch import default_workers
 from ._joint_table import JointPathTable, pool_joint_tables, trace_joint_paths
 from ._path_table import (
     DEFAULT_SIGMA_T_RATIO,
@@ -23,6 +28,7 @@ __all__ = [
     "DEFAULT_SIGMA_T_RATIO",
     "JointPathTable",
     "PathTable",
+    "default_workers",
     "ladder_nodes",
     "pool_joint_tables",
     "pool_tables",
