@@ -100,9 +100,10 @@ def test_table_refuses_what_it_was_not_made_for(scenes):
 @pytest.mark.parametrize("model", bj.profiles.MODELS)
 def test_linear_form_reproduces_the_binned_render(scenes, model):
     prep = scenes["environment"]  # its mirror reflection is the constant term
-    material = bj.Material(0.02, (1.0, 1.5, 2.0), 0.3, prep.eta)
+    # (g = 0.5 at eta 1.3: a shipped half-space table; another g would tabulate one, ~80 s)
+    material = bj.Material(0.02, (1.0, 1.5, 2.0), 0.5, prep.eta)
     separate = bj.profiles.separates_single(model)
-    table = bj.tabulate_single_scattering(prep, 0.3) if separate else None
+    table = bj.tabulate_single_scattering(prep, 0.5) if separate else None
     terms = None if separate else ("diffusion",)
     form = bj.linear_form(prep, model, terms=terms, single_table=table)
     rendered = np.asarray(bj.render_pixels(prep, material, model=model, terms=terms, single_table=table))
