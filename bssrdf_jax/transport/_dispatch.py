@@ -43,7 +43,9 @@ def pixel_chunks(n_pixels: int, other_tasks: int, executor=None, min_pixels: int
     return np.array_split(np.arange(n_pixels), n)
 
 
-def run_tasks(function: Callable, tasks: Iterable[tuple], executor=None) -> Iterator[tuple[int, object]]:
+def run_tasks(
+    function: Callable, tasks: Iterable[tuple], executor=None, *, stop: np.ndarray | None = None
+) -> Iterator[tuple[int, object]]:
     """``(i, function(*tasks[i]))`` as each task finishes (any order; the caller adds each
     result into its own slice, so the order does not change the sums).
 
@@ -52,22 +54,32 @@ def run_tasks(function: Callable, tasks: Iterable[tuple], executor=None) -> Iter
             picklable object) for a process or cluster executor.
         executor: a :class:`concurrent.futures.Executor`; None: a thread pool over
             :func:`default_workers` cores for the duration of the call.
+        stop: a (1,) integer array the kernels poll: cleared here, set when the caller stops
+            early (an error, Ctrl-C), so tasks running in this process's threads return within
+            one path instead of finishing their chunk.  (A process or cluster executor gets a
+            copy; there the not-yet-started tasks are cancelled.)
     """
     tasks = list(tasks)
+    if stop is not None:
+        stop[0] = 0
     own = executor is None
     if own:
-        if default_workers() == 1 or len(tasks) == 1:
-            for i, task in enumerate(tasks):
-                yield i, function(*task)
-            return
-        executor = concurrent.futures.ThreadPoolExecutor(max_workers=default_workers())
+        # always a worker thread, even for one task: the main thread stays in Python, where
+        # Ctrl-C is seen at once, not after a GIL-free kernel returns
+        executor = concurrent.futures.ThreadPoolExecutor(
+            max_workers=max(1, min(default_workers(), len(tasks)))
+        )
     futures = {executor.submit(function, *task): i for i, task in enumerate(tasks)}
+    finished = False
     try:
         for future in concurrent.futures.as_completed(futures):
             yield futures[future], future.result()
+        finished = True
     finally:
-        # an error or Ctrl-C in the caller: drop what has not started (running chunks are short)
-        for future in futures:
-            future.cancel()
+        if not finished:  # an error or Ctrl-C in the caller: stop the running, drop the rest
+            if stop is not None:
+                stop[0] = 1
+            for future in futures:
+                future.cancel()
         if own:
             executor.shutdown(wait=True, cancel_futures=True)

@@ -315,7 +315,9 @@ def trace_joint_paths(
                     where.append((i, j, c, chunk))
     start = time.perf_counter()
     with tqdm(total=len(tasks), desc="tracing joint paths", disable=not progress, leave=False) as bar:
-        for k, (part, part_sq, ev, cut, lost) in run_tasks(walker.walk_joint, tasks, executor):
+        for k, (part, part_sq, ev, cut, lost) in run_tasks(
+            walker.walk_joint, tasks, executor, stop=walker.stop
+        ):
             i, j, c, chunk = where[k]
             # (pixels, slots, K1, K2) -> (K1, K2, pixels, slots)
             sums[i, j, :, :, c, chunk] = part.transpose(0, 2, 3, 1)

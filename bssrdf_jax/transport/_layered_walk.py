@@ -145,6 +145,7 @@ def walk_layered_pixels(
     v0,
     e1,
     e2,
+    stop,
 ):
     """Sums and sums of squares (P, slots, K, L) of the paths' totals per light slot and albedo
     node pair of the free regions, over samples ``first_sample .. first_sample + spp - 1`` of
@@ -182,6 +183,8 @@ def walk_layered_pixels(
         w = np.empty(n_nodes)
         w2 = np.empty(n_nodes2)
         for s in range(spp):
+            if stop[0] != 0:  # the caller was interrupted: return at once (the sums are dropped)
+                break
             sample = np.uint64(first_sample + s)
             state = _mix(np.uint64(seed) * _GOLDEN ^ _mix(np.uint64(pixel_rows[ip]) + sample * _M1))
             acc[:] = 0.0

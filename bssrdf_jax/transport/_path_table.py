@@ -348,11 +348,13 @@ class _Walker(_WalkerBase):
         self.camera = _camera_arguments(scene.camera)
         # the step past a crossed surface, far below any feature of the mesh
         self.eps = 1e-7 * float(np.linalg.norm(scene.mesh.bounds[1] - scene.mesh.bounds[0]))
+        self.stop = np.zeros(1, np.int64)  # set by run_tasks when its caller is interrupted
 
     def walk(self, rows, spp, seed, sigma_t, alpha0, g, ratios, max_scatter, first_sample=0, channel=0):
         return walk_pixels(
             rows, *self.camera, int(spp), int(first_sample), int(seed), float(sigma_t), float(alpha0),
             float(g), self.eta, ratios, *self.emitters.arrays(), self.eps, int(max_scatter), *self.bvh.arrays(),
+            self.stop,
         )  # fmt: skip
 
 
@@ -395,6 +397,7 @@ class _LayeredWalker(_WalkerBase):
         self.rows = _pixels_of_object(outer_mesh, scene.camera).astype(np.int64)
         self.camera = _camera_arguments(scene.camera)
         self.eps = 1e-7 * float(np.linalg.norm(outer_mesh.bounds[1] - outer_mesh.bounds[0]))
+        self.stop = np.zeros(1, np.int64)
         n = len(names) + 1
         self.eta = np.ones(n)
         self.g = np.zeros(n)
@@ -437,7 +440,7 @@ class _LayeredWalker(_WalkerBase):
             g_regions, self.eta, int(first), np.asarray(ratios1, np.float64), int(second),
             np.asarray(ratios2, np.float64),
             *self.emitters.arrays(), self.nee, self.eps, int(max_scatter), self.face_inner, self.face_outer,
-            *self.bvh.arrays(),
+            *self.bvh.arrays(), self.stop,
         )  # fmt: skip
 
 
@@ -539,7 +542,7 @@ def walk_direct(
         for c in range(3) for chunk in chunks
     ]  # fmt: skip
     with tqdm(total=len(tasks), desc="walking paths", disable=not progress, leave=False) as bar:
-        for i, (sums, squares, *_) in run_tasks(walker.walk, tasks, executor):
+        for i, (sums, squares, *_) in run_tasks(walker.walk, tasks, executor, stop=walker.stop):
             c, chunk = divmod(i, len(chunks))
             chunk = chunks[chunk]
             m = sums[:, :, 0] / spp
@@ -563,7 +566,7 @@ def _walk_layered_media(scene, spp, seed, max_scatter, progress, executor):
         for c in range(walker.n_channels) for chunk in chunks
     ]  # fmt: skip
     with tqdm(total=len(tasks), desc="walking paths", disable=not progress, leave=False) as bar:
-        for i, (sums, squares, *_) in run_tasks(walker.walk_joint, tasks, executor):
+        for i, (sums, squares, *_) in run_tasks(walker.walk_joint, tasks, executor, stop=walker.stop):
             c, chunk = divmod(i, len(chunks))
             chunk = chunks[chunk]
             m = sums[:, :, 0, 0] / spp  # (pixels, slots)
@@ -715,7 +718,7 @@ def trace_paths(
                     where.append((j, c, select[chunk]))
         bar.total += len(tasks)
         bar.refresh()
-        for i, (part, part_sq, ev, cut, lost) in run_tasks(walker.walk, tasks, executor):
+        for i, (part, part_sq, ev, cut, lost) in run_tasks(walker.walk, tasks, executor, stop=walker.stop):
             j, c, chunk = where[i]
             sums[j, :, c, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
             squares[j, :, c, chunk] += part_sq.transpose(0, 2, 1)

@@ -216,6 +216,7 @@ def walk_pixels(
     v0,
     e1,
     e2,
+    stop,
 ):
     """Sums and sums of squares (P, slots, K) of the paths' totals per light slot and albedo node,
     over samples ``first_sample .. first_sample + spp - 1`` of each pixel.
@@ -247,6 +248,8 @@ def walk_pixels(
         acc = np.zeros((n_slots, n_nodes))
         w = np.empty(n_nodes)
         for s in range(spp):
+            if stop[0] != 0:  # the caller was interrupted: return at once (the sums are dropped)
+                break
             sample = np.uint64(first_sample + s)  # a later call continues the pixel's samples
             state = _mix(np.uint64(seed) * _GOLDEN ^ _mix(np.uint64(pixel_rows[ip]) + sample * _M1))
             acc[:] = 0.0
