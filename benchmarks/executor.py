@@ -5,7 +5,9 @@ The same path table (a marble cube, index-matched, under the cube scene's lamp) 
 ``dask.distributed`` LocalCluster of 2 worker processes (what a real cluster's
 ``Client(...).get_executor()`` gives); each after a warm-up trace, so compile time is apart.
 Reports the trace's seconds, scattering events per second (and per core), the speed-up over one
-thread, and whether the tables are bit for bit the same.
+thread, and whether the tables are bit for bit the same.  The walk's own limit (the same loop
+without its albedo tallies): the one-thread trace again with 4 albedo nodes instead of 48 (the
+same paths: the nodes only reweight them), its time extrapolated linearly to 0 nodes.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import data_synth
 
 from ._record import parse, write
 
+FEW_NODES = 4  # the albedo grid of the tally-cost run (the smallest a table takes)
+
 SETTINGS = {
     "smoke": {"size": 12, "spp": 8, "workers": 2},
     "quick": {"size": 32, "spp": 64, "workers": 2},
@@ -28,9 +32,9 @@ SETTINGS = {
 }
 
 
-def _trace(scene, material, spp, executor):
+def _trace(scene, material, spp, executor, **options):
     t0 = time.perf_counter()
-    table = bj.trace_paths(scene, material, spp=spp, seed=1, progress=False, executor=executor)
+    table = bj.trace_paths(scene, material, spp=spp, seed=1, progress=False, executor=executor, **options)
     return table, time.perf_counter() - t0
 
 
@@ -47,6 +51,7 @@ def run(tier: str) -> dict:
     rows = {}
     with concurrent.futures.ThreadPoolExecutor(1) as one:
         reference, seconds = _trace(scene, material, s["spp"], one)
+        few, _ = _trace(scene, material, s["spp"], one, n_albedos=FEW_NODES)
     rows["1 thread"] = {"seconds": seconds, "cores": 1}
     pool, seconds = _trace(scene, material, s["spp"], None)
     rows["default pool"] = {
@@ -74,6 +79,22 @@ def run(tier: str) -> dict:
             "seconds": seconds, "cores": s["workers"], "same": _same(table, reference),
         }  # fmt: skip
     events = int(reference.stats_dict()["scattering_events"])
+    nodes = int(reference.stats_dict()["n_albedos"])
+    # the walks alone (the tables' spline fit after them is JAX, apart)
+    one = float(reference.stats_dict()["trace_seconds"])
+    few_seconds = float(few.stats_dict()["trace_seconds"])
+    per_node = (one - few_seconds) / (nodes - FEW_NODES)  # the tallies' seconds per albedo node
+    walk_alone = few_seconds - FEW_NODES * per_node
+    limit = {
+        "albedo_nodes": nodes,
+        "few_nodes": FEW_NODES,
+        "walk_seconds": one,
+        "few_nodes_seconds": few_seconds,
+        "same_paths": int(few.stats_dict()["scattering_events"]) == events,
+        "walk_alone_seconds": walk_alone,
+        "walk_alone_events_per_second": events / walk_alone if walk_alone > 0 else float("inf"),
+        "tally_share": 1.0 - walk_alone / one,
+    }
     base = rows["1 thread"]["seconds"]
     for row in rows.values():
         row["events_per_second"] = events / row["seconds"]
@@ -85,6 +106,7 @@ def run(tier: str) -> dict:
         "nodes": len(reference.log_sigma_t),
         "pixels": int(reference.n_pixels),
         "rows": rows,
+        "limit": limit,
     }
 
 
@@ -114,6 +136,18 @@ def section(record: dict) -> str:
             f"| {name} | {row['seconds']:.2f} | {row['events_per_second'] / 1e6:.2f} | "
             f"{row['events_per_second_per_core'] / 1e6:.2f} | {row['speedup']:.2f} | {same} |"
         )
+    if "limit" in r:
+        m = r["limit"]
+        lines += [
+            "",
+            f"The walk's own limit, one thread (walking time only): {m['walk_seconds']:.2f} s with "
+            f"{m['albedo_nodes']} albedo nodes; with {m['few_nodes']} the same "
+            f"paths{'' if m['same_paths'] else ' (**not** the same paths)'} "
+            f"take {m['few_nodes_seconds']:.2f} s; extrapolated to no tallies, "
+            f"{m['walk_alone_seconds']:.2f} s, {m['walk_alone_events_per_second'] / 1e6:.2f} M events/s per core: "
+            f"the tallies (each event's next-event connection added to every albedo node) are "
+            f"{100 * m['tally_share']:.0f}% of the one-thread time.",
+        ]
     return "\n".join(lines)
 
 
