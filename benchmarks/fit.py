@@ -4,7 +4,9 @@ Cases: (1) the demo's marble cube, a target of the default profile model's own i
 should stay on that rung); (2) a per-channel Mitsuba 3 target of a skin1 cube, index-matched under
 a directional light, where no half-space model is adequate (the fit should climb to the object's
 own shape); (3) the same target with a free image scale per channel (what an unknown exposure
-costs).  Times are wall seconds in one process, the first fit including its compiles (with the
+costs); (4) the Mitsuba target again with each rung forced (``model="tabulated"``, the cheapest,
+and ``model="own-shape"``), to judge the choice: issue 46's goal is auto's worst coefficient
+error within 1.5x the exact rung's at no more than 2x the cheapest adequate rung's time.  Times are wall seconds in one process, the first fit including its compiles (with the
 persistent compilation cache as found), the second the same call again.
 """
 
@@ -20,6 +22,8 @@ import data_synth
 import fitting
 
 from ._record import parse, write
+
+FORCED = ("tabulated", "own-shape")  # the rungs the Mitsuba case is also fitted on by name
 
 SETTINGS = {
     "smoke": {"profile_size": 16, "n_samples": 4096, "exact_size": 12, "spp": 16, "mitsuba_spp": 32,
@@ -84,6 +88,10 @@ def run(tier: str) -> dict:
     result, seconds = _timed(target, scene, eta=1.0, tables=tables)
     out["mitsuba_skin_cube"] = _row(result, skin, seconds)
     print("mitsuba_skin_cube", out["mitsuba_skin_cube"], flush=True)
+    for rung in FORCED:
+        forced, seconds = _timed(target, scene, eta=1.0, tables=tables, model=rung)
+        out[f"mitsuba_skin_cube, forced {rung}"] = {**_row(forced, skin, seconds), "forced": True}
+        print("forced", rung, out[f"mitsuba_skin_cube, forced {rung}"], flush=True)
     if s["scale"]:
         result, seconds = _timed(target, scene, eta=1.0, tables=tables, free=("sigma_a", "sigma_s", "scale"))
         out["mitsuba_skin_cube_free_scale"] = {
@@ -109,7 +117,7 @@ def section(record: dict) -> str:
         f"{s['paths']} paths). Errors in % (R, G, B); 'in 95%': how many of the six 95% intervals or bounds "
         "hold the truth.",
         "",
-        "| case | rungs tried | chosen | time (first / again) | σ_a error % | σ_s error % | in 95% |",
+        "| case | rungs tried | fitted on | time (first / again) | σ_a error % | σ_s error % | in 95% |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, row in r.items():
@@ -119,6 +127,19 @@ def section(record: dict) -> str:
             f"| {name} | {' → '.join(row['rungs_tried'])} | {row['rung']} | {row['seconds']:.1f} s{again} | "
             f"{_pct(row['sigma_a_error'])} | {_pct(row['sigma_s_error'])} | {sum(held)} of {len(held)} |"
         )
+    auto, exact = r.get("mitsuba_skin_cube"), r.get("mitsuba_skin_cube, forced own-shape")
+    if auto and exact:
+
+        def worst(row):
+            return max(abs(v) for v in row["sigma_a_error"] + row["sigma_s_error"])
+
+        lines += [
+            "",
+            f"The choice on the Mitsuba cube: auto's worst coefficient error {100 * worst(auto):.1f}% against the "
+            f"forced exact rung's {100 * worst(exact):.1f}% (ratio {worst(auto) / max(worst(exact), 1e-12):.2f}; "
+            f"goal ≤ 1.5), in {auto['seconds'] / exact['seconds']:.2f}x the forced exact rung's time "
+            "(goal ≤ 2x the cheapest adequate rung's, here the exact one).",
+        ]
     return "\n".join(lines)
 
 
