@@ -5,7 +5,10 @@ should stay on that rung); (2) a per-channel Mitsuba 3 target of a skin1 cube, i
 a directional light, where no half-space model is adequate (the fit should climb to the object's
 own shape); (3) the same target with a free image scale per channel (what an unknown exposure
 costs); (4) the Mitsuba target again with each rung forced (``model="tabulated"``, the cheapest,
-and ``model="own-shape"``), to judge the choice: issue 46's goal is auto's worst coefficient
+and ``model="own-shape"``), to judge the choice; (5) the 64 px recovery of issue 47 (the skin1
+cube's Mitsuba target at 64 px, fitted on the exact rung from the brightness guess, tracing
+included) at each path count in ``recovery_paths``, the default ``Tables().spp`` (256) among them,
+the first fit including the compiles of its image size: issue 46's goal is auto's worst coefficient
 error within 1.5x the exact rung's at no more than 2x the cheapest adequate rung's time.  Times are wall seconds in one process, the first fit including its compiles (with the
 persistent compilation cache as found), the second the same call again.
 """
@@ -27,11 +30,11 @@ FORCED = ("tabulated", "own-shape")  # the rungs the Mitsuba case is also fitted
 
 SETTINGS = {
     "smoke": {"profile_size": 16, "n_samples": 4096, "exact_size": 12, "spp": 16, "mitsuba_spp": 32,
-              "passes": 4, "paths": 32, "scale": False},
+              "passes": 4, "paths": 32, "scale": False, "recovery_size": 12, "recovery_paths": [16]},
     "quick": {"profile_size": 64, "n_samples": 65536, "exact_size": 32, "spp": 64, "mitsuba_spp": 128,
-              "passes": 8, "paths": 64, "scale": True},
+              "passes": 8, "paths": 64, "scale": True, "recovery_size": 64, "recovery_paths": [64, 256]},
     "full": {"profile_size": 128, "n_samples": 262144, "exact_size": 64, "spp": 256, "mitsuba_spp": 256,
-             "passes": 16, "paths": 128, "scale": True},
+             "passes": 16, "paths": 128, "scale": True, "recovery_size": 64, "recovery_paths": [32, 64, 256]},
 }  # fmt: skip
 
 
@@ -92,6 +95,18 @@ def run(tier: str) -> dict:
         forced, seconds = _timed(target, scene, eta=1.0, tables=tables, model=rung)
         out[f"mitsuba_skin_cube, forced {rung}"] = {**_row(forced, skin, seconds), "forced": True}
         print("forced", rung, out[f"mitsuba_skin_cube, forced {rung}"], flush=True)
+    big = data_synth.scenes.cube(size=s["recovery_size"])
+    big_target = data_synth.make_target(big, skin, backend="mitsuba", spp=s["mitsuba_spp"], passes=s["passes"],
+                                        noise="shot:1e5", seed=2, progress=False)  # fmt: skip
+    for paths in s["recovery_paths"]:
+        result, seconds = _timed(
+            big_target, big, eta=1.0, model="own-shape", tables=fitting.Tables(spp=paths)
+        )
+        name = f"recovery {s['recovery_size']} px, Tables(spp={paths})" + (
+            " (default)" if paths == 256 else ""
+        )
+        out[name] = {**_row(result, skin, seconds), "forced": True}
+        print(name, out[name], flush=True)
     if s["scale"]:
         result, seconds = _timed(target, scene, eta=1.0, tables=tables, free=("sigma_a", "sigma_s", "scale"))
         out["mitsuba_skin_cube_free_scale"] = {
@@ -114,8 +129,9 @@ def section(record: dict) -> str:
         f"Marble cube ({s['profile_size']} px, the default model's own target, shot noise 1e4, "
         f"{s['n_samples']:,} fit samples); skin1 cube ({s['exact_size']} px, eta = 1, directional light, "
         f"per-channel Mitsuba 3 target at {s['mitsuba_spp']} spp x {s['passes']} passes, exact rung at "
-        f"{s['paths']} paths). Errors in % (R, G, B); 'in 95%': how many of the six 95% intervals or bounds "
-        "hold the truth.",
+        f"{s['paths']} paths); the same Mitsuba target at {s['recovery_size']} px for the recovery rows (issue 47's "
+        "goal: ≤ 60 s, σ_s within 5%, σ_a within 10%; the first of them includes the compiles of its image size). "
+        "Errors in % (R, G, B); 'in 95%': how many of the six 95% intervals or bounds hold the truth.",
         "",
         "| case | rungs tried | fitted on | time (first / again) | σ_a error % | σ_s error % | in 95% |",
         "|---|---|---|---|---|---|---|",
