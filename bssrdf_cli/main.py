@@ -45,6 +45,17 @@ def _finite_float(low: float | None = None):
     return parse
 
 
+def _check_writable(path: str, flag: str) -> None:
+    """An output's folder must be a folder this process can write into (or one it can create),
+    checked before any work."""
+    target = Path(path).absolute()
+    ancestor = next(p for p in target.parents if p.exists())
+    if not ancestor.is_dir():
+        raise UsageError(f"{flag} {path!r}: {ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path!r}: the folder {ancestor} is not writable")
+
+
 def _check_suffix(path: str | None, suffixes: tuple, flag: str) -> None:
     if path is not None and Path(path).suffix.lower() not in suffixes:
         raise UsageError(f"{flag} must end in {' or '.join(suffixes)}, got {path!r}")
@@ -736,6 +747,9 @@ def main(argv: list[str] | None = None) -> int:
     ``BSSRDF_DEBUG=1`` re-raises instead)."""
     args = build_parser().parse_args(argv)
     try:
+        for flag in ("out", "png"):
+            if getattr(args, flag, None):
+                _check_writable(getattr(args, flag), f"--{flag}")
         if args.command not in ("materials", "models"):
             import bssrdf_jax
 

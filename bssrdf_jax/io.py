@@ -31,6 +31,9 @@ def atomic_path(path):
     """Yield a temporary path beside ``path`` (same suffix) to write; on success it replaces
     ``path`` in one rename, on an exception it is removed.  Parent folders are created."""
     path = Path(path)
+    blocker = next((p for p in path.parents if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise NotADirectoryError(f"cannot write {path}: {blocker} is a file, not a folder")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)

@@ -186,6 +186,7 @@ def test_cli_bad_usage_exits_2_without_traceback(tmp_path, capsys):
         ),
         (["fit", str(tmp_path / "missing"), "--out", str(tmp_path / "f.json")], "no saved target"),
         (["synth", "--noise", "shot:0", "--size", "8", "--out", str(tmp_path / "t")], "photons must be > 0"),
+        (["render", "--size", "8", "--out", str(tmp_path / "open.ply" / "r.exr")], "is a file, not a folder"),
     ]
     for argv, message in cases:
         assert main(argv) == 2, argv

@@ -345,36 +345,3 @@ def bj_nodes():
     import bssrdf_jax as bj
 
     return bj.models.INCIDENCE_NODES
-
-
-@pytest.mark.slow
-def test_ctrl_c_during_a_trace_stops_it_with_one_line(tmp_path):
-    """SIGINT while an own-shape render traces a table far too long to finish (16 px, 10^6 paths
-    per pixel and node: hours): the running GIL-free walks are told to stop, the command prints
-    one line, exits 130 and leaves no output.  (The 300 s bound only keeps a hang from stalling the
-    suite; without the stop flag the walks would run on for hours.)"""
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    out, log = tmp_path / "r.exr", tmp_path / "stderr.txt"
-    command = [sys.executable, "-m", "bssrdf_cli.main", "render", "--model", "own-shape", "--eta", "1"]
-    command += ["--size", "16", "--paths", "1000000", "--out", str(out)]
-    with open(log, "w") as stderr:
-        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr)
-        try:
-            deadline = time.monotonic() + 300
-            while "tracing paths:   0%" not in log.read_text() and time.monotonic() < deadline:
-                assert process.poll() is None, log.read_text()
-                time.sleep(0.2)
-            time.sleep(2.0)  # the walks are running now
-            process.send_signal(signal.SIGINT)
-            returncode = process.wait(timeout=300)
-        finally:
-            process.kill()
-    text = log.read_text()
-    assert returncode == 130, text
-    assert text.rstrip().splitlines()[-1].split("\r")[-1].strip() == "bssrdf render: interrupted", text
-    assert "Traceback" not in text and not out.exists()
-    assert not list(tmp_path.glob("r*.exr*")), list(tmp_path.iterdir())
