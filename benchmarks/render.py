@@ -21,11 +21,16 @@ import data_synth
 
 from ._record import parse, write
 
+# big_size / big_samples: a large preparation (issue 47: 1,048,576 samples at 256 px), timed after
+# the first one compiled what preparing needs
 SETTINGS = {
-    "smoke": {"size": 16, "n_samples": 4096, "spp": 16, "reference_spp": 64, "repeats": 2},
-    "quick": {"size": 64, "n_samples": 65536, "spp": 64, "reference_spp": 512, "repeats": 5},
-    "full": {"size": 128, "n_samples": 262144, "spp": 256, "reference_spp": 2048, "repeats": 10},
-}
+    "smoke": {"size": 16, "n_samples": 4096, "spp": 16, "reference_spp": 64, "repeats": 2,
+              "big_size": 32, "big_samples": 16384},
+    "quick": {"size": 64, "n_samples": 65536, "spp": 64, "reference_spp": 512, "repeats": 5,
+              "big_size": 256, "big_samples": 1048576},
+    "full": {"size": 128, "n_samples": 262144, "spp": 256, "reference_spp": 2048, "repeats": 10,
+             "big_size": 256, "big_samples": 1048576},
+}  # fmt: skip
 PROFILE_MODELS = ("jensen2001", "better_dipole", "pbd", "tabulated")
 
 
@@ -67,8 +72,17 @@ def run(tier: str) -> dict:
     t0 = time.perf_counter()
     prepared = bj.prepare(scene, eta=1.0, n_samples=s["n_samples"], progress=False)
     prepare_seconds = time.perf_counter() - t0
+    big = data_synth.scenes.cube(size=s["big_size"])
+    t0 = time.perf_counter()
+    bj.prepare(big, eta=1.0, n_samples=s["big_samples"], progress=False)
+    big_prepare_seconds = time.perf_counter() - t0
     theta0 = jnp.log(jnp.concatenate([material.sigma_a, material.sigma_s]))
-    out = {"prepare_seconds": prepare_seconds, "reference_seconds": reference_seconds, "models": {}}
+    out = {
+        "prepare_seconds": prepare_seconds,
+        "big_prepare_seconds": big_prepare_seconds,
+        "reference_seconds": reference_seconds,
+        "models": {},
+    }
     for name in PROFILE_MODELS:
 
         def image(theta, name=name):
@@ -116,7 +130,8 @@ def section(record: dict) -> str:
         "## The ladder: cost and error (`benchmarks.render`)",
         "",
         f"{s['size']} px cube (20 mm) of marble's coefficients, eta = 1, directional light; profile models "
-        f"prepared with {s['n_samples']:,} samples ({r['prepare_seconds']:.1f} s), the exact rung traced at "
+        f"prepared with {s['n_samples']:,} samples ({r['prepare_seconds']:.1f} s; at {s['big_size']} px with "
+        f"{s['big_samples']:,} samples {r['big_prepare_seconds']:.1f} s), the exact rung traced at "
         f"{s['spp']} paths per pixel and node; error against the exact walk at {s['reference_spp']} spp "
         f"(another seed): mean radiance over the object (R, G, B) and rms per-pixel relative difference "
         "where the walk is within 10% (its own error is in the figure).",

@@ -114,8 +114,15 @@ def _render_until_tracing(tmp_path):
     """An own-shape render far too long to finish (16 px, 10^6 paths per pixel and node: hours),
     started and waited for until its walks run."""
     out, log = tmp_path / "r.exr", tmp_path / "stderr.txt"
-    command = [sys.executable, "-m", "bssrdf_cli.main", "render", "--model", "own-shape", "--eta", "1"]
-    command += ["--size", "16", "--paths", "1000000", "--out", str(out)]
+    argv = ["bssrdf", "render", "--model", "own-shape", "--eta", "1", "--size", "16", "--paths", "1000000"]
+    argv += ["--out", str(out)]
+    # Python keeps SIGINT ignored when it starts ignored (a job a non-interactive shell put in the
+    # background, as a CI runner may): give the command a terminal's Ctrl-C, as a user has
+    start = (
+        "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        f"sys.argv = {argv!r}; runpy.run_module('bssrdf_cli.main', run_name='__main__')"
+    )
+    command = [sys.executable, "-c", start]
     stderr = open(log, "w")
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr)
     deadline = time.monotonic() + 300
