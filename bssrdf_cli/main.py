@@ -46,14 +46,13 @@ def _finite_float(low: float | None = None):
 
 
 def _check_writable(path: str, flag: str) -> None:
-    """An output's folder must be a folder this process can write into (or one it can create),
-    checked before any work."""
-    target = Path(path).absolute()
-    ancestor = next(p for p in target.parents if p.exists())
-    if not ancestor.is_dir():
-        raise UsageError(f"{flag} {path!r}: {ancestor} is a file, not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise UsageError(f"{flag} {path!r}: the folder {ancestor} is not writable")
+    """An output's folder, checked before any work (bssrdf_jax.io's check, with the flag named)."""
+    from bssrdf_jax import io
+
+    try:
+        io.check_writable(path)
+    except OSError as error:
+        raise UsageError(f"{flag}: {error}") from None
 
 
 def _check_suffix(path: str | None, suffixes: tuple, flag: str) -> None:

@@ -18,6 +18,7 @@ import OpenImageIO as oiio
 __all__ = [
     "atomic_path",
     "auto_exposure",
+    "check_writable",
     "read_attributes",
     "read_image",
     "srgb_encode",
@@ -26,14 +27,23 @@ __all__ = [
 ]
 
 
+def check_writable(path) -> None:
+    """Raise (before any work) unless a file can be written at ``path``: its nearest existing
+    folder must be a folder, and writable (the missing ones below it are created on writing)."""
+    path = Path(path).absolute()
+    ancestor = next(p for p in path.parents if p.exists())
+    if not ancestor.is_dir():
+        raise NotADirectoryError(f"cannot write {path}: {ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise PermissionError(f"cannot write {path}: the folder {ancestor} is not writable")
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path`` (same suffix) to write; on success it replaces
     ``path`` in one rename, on an exception it is removed.  Parent folders are created."""
     path = Path(path)
-    blocker = next((p for p in path.parents if p.exists()), None)
-    if blocker is not None and not blocker.is_dir():
-        raise NotADirectoryError(f"cannot write {path}: {blocker} is a file, not a folder")
+    check_writable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)

@@ -69,9 +69,11 @@ def run_tasks(
         executor = concurrent.futures.ThreadPoolExecutor(
             max_workers=max(1, min(default_workers(), len(tasks)))
         )
-    futures = {executor.submit(function, *task): i for i, task in enumerate(tasks)}
+    futures = {}
     finished = False
-    try:
+    try:  # (the submissions too: a Ctrl-C between two of them still stops those already running)
+        for i, task in enumerate(tasks):
+            futures[executor.submit(function, *task)] = i
         for future in concurrent.futures.as_completed(futures):
             yield futures[future], future.result()
         finished = True
