@@ -309,6 +309,8 @@ def test_radial_histogram_bins_every_pair_exactly(layout):
     else:
         bins = RadialBins.from_edges(np.concatenate([[0.0], 1.0 + np.cumsum(np.full(300, 1e-6)), [2.0, 9.0]]))
     ours, disk = radial_histogram(pixels, samples, power, bins, chunk=17, return_disk_count=True)
+    # the histogram is exact for the samples and powers as stored (float32)
+    samples, power = (a.astype(np.float32).astype(np.float64) for a in (samples, power))
     reference = _histogram_brute_force(pixels, samples, power, bins.edges)
     np.testing.assert_allclose(ours, reference, rtol=1e-12, atol=1e-12)
     inside = np.linalg.norm(samples[None] - pixels[:, None], axis=-1) < bins.edges[1]

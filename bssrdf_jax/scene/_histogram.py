@@ -16,7 +16,9 @@ a CPU), parallel over pixels, float64, memory O(samples + pixels x bins).
 What makes it fast (docs/validation.md: timed against the plain walk): bins found without a logarithm or a
 search (``_bin``), and a cell of up to ``_LEAF_TWO_BINS`` samples that spans only one edge is
 summed by a branch-free loop that the compiler vectorises (``_beyond``: the power beyond the
-edge; the rest is the cell's total), instead of being opened.
+edge; the rest is the cell's total), instead of being opened; those loops are bound by memory
+traffic, so samples are read as float32 and pixels are walked in Z order (neighbouring pixels
+open the same leaves, which stay in cache).
 """
 
 from __future__ import annotations
@@ -255,15 +257,22 @@ def radial_histogram(
     pixels, samples, power, bins: RadialBins, chunk: int = 4096, progress=None, return_disk_count=False
 ):
     """(P, B, 3) histogram of sample ``power`` (N, 3) by distance from each of ``pixels`` (P, 3)
-    (mm) over ``bins``, exactly (module docstring).  ``progress``: a callable taking the number
+    (mm) over ``bins``, exactly (module docstring) for the samples and powers rounded to float32.  ``progress``: a callable taking the number
     of pixels done after each chunk of ``chunk`` pixels, or None.  With ``return_disk_count``,
     also (P,) the number of samples in bin 0 (for the near-field control variate)."""
     pixels = np.ascontiguousarray(pixels, np.float64)
-    samples, power, cells = _tree(np.asarray(samples, np.float64), np.asarray(power, np.float64))
+    # samples stored in float32 (as Prepared keeps them; 1e-6 mm against a spacing of ~0.05 mm):
+    # the leaves' loops are bound by memory traffic, which this halves; the cells are built from
+    # the same rounded values, so the histogram stays exact for the samples it was given
+    as32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    samples, power, cells = _tree(as32(samples), as32(power))
     edges2 = bins.edges**2
     table, base, shift, steps = _lookup_table(edges2)
     edges2 = np.append(edges2[:-1], np.inf)  # the last bin is open
-    soa = np.ascontiguousarray(np.concatenate([samples, power], 1).T)
+    soa = np.ascontiguousarray(np.concatenate([samples, power], 1).T.astype(np.float32))
+    # pixels walked in Z order: neighbours touch the same leaves, which then stay in cache
+    order = np.argsort(_morton(pixels, pixels.min(0), pixels.max(0)), kind="stable") if len(pixels) else np.arange(0)
+    pixels = pixels[order]
     out = np.zeros((len(pixels), bins.n_bins, 3))
     disk_count = np.zeros(len(pixels), np.int64)
     for lo in range(0, len(pixels), chunk):
@@ -284,4 +293,7 @@ def radial_histogram(
         )
         if progress is not None:
             progress(min(chunk, len(pixels) - lo))
+    unsorted = np.empty_like(out), np.empty_like(disk_count)
+    unsorted[0][order], unsorted[1][order] = out, disk_count
+    out, disk_count = unsorted
     return (out, disk_count) if return_disk_count else out
