@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ._record import RESULTS, ROOT, TIERS, load, stamp
 
-NAMES = ("render", "fit", "lights", "calibration", "executor", "demo")
+NAMES = ("render", "fit", "choice", "lights", "calibration", "executor", "demo")
 DOC = ROOT / "docs" / "benchmarks.md"
 
 
