@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -111,9 +113,13 @@ def main(argv=None):
         parser.error(f"unknown benchmark(s) {unknown}; choose from {NAMES}")
     if not args.report:
         for name in names:
+            # one process each: no benchmark's timing or memory depends on those before it (in one
+            # process the quick tier's ninth Mitsuba scene failed: "LLVM compilation error:
+            # Cannot allocate memory", then a segfault)
             t0 = time.perf_counter()
-            module = importlib.import_module(f"benchmarks.{name}")
-            module.main([f"--{args.tier}", "--out", str(args.out)])
+            command = [sys.executable, "-m", f"benchmarks.{name}", f"--{args.tier}", "--out", str(args.out)]
+            if subprocess.run(command, cwd=ROOT).returncode != 0:
+                raise SystemExit(f"benchmarks.{name} failed")
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     if args.tier != "smoke" and args.out == RESULTS:
         report(args.tier, args.out)
