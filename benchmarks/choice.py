@@ -17,6 +17,7 @@ holds the truth, as its error says nothing).
 
 from __future__ import annotations
 
+import resource
 import time
 import warnings
 
@@ -137,14 +138,17 @@ def verdict(rows: dict) -> dict:
 
 def run(tier: str) -> dict:
     s = SETTINGS[tier]
-    out = {}
-    for name, (scene, truth, light) in scenes(s["size"]).items():
-        if s["scenes"] != "all" and name not in s["scenes"]:
-            continue
+    out, targets = {}, {}
+    chosen = {name: v for name, v in scenes(s["size"]).items() if s["scenes"] == "all" or name in s["scenes"]}
+    # every Mitsuba target first: after five scenes' fits in one process, the sixth scene's Mitsuba
+    # render failed ("LLVM compilation error: Cannot allocate memory")
+    for name, (scene, truth, _) in chosen.items():
         t0 = time.perf_counter()
         target = data_synth.make_target(scene, truth, backend="mitsuba", spp=s["mitsuba_spp"], passes=s["passes"],
                                         noise="shot:1e5", seed=7, progress=False)  # fmt: skip
-        mitsuba_seconds = time.perf_counter() - t0
+        targets[name] = (target, time.perf_counter() - t0)
+    for name, (scene, truth, light) in chosen.items():
+        target, mitsuba_seconds = targets[name]
         ratio = _edge(scene) / np.asarray(truth.diffuse_mean_free_path, np.float64)
         t0 = time.perf_counter()
         _warm_up(target, scene, truth)
@@ -158,6 +162,8 @@ def run(tier: str) -> dict:
             name,
             out[name]["verdict"],
             {k: (v["rung"], round(v["seconds"], 1)) for k, v in rows.items()},
+            "max RSS MB",
+            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024,
             flush=True,
         )
     return out
