@@ -114,8 +114,7 @@ def main(argv=None):
     if not args.report:
         for name in names:
             # one process each: no benchmark's timing or memory depends on those before it (in one
-            # process the quick tier's ninth Mitsuba scene failed: "LLVM compilation error:
-            # Cannot allocate memory", then a segfault)
+            # process the quick tier ran out of memory maps: bssrdf_jax.relieve_memory_maps)
             t0 = time.perf_counter()
             command = [sys.executable, "-m", f"benchmarks.{name}", f"--{args.tier}", "--out", str(args.out)]
             if subprocess.run(command, cwd=ROOT).returncode != 0:

@@ -140,8 +140,8 @@ def run(tier: str) -> dict:
     s = SETTINGS[tier]
     out, targets = {}, {}
     chosen = {name: v for name, v in scenes(s["size"]).items() if s["scenes"] == "all" or name in s["scenes"]}
-    # every Mitsuba target first: after five scenes' fits in one process, the sixth scene's Mitsuba
-    # render failed ("LLVM compilation error: Cannot allocate memory")
+    # every Mitsuba target first, and each scene's compiled programs released before its fits (they
+    # use the process's memory maps: bssrdf_jax.relieve_memory_maps), so no timed fit pays for it
     for name, (scene, truth, _) in chosen.items():
         t0 = time.perf_counter()
         target = data_synth.make_target(scene, truth, backend="mitsuba", spp=s["mitsuba_spp"], passes=s["passes"],
@@ -150,6 +150,7 @@ def run(tier: str) -> dict:
     for name, (scene, truth, light) in chosen.items():
         target, mitsuba_seconds = targets[name]
         ratio = _edge(scene) / np.asarray(truth.diffuse_mean_free_path, np.float64)
+        bj.relieve_memory_maps(share=0.2)
         t0 = time.perf_counter()
         _warm_up(target, scene, truth)
         compile_seconds = time.perf_counter() - t0

@@ -15,7 +15,7 @@ Units are mm and mm^-1 throughout.  Layout (each group a subpackage, its public 
 """
 
 from . import io, models, transport
-from ._compile_cache import enable_compilation_cache
+from ._compile_cache import enable_compilation_cache, relieve_memory_maps
 from .models import profiles
 from .physics import Material, materials, optics, single
 from .rendering import (
@@ -72,6 +72,7 @@ __all__ = [
     "parse_light",
     "prepare",
     "profiles",
+    "relieve_memory_maps",
     "render",
     "render_lambertian",
     "render_pixels",

@@ -7,16 +7,23 @@ the directory alone next to nothing is stored (measured: a toy program's first c
 points (:func:`fitting.fit`, :func:`bssrdf_jax.trace_paths`) call :func:`enable_compilation_cache`;
 a user who configured JAX's cache already keeps theirs, and ``BSSRDF_JAX_COMPILATION_CACHE=off``
 turns it off.
+
+Compiled programs also cost memory maps: on Linux each CPU executable maps its code separately, and
+a process that compiles more than ``vm.max_map_count`` (65,530 by default) maps fails with "LLVM
+compilation error: Cannot allocate memory" (measured: an own-shape fit of a new image size adds
+about 1,300 maps; the sixth scene of a benchmark failed so).  :func:`relieve_memory_maps` clears
+JAX's in-memory caches when a process nears that limit; :func:`fitting.fit` calls it first.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 from pathlib import Path
 
 import jax
 
-__all__ = ["compilation_cache_dir", "enable_compilation_cache"]
+__all__ = ["compilation_cache_dir", "enable_compilation_cache", "relieve_memory_maps"]
 
 _OFF = ("0", "off", "false", "no", "")
 
@@ -53,3 +60,24 @@ def enable_compilation_cache(path=None) -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     return folder
+
+
+MAP_SHARE = 0.5  # clear once this share of the kernel's map limit is in use
+
+
+def relieve_memory_maps(share: float = MAP_SHARE) -> bool:
+    """Clear JAX's in-memory caches of compiled programs (``jax.clear_caches``) when this process
+    uses at least ``share`` of the kernel's memory-map limit (module docstring); the programs a
+    later call needs are compiled again, or loaded from the persistent cache.  Returns whether it
+    cleared.  Where the counts cannot be read (not Linux), does nothing."""
+    try:
+        limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+        with open("/proc/self/maps", "rb") as maps:
+            count = sum(1 for _ in maps)
+    except (OSError, ValueError):
+        return False
+    if count < share * limit:
+        return False
+    jax.clear_caches()
+    gc.collect()
+    return True

@@ -144,6 +144,7 @@ def fit(
             "Render(renderer_error=...) is the binned renderer's own error: it applies to profile models"
         )
     bj.enable_compilation_cache()
+    bj.relieve_memory_maps()  # a catalogue of scenes in one process: each new size's programs add maps
 
     rungs = []
     outcome = None

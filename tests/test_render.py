@@ -383,3 +383,29 @@ def test_ray_casting_split_across_threads_equals_one_call():
     np.testing.assert_array_equal(
         _geometry.occluded(mesh, origins, directions), mesh.ray.intersects_any(origins, directions)
     )
+
+
+def test_relieve_memory_maps_clears_compiled_programs_and_their_maps():
+    """Under the limit it does nothing; at it (share 0), JAX's own cache of a jitted function
+    empties and the process's memory maps (counted in /proc) fall by what those programs mapped."""
+    import gc
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("memory maps are counted in /proc")
+
+    def maps():
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+
+    add = jax.jit(lambda x: x * 2.0 + 1.0)
+    assert not bj.relieve_memory_maps(share=1e9)
+    gc.collect()
+    before = maps()
+    for n in range(1, 41):  # 40 programs, one per shape
+        add(jnp.ones(n))
+    assert add._cache_size() == 40
+    grown = maps()
+    assert bj.relieve_memory_maps(share=0.0)
+    assert add._cache_size() == 0
+    assert maps() < grown - 0.5 * (grown - before)  # at least half of what the programs mapped is gone
