@@ -1,6 +1,7 @@
-"""Issue 45's skin1 cube (20 mm, eta 1.4) under the softbox, forward, at more paths than the quick
-tier: the exact walk against per-channel Mitsuba 3.  python experiments/area_light/skin1_cube_softbox.py
-SIZE WALK_SPP MITSUBA_SPP PASSES (e.g. 32 2048 256 16)."""
+"""Issue 45's forward cases at more paths than the quick tier: the exact walk against per-channel
+Mitsuba 3.  python experiments/area_light/forward.py SIZE WALK_SPP MITSUBA_SPP PASSES [OBJECT LIGHT]
+(e.g. 32 32768 1024 32 cube softbox); OBJECT: cube (skin1, 20 mm, eta 1.4) or sphere (marble,
+radius 10 mm, eta 1.5); LIGHT: softbox or window (data_synth.scenes.window_environment)."""
 
 import sys
 import time
@@ -11,10 +12,14 @@ import bssrdf_jax as bj
 import data_synth
 
 size, spp, mitsuba_spp, passes = (int(a) for a in sys.argv[1:5])
-skin = bj.materials.get("skin1")
-material = bj.Material(skin.sigma_a, skin.sigma_s, 0.0, 1.4)
-base = data_synth.scenes.cube(size=size)
-scene = data_synth.scenes.relit(base, [data_synth.scenes.softbox(base.mesh)])
+which, light = (sys.argv[5:7] + ["cube", "softbox"][len(sys.argv[5:7]):])[:2]
+name, eta = ("skin1", 1.4) if which == "cube" else ("marble", 1.5)
+m = bj.materials.get(name)
+material = bj.Material(m.sigma_a, m.sigma_s, 0.0, eta)
+base = data_synth.scenes.cube(size=size) if which == "cube" else data_synth.scenes.sphere(size=size)
+lamp = data_synth.scenes.softbox(base.mesh) if light == "softbox" else data_synth.scenes.window_environment()
+scene = data_synth.scenes.relit(base, [lamp])
+print(which, name, "eta", eta, light)
 origins, directions = scene.camera.rays()
 rows = np.flatnonzero(scene.mesh.ray.intersects_any(origins, directions))
 t0 = time.perf_counter()
