@@ -11,7 +11,7 @@ into its children, and a small cell that does is summed sample by sample (Jensen
 hierarchy, applied to the histogram).  Far cells fall in wide bins, so the work per pixel grows
 like log(samples) where samples are dense, and like samples (a brute-force sum) where the bins are
 finer than the sample spacing.  A compiled loop (numba: XLA has no fast scatter or tree walk on
-a CPU), parallel over pixels, float64, memory O(samples + pixels x bins).
+a CPU), parallel over pixels, float64 sums, memory O(samples + pixels x bins).
 
 What makes it fast (docs/validation.md: timed against the plain walk): bins found without a logarithm or a
 search (``_bin``), and a cell of up to ``_LEAF_TWO_BINS`` samples that spans only one edge is
@@ -257,8 +257,9 @@ def radial_histogram(
     pixels, samples, power, bins: RadialBins, chunk: int = 4096, progress=None, return_disk_count=False
 ):
     """(P, B, 3) histogram of sample ``power`` (N, 3) by distance from each of ``pixels`` (P, 3)
-    (mm) over ``bins``, exactly (module docstring) for the samples and powers rounded to float32.  ``progress``: a callable taking the number
-    of pixels done after each chunk of ``chunk`` pixels, or None.  With ``return_disk_count``,
+    (mm) over ``bins``, exact (module docstring) for the samples and powers rounded to float32.
+    ``progress``: a callable taking the number of pixels done after each chunk of ``chunk``
+    pixels, or None.  With ``return_disk_count``,
     also (P,) the number of samples in bin 0 (for the near-field control variate)."""
     pixels = np.ascontiguousarray(pixels, np.float64)
     # samples stored in float32 (as Prepared keeps them; 1e-6 mm against a spacing of ~0.05 mm):

@@ -1,9 +1,10 @@
 """Variants of the histogram (float32 samples, Z-ordered pixels) on 4,000 pixels of the saved
-arguments; run prepare_1m.py first.  hist_variant.py is the histogram before 838f1c1 with switches.
+arguments; run prepare_1m.py first.  hist_variant.py patches the histogram before 838f1c1 with switches.
 python experiments/histogram/variants.py"""
 import sys, time, numpy as np
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-import hist_variant as H
+import hist_variant
+H = hist_variant.load()
 d = np.load("/tmp/p/hist_args.npz")
 bins = H.RadialBins.from_edges(d["edges"])
 n = len(d["pixels"]); sub = slice(n//2-2000, n//2+2000)
