@@ -34,7 +34,7 @@ from ._guess import brightness_guess, model_error
 from ._intervals import profile_intervals
 from ._options import Render, Tables
 from ._parameters import CHANNELS, COEFFICIENTS, Parameters
-from ._problem import ScreenedOut, as_target, build_problem, floored_mask, noise_known
+from ._problem import ScreenedOut, as_target, build_problem, floored_mask, noise_known, on_draws
 from ._renderable import ProfileRenderable, as_renderable
 from ._renderer_error import RendererError, estimate_renderer_error
 from ._result import FitResult, IdentifiabilityWarning, InadequateModelWarning
@@ -364,6 +364,7 @@ class _Outcome:
     discrepancy: object = None
     tracer: object = None
     variance_share: float | None = None
+    drawn: tuple | None = None  # per target the N independent tables pooled (the tables' error)
 
 
 def _assess(problem, theta, targets):
@@ -579,7 +580,7 @@ def _table_rung(
     return _Outcome(
         "layered" if layered else EXACT, state.problem, state.theta, lap, verdict, notes, state.renderables,
         state.converged, state.steps, seconds, tracer.seconds, extra=state.extra, table_error=table_info, tracer=tracer,
-        variance_share=share,
+        variance_share=share, drawn=state.drawn,
     )  # fmt: skip
 
 
@@ -641,9 +642,11 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
 
     labels = _labels(parameters)
     t0 = time.perf_counter()
+    drawn = outcome.drawn if outcome.drawn and len(outcome.drawn[0]) >= 3 else None
     intervals = profile_intervals(
-        problem, theta, covariance, solver, labels=labels, domain=domain, scale=lap.scale, bounds=bounds
-    )
+        problem, theta, covariance, solver, labels=labels, domain=domain, scale=lap.scale, bounds=bounds,
+        draws=None if drawn is None else on_draws(problem, drawn),
+    )  # fmt: skip
     widened = [name for name, iv in intervals.items() if iv.edge and iv.kind != "interval"]
     if widened and tables.widen and outcome.tracer is not None:
         intervals.update(
@@ -780,7 +783,9 @@ def _stderr(parameters, theta, covariance) -> dict:
 
 def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, progress) -> dict:
     """Profiles of the coefficients whose interval ran off the tables' ladder, on tables traced
-    over a ladder wide enough to see the valley (a factor 8 beyond the last either way)."""
+    over a ladder wide enough to see the valley (a factor 8 beyond the last either way).  Where the
+    fit measured its tables' error on N tables, the wide ladder is N tables of 1 / N the paths
+    each (the cost of one), pooled: their spread is the profile's own noise."""
     problem, theta = outcome.problem, outcome.theta
     parameters = problem.parameters
     materials = parameters.concrete_materials(theta)
@@ -791,7 +796,15 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
         ranges.append((float(sigma_t.min()) / factor, float(sigma_t.max()) * factor))
     if progress:
         print(f"fit: {', '.join(names)} ran off the tables' ladder: tracing a wider one", flush=True)
-    wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges)
+    n_draws = len(outcome.drawn[0]) if outcome.drawn else 1
+    spp = max(2, int(tables.spp) // n_draws) if n_draws >= 3 else None
+    if spp is None:
+        wide_draws = None
+        wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges)
+    else:
+        wide_draws = [outcome.tracer.trace(materials, tables.seed + 17 + j, ranges=ranges, spp=spp)
+                      for j in range(n_draws)]  # fmt: skip
+        wide = outcome.tracer.pool(wide_draws)
     screen = tables.screen_for(outcome.name == "layered")
     at = tuple(materials)
     try:
@@ -806,8 +819,9 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
         return outside(parameters.concrete_materials(t), wide)
 
     indices = [labels.index(name) for name in names]
+    drawn = None if wide_draws is None else [tuple(d[k] for d in wide_draws) for k in range(len(wide))]
     again = profile_intervals(
         wide_problem, theta, lap.covariance, solver, indices=indices, labels=labels, domain=domain, scale=scale,
-        bounds=table_bounds(parameters, wide),
+        bounds=table_bounds(parameters, wide), draws=None if drawn is None else on_draws(wide_problem, drawn),
     )  # fmt: skip
     return {name: again[name] for name in names}

@@ -11,6 +11,14 @@ growing factors: the scale that matters; a side stops once it has passed its 95%
 by 1 and 3.84 (Wilks).  A side whose profile stays below 3.84 out to the ladder's end (or to the
 edge of what the renderer can evaluate) has no limit there: the coefficient is reported as a bound
 (``"lower bound"``: above the other side's limit) or ``"unconstrained"``.
+
+On path tables the rise itself is uncertain: the tables' noise at a profile point a factor of a few
+away is not the noise at the estimate, and its cross term with the image's noise moves the rise by
+about 2 sqrt(n share) (n residuals, share the tables' variance over the image's: tens at 64 px
+for a share of 0.1, against a 95% level of 3.84).  Given N independent tables (the fit's
+re-traces for the tables' own error) each profile point's rise is also taken on each table alone;
+their spread over sqrt(N) is the pooled rise's std s, and a point lies outside the 68% (95%) region
+only where the rise exceeds 1 + s (3.84 + 2 s).
 """
 
 from __future__ import annotations
@@ -25,6 +33,8 @@ from ._solve import solve, value_and_jacobian
 __all__ = ["Interval", "profile_intervals"]
 
 DELTA_68, DELTA_95 = 1.0, 3.841458820694124  # chi^2 of one degree of freedom
+# how many stds of its tables' noise a rise must clear beyond each level (one-sided normal quantiles)
+_NOISE_Z = {DELTA_68: 1.0, DELTA_95: 2.0}
 # the profile's steps beyond the Laplace sigmas: factors 1.1 .. max_factor on each side
 _FACTORS = (1.1, 1.25, 1.6, 2.5, 5.0, 10.0, 30.0, 100.0, 1000.0)
 
@@ -43,6 +53,8 @@ class Interval:
             renderer's domain (a table's ladder or albedo grid), not the factor ladder, stopped it.
         reason: why an interval is reported unconstrained whatever its profile (e.g. tables
             noisier than the image), or "".
+        rise_noise: the largest std of the profile's rise from the tables' own noise over the
+            points evaluated (0 without independent tables to measure it).
     """
 
     name: str
@@ -56,6 +68,7 @@ class Interval:
     reach: tuple
     edge: tuple = ()
     reason: str = ""
+    rise_noise: float = 0.0
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -94,7 +107,7 @@ def _chi2(problem, theta) -> float:
 
 
 def profile_intervals(problem, theta, covariance, solver, *, indices=None, labels=None, max_factor: float = 1000.0,
-                      domain=None, transform=np.exp, scale: float = 1.0, bounds=None) -> dict:  # fmt: skip
+                      domain=None, transform=np.exp, scale: float = 1.0, bounds=None, draws=None) -> dict:  # fmt: skip
     """The profile-likelihood :class:`Interval` of each parameter in ``indices`` (default all).
 
     Args:
@@ -109,6 +122,9 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
         transform: the parameter to the reported value (exp: log coefficients).
         scale: the residual variance standing in for the noise's (no noise model), else 1.
         bounds: ((p,) lower, (p,) upper) a box the other parameters stay in (tables), or None.
+        draws: N >= 3 problems like ``problem`` each on one of the independent tables pooled into
+            its tables (:func:`fitting._problem.on_draws`): the rise's own noise (module
+            docstring); None: the rise is taken as exact.
     Returns:
         {name: Interval}.
     """
@@ -116,6 +132,17 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
     names = labels or [n.replace("log_", "").replace("atanh_", "") for n in problem.names]
     indices = range(len(theta)) if indices is None else indices
     base = _chi2(problem, theta)
+    draws = list(draws or [])
+    if draws and len(draws) < 3:
+        raise ValueError(f"the rise's noise needs >= 3 independent tables, got {len(draws)}")
+    draw_base = np.array([_chi2(d, theta) for d in draws])
+
+    def noise(held) -> float:
+        if not draws:
+            return 0.0
+        rises = np.array([_chi2(d, held) for d in draws]) - draw_base
+        return float(np.std(rises, ddof=1) / np.sqrt(len(draws)) / scale)
+
     held_solver = dataclasses.replace(solver, name="lm", max_steps=min(int(solver.max_steps), 60))
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, np.inf))
     out = {}
@@ -124,8 +151,9 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
         steps = sorted({*(s for s in (sigma, 2 * sigma) if s < np.log(1.1)), *np.log(_FACTORS)})
         steps = [s for s in steps if s <= np.log(max_factor) + 1e-12]
         sides, edges, reach = {}, [], [theta[i], theta[i]]
+        worst = 0.0
         for sign in (-1.0, 1.0):
-            points = [(0.0, 0.0)]
+            points = [(0.0, 0.0, 0.0)]
             start = theta.copy()
             for step in steps:
                 value = theta[i] + sign * step
@@ -141,11 +169,18 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
                 if domain is not None and domain(held):  # the others ran out of the domain
                     edges.append("low" if sign < 0 else "high")
                     break
+                if _pinned(held, i, bounds):
+                    # another coefficient stopped at the tables' edge: the profile there is the
+                    # tables' limit, not the likelihood's, so it is not a limit
+                    edges.append("low" if sign < 0 else "high")
+                    break
                 rise = max(float(chi2) - base, 0.0) / scale
-                points.append((step, rise))
+                spread = noise(held)
+                worst = max(worst, spread)
+                points.append((step, rise, spread))
                 reach[0 if sign < 0 else 1] = value
                 start = held
-                if rise > DELTA_95:  # past the 95% limit: both crossings are bracketed
+                if rise - _NOISE_Z[DELTA_95] * spread > DELTA_95:  # past the 95% limit: both bracketed
                     break
             sides[sign] = points
         limits = {}
@@ -167,9 +202,18 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
             _value(limits[(-1.0, "68")], transform), _value(limits[(1.0, "68")], transform),
             _value(low95, transform), _value(high95, transform),
             float(transform(theta[i]) * sigma) if transform is np.exp else sigma,
-            (float(transform(reach[0])), float(transform(reach[1]))), tuple(edges),
+            (float(transform(reach[0])), float(transform(reach[1]))), tuple(edges), rise_noise=worst,
         )  # fmt: skip
     return out
+
+
+def _pinned(held, i, bounds, tolerance: float = 1e-4) -> bool:
+    """Whether a parameter other than ``i`` of ``held`` sits on the box ``bounds``."""
+    if bounds is None:
+        return False
+    others = np.arange(len(held)) != i
+    lower, upper = (np.asarray(b, np.float64) for b in bounds)
+    return bool(np.any((held <= lower + tolerance) & others) or np.any((held >= upper - tolerance) & others))
 
 
 def _value(x, transform):
@@ -177,7 +221,10 @@ def _value(x, transform):
 
 
 def _crossing(points, level, centre, sign):
-    """Where the profile's rise first reaches ``level`` (linear between points), or None."""
+    """Where the profile's rise, less its noise's share (module docstring), first reaches ``level``
+    (linear between points), or None."""
+    z = _NOISE_Z[level]
+    points = [(step, max(rise - z * spread, 0.0)) for step, rise, spread in points]
     for (s0, r0), (s1, r1) in zip(points[:-1], points[1:], strict=True):
         if r1 >= level:
             frac = (level - r0) / max(r1 - r0, 1e-300) if r1 > r0 else 1.0

@@ -26,6 +26,7 @@ __all__ = [
     "build_problem",
     "floored_mask",
     "noise_known",
+    "on_draws",
     "whitening_of",
     "without_low_rank",
 ]
@@ -165,6 +166,22 @@ def without_low_rank(problem: Problem) -> Problem:
     """``problem`` with its low-rank term zeroed (the same shapes: it shares compiled programs)."""
     basis, shrink = problem.whiten
     return eqx.tree_at(lambda p: p.whiten, problem, (basis, jnp.zeros_like(shrink)))
+
+
+def on_draws(problem: Problem, drawn) -> list[Problem]:
+    """Per independent table j, ``problem`` with draw j in place of its pooled tables (the same
+    pixels, weights and low-rank term, so the same compiled programs), and without draws.
+
+    Args:
+        drawn: per target the N tables pooled into ``problem``'s renderable of that target.
+    """
+    n = len(drawn[0])
+    out = []
+    for j in range(n):
+        tables = tuple(d[j] for d in drawn)
+        out.append(eqx.tree_at(lambda p: (p.renderables, p.draws), problem, (tables, None),
+                               is_leaf=lambda x: x is None))  # fmt: skip
+    return out
 
 
 def build_problem(

@@ -55,10 +55,10 @@ class Tracer:
         self.progress = progress
         self.seconds = 0.0
 
-    def trace(self, around, seed: int, ranges=None, progress=None) -> list[Renderable]:
+    def trace(self, around, seed: int, ranges=None, progress=None, spp=None) -> list[Renderable]:
         """Per target, the table around ``around`` (one material per region); ``ranges``: per
         region the (low, high) sigma_t ladder (default: the materials' extinctions / spread ..
-        x spread)."""
+        x spread); ``spp``: paths per pixel and node (default the options')."""
         spread = self.options.spread
         if ranges is None:
             ranges = []
@@ -72,19 +72,23 @@ class Tracer:
         for key, scene in self.unique.items():
             if len(self.regions) == 2:
                 table = bj.trace_joint_paths(
-                    scene, self.regions, list(around), sigma_t_ranges=ranges, spp=self.options.spp, seed=seed,
+                    scene, self.regions, list(around), sigma_t_ranges=ranges, spp=spp or self.options.spp, seed=seed,
                     progress=progress, n_albedos=self.options.joint_albedos, executor=self.options.executor,
                 )  # fmt: skip
                 traced[key] = JointTableRenderable(table)
             else:
                 table = bj.trace_paths(
-                    scene, around[0], sigma_t_range=ranges[0], spp=self.options.spp, seed=seed, progress=progress,
+                    scene, around[0], sigma_t_range=ranges[0], spp=spp or self.options.spp, seed=seed, progress=progress,
                     max_spp=self.options.max_spp, region=self.regions[0] if self.layered else None,
                     executor=self.options.executor,
                 )  # fmt: skip
                 traced[key] = TableRenderable(table)
         self.seconds += time.perf_counter() - t0
         return [traced[id(s)] for s in self.scenes]
+
+    def pool(self, draws) -> list[Renderable]:
+        """Per target the mean of its tables in ``draws`` (a list of :meth:`trace` results)."""
+        return _pool_all([tuple(d[k] for d in draws) for k in range(len(self.scenes))])
 
 
 def ladders(renderable) -> list[tuple[str, np.ndarray]]:
@@ -138,6 +142,9 @@ class TableFit:
     pooled: dict | None = None
     draws: tuple | None = None
     single: np.ndarray | None = None  # C, the single tables' correlated error
+    # per target the N independent tables pooled (whichever estimate was chosen): the intervals
+    # measure from their spread how uncertain the profile's rise is
+    drawn: tuple | None = None
 
 
 def table_bounds(parameters, renderables):
@@ -336,7 +343,7 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
         problem = eqx.tree_at(lambda p: p.whiten, base_problem, whiten, is_leaf=lambda x: x is None)
         return TableFit(
             theta, problem, pooled, at, converged, state.steps + steps, state.rounds, notes, root @ root.T, bias,
-            info, chosen_draws, covariance,
+            info, chosen_draws, covariance, tuple(draws),
         )  # fmt: skip
 
     uncorrected_error = scaled + np.outer(bias, bias)

@@ -139,9 +139,11 @@ def test_more_paths_for_noisy_pixels():
     1/paths."""
     scene = data_synth.scenes.cube(size=12)
     truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
-    plain = bj.trace_paths(scene, truth, spp=32, seed=4, progress=False)
-    refined = bj.trace_paths(scene, truth, spp=32, seed=4, max_spp=128, relative_std=0.1, progress=False)
-    other = bj.trace_paths(scene, truth, spp=128, seed=8, sigma_t_range=plain.sigma_t_range, progress=False)
+    # each pixel's own variance (variance_window=1): the check is of its paths, not its neighbours'
+    own = dict(progress=False, variance_window=1)
+    plain = bj.trace_paths(scene, truth, spp=32, seed=4, **own)
+    refined = bj.trace_paths(scene, truth, spp=32, seed=4, max_spp=128, relative_std=0.1, **own)
+    other = bj.trace_paths(scene, truth, spp=128, seed=8, sigma_t_range=plain.sigma_t_range, **own)
     more = dict(refined.stats_dict()["pixels_with_more_paths"])
     assert more and max(more) == 128
     a, va = (np.asarray(f(truth), np.float64) for f in (refined.render_pixels, refined.pixel_variance))
@@ -449,6 +451,9 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     single_error = np.mean(np.sum((np.array(fitted) - theta_true) ** 2, axis=1))
     assert np.sum((pooled_fit.params - theta_true) ** 2) < single_error
     assert np.all(np.abs(pooled_fit.params - theta_true) < 4 * np.sqrt(np.diag(pooled_fit.covariance)))
+    # the profile's rise is taken on each of the 6 tables too: its spread widens the intervals
+    assert all(iv.rise_noise > 0 for iv in pooled_fit.intervals.values())
+    assert all(iv.rise_noise == 0 for iv in plain.intervals.values())  # one given table: nothing to measure
     # MCMC's likelihood: its mode is the estimate (recentred on the corrected estimate)
     posterior = fitting.log_posterior(pooled_fit)
     # along the likelihood's own axes (the tables' error widens the samples afterwards, so the
@@ -522,3 +527,42 @@ def test_a_dask_cluster_traces_the_same_table():
             there = fitting.fit(target, scene, tables=fitting.Tables(spp=8, table_error=0, executor=executor),
                                 **options)  # fmt: skip
     assert np.array_equal(here.params, there.params)
+
+
+def test_neighbourhood_variance_is_not_correlated_with_the_error():
+    """Per pixel 64 draws of exp(-c E^2), E ~ Exp(1) (a long tail toward small values, as a path's
+    (albedo / alpha0)^n), c varying slowly over a 40 x 40 image; the mean and variance are
+    integrated numerically.  A pixel's own sample variance is anti-correlated with its error
+    (high draws read low variance: z biased high); the neighbourhood's relative variance is not,
+    and is right on average."""
+    from scipy.integrate import quad
+
+    from bssrdf_jax.transport._pixel_variance import neighbourhood_variance
+
+    rng = np.random.default_rng(0)
+    size, n = 40, 64
+    yy, xx = np.mgrid[:size, :size]
+    c = (0.05 + 0.1 * np.sin(xx / 9.0) ** 2 + yy / 400.0).reshape(-1)
+    mean_true = np.array([quad(lambda e, k=k: np.exp(-k * e * e - e), 0, np.inf)[0] for k in c])
+    square = np.array([quad(lambda e, k=k: np.exp(-2 * k * e * e - e), 0, np.inf)[0] for k in c])
+    var_true = (square - mean_true**2) / n
+    errors, own, shared = [], [], []
+    for _ in range(4):
+        x = np.exp(-c[:, None] * rng.exponential(size=(size * size, n)) ** 2)
+        m, v = x.mean(1), x.var(1, ddof=1) / n
+        errors.append(m - mean_true)
+        own.append(v)
+        shared.append(neighbourhood_variance(m[:, None], v[:, None], np.arange(size * size), size, size)[:, 0])
+    err, own, shared = np.concatenate(errors), np.concatenate(own), np.concatenate(shared)
+    truth = np.tile(var_true, 4)
+    assert np.corrcoef(err, np.sqrt(own))[0, 1] < -0.4
+    assert np.mean(err / np.sqrt(own)) > 0.08
+    assert abs(np.mean(err / np.sqrt(shared))) < 0.04
+    assert abs(np.corrcoef(err, np.sqrt(shared))[0, 1]) < 0.2
+    assert 0.97 < np.mean(shared / truth) < 1.06
+    # window 1 is each pixel's own; the rest of a window outside the table or unlit is left out
+    assert np.array_equal(neighbourhood_variance(own[:, None], own[:, None], np.arange(len(own)), 80, 80, 1), own[:, None])
+    lone = neighbourhood_variance(np.array([[1.0], [0.0]]), np.array([[0.01], [0.0]]), np.array([0, 1]), 1, 2)
+    assert np.allclose(lone[:, 0], [0.01, 0.0])
+    with pytest.raises(ValueError, match="variance_window"):
+        bj.trace_paths(_env_scene("cube", 8), bj.Material(0.01, 1.0, 0.0, 1.0), variance_window=2)

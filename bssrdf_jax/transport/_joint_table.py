@@ -26,7 +26,15 @@ from ..physics._material import Material, _is_traced
 from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
 from ._dispatch import pixel_chunks, run_tasks
-from ._path_table import DEFAULT_SIGMA_T_RATIO, _check_material, _LayeredWalker, ladder_nodes, pooled_stats
+from ._path_table import (
+    DEFAULT_SIGMA_T_RATIO,
+    DEFAULT_VARIANCE_WINDOW,
+    _check_material,
+    _LayeredWalker,
+    ladder_nodes,
+    pooled_stats,
+)
+from ._pixel_variance import neighbourhood_variance
 
 __all__ = ["JointPathTable", "pool_joint_tables", "trace_joint_paths"]
 
@@ -220,6 +228,7 @@ def trace_joint_paths(
     max_scatter: int = 10**6,
     progress: bool = True,
     executor=None,
+    variance_window: int = DEFAULT_VARIANCE_WINDOW,
 ) -> JointPathTable:
     """Trace the joint path table of two free regions of ``scene`` around a guess.
 
@@ -235,10 +244,13 @@ def trace_joint_paths(
             widened by ``s_margin`` on each side (a factor e^s_margin in sigma_a near albedo 1).
         spp: camera paths per pixel and node pair.
         executor: where the walks run (:func:`bssrdf_jax.trace_paths`).
+        variance_window: the pixels per side an entry's variance shares (:func:`bssrdf_jax.trace_paths`).
     The walks number J1 x J2 (x 3 when the fixed regions are coloured).
     """
     if not isinstance(scene, LayeredScene):
         raise TypeError(f"scene must be a bssrdf_jax.LayeredScene, got {type(scene).__name__}")
+    if int(variance_window) != variance_window or variance_window < 1 or variance_window % 2 == 0:
+        raise ValueError(f"variance_window must be an odd integer >= 1, got {variance_window}")
     regions = tuple(regions)
     if len(regions) != 2 or regions[0] == regions[1]:
         raise ValueError(f"regions must name two different regions, got {regions}")
@@ -329,6 +341,7 @@ def trace_joint_paths(
     seconds = time.perf_counter() - start
     mean = sums / spp
     var = np.maximum(squares / spp - mean * mean, 0.0) / (spp - 1)
+    var = neighbourhood_variance(mean, var, rows, scene.camera.height, scene.camera.width, variance_window)
     dtype = jnp.result_type(float)
     flat_shape = shape[:4] + (-1,)
     stats = (
@@ -341,6 +354,7 @@ def trace_joint_paths(
         ("cut_paths", tally["cut"]),
         ("leaked_paths", tally["lost"]),
         ("trace_seconds", seconds),
+        ("variance_window", int(variance_window)),
     )
     return JointPathTable(
         jnp.asarray(mean.reshape(flat_shape), dtype),

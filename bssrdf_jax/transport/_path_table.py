@@ -41,6 +41,7 @@ from ._bvh import build_bvh
 from ._dispatch import pixel_chunks, run_tasks
 from ._emitters import Emitters
 from ._layered_walk import walk_layered_pixels
+from ._pixel_variance import neighbourhood_variance
 from ._walk import walk_pixels
 
 __all__ = [
@@ -58,6 +59,7 @@ DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (measured: docs/va
 DEFAULT_ALBEDO_NODES = 48
 DEFAULT_SPP = 256
 DEFAULT_RELATIVE_STD = 0.05  # what max_spp refines a pixel's estimate towards
+DEFAULT_VARIANCE_WINDOW = 1  # pixels per side whose relative variance an entry's shares (opt-in: docs/validation.md)
 # the longest piece of the smoothing spline in sigma_t: a single cubic over a factor 5.5 left a
 # squared bias below 0.016 of a 1,024-path node's variance (32 px marble cube behind eta = 1.5,
 # two seeds' residuals multiplied; an experiment of stop 29, not a committed script)
@@ -614,6 +616,7 @@ def trace_paths(
     region: str | None = None,
     smooth_sigma_t: bool = True,
     executor=None,
+    variance_window: int = DEFAULT_VARIANCE_WINDOW,
 ) -> PathTable:
     """Trace the path table of ``scene`` for materials near ``around``.
 
@@ -646,6 +649,11 @@ def trace_paths(
             ln sigma_t (:func:`sigma_t_smoothing`); False: the spline interpolates the nodes'
             Monte Carlo estimates exactly.  A smoothed entry's variance is the larger of its
             node's own and the independent-node propagation (sum_l H_jl^2 var_l).
+        variance_window: each entry's variance takes its relative size per path from the
+            ``variance_window`` x ``variance_window`` pixels around it (odd; the default 1: the
+            pixel's own samples alone, whose variance is anti-correlated with their mean under
+            smooth light; 3 removes that there but fails beside rarely lit pixels:
+            :mod:`._pixel_variance`, docs/validation.md).
         executor: a :class:`concurrent.futures.Executor` that runs the walk's tasks (pixel
             chunks x extinction nodes); None: a thread pool over this machine's cores.  A
             ``dask.distributed`` client's ``get_executor()`` spreads them over a cluster.  The
@@ -665,6 +673,8 @@ def trace_paths(
         raise ValueError(f"max_spp must be an integer >= spp ({spp}) or None, got {max_spp}")
     if not relative_std > 0:
         raise ValueError(f"relative_std must be > 0, got {relative_std}")
+    if int(variance_window) != variance_window or variance_window < 1 or variance_window % 2 == 0:
+        raise ValueError(f"variance_window must be an odd integer >= 1, got {variance_window}")
     sigma_t = np.asarray(around.sigma_t, np.float64)
     albedo = np.asarray(around.albedo, np.float64)
     if sigma_t_range is None:
@@ -754,6 +764,7 @@ def trace_paths(
     n = counts[None, None, None, :, None]
     mean = sums / n
     var = np.maximum(squares / n - mean * mean, 0.0) / (n - 1)
+    var = neighbourhood_variance(mean, var, rows, scene.camera.height, scene.camera.width, variance_window, counts)
     events, truncated, leaks = tally["events"], tally["cut"], tally["lost"]
     dtype = jnp.result_type(float)
     x = jnp.asarray(np.log(nodes), dtype)
@@ -789,6 +800,7 @@ def trace_paths(
         ("sigma_t_ratio", float(sigma_t_ratio)),
         ("max_scatter", int(max_scatter)),
         ("smooth_sigma_t", bool(smooth_sigma_t)),
+        ("variance_window", int(variance_window)),
     )
     return PathTable(
         interpax.Interpolator2D(x, y, jnp.asarray(flat, dtype), method="cubic2", extrap=True),
@@ -851,5 +863,6 @@ def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True, exe
         relative_std=stats["relative_std"],
         region=table.region,
         smooth_sigma_t=stats.get("smooth_sigma_t", False),
+        variance_window=stats.get("variance_window", 1),
         executor=executor,
     )
