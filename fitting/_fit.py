@@ -566,6 +566,10 @@ def _table_rung(
     if n_tables:
         state = table_error(targets, tracer, parameters, state, int(n_tables), solver, screen, options.seed,
                             options.noise_correction, progress)  # fmt: skip
+        beyond = (state.pooled or {}).get("corrected_outside")
+        if beyond is not None:
+            state = _reach_corrected(targets, tracer, parameters, state, beyond, int(n_tables), solver, screen,
+                                     options, progress, notes)  # fmt: skip
         notes = list(dict.fromkeys([*notes, *state.notes]))
         table_info = {
             "tables": int(n_tables),
@@ -582,6 +586,42 @@ def _table_rung(
         state.converged, state.steps, seconds, tracer.seconds, extra=state.extra, table_error=table_info, tracer=tracer,
         variance_share=share, drawn=state.drawn,
     )  # fmt: skip
+
+
+def _reach_corrected(targets, tracer, parameters, state, beyond, n_tables, solver, screen, options, progress,
+                     notes):  # fmt: skip
+    """The noise-corrected objective's minimum lay beyond the tables (the pooled least squares, biased
+    toward where the tables are less noisy, set their ladder): trace N tables over a ladder that
+    spans both estimates (x spread beyond either; the corrected one at most 8 x spread beyond the
+    first) and repeat the tables' error there, once."""
+    from ._tables import TableFit, irls
+
+    ranges = []
+    for near, far in zip(parameters.concrete_materials(state.theta), parameters.concrete_materials(beyond),
+                         strict=True):  # fmt: skip
+        near_t = np.asarray(near.sigma_t, np.float64)
+        reach = 8.0 * options.spread  # as far as the intervals' wider ladder reaches (an unbounded
+        # corrected objective can run off by orders of magnitude)
+        far_t = np.clip(np.asarray(far.sigma_t, np.float64), near_t.min() / reach, near_t.max() * reach)
+        both = np.concatenate([near_t, far_t])
+        ranges.append((float(both.min()) / options.spread, float(both.max()) * options.spread))
+    around = parameters.concrete_materials(state.theta)
+    if progress:
+        print("fit: the noise-corrected minimum lies beyond the tables: tracing a ladder that spans it", flush=True)
+    renderables = tracer.trace(around, options.seed + 29, ranges=ranges)
+    try:
+        theta, converged, steps, problem, at = irls(targets, renderables, parameters, state.theta, screen, solver)
+    except (FloatingPointError, ValueError) as error:
+        notes.append(f"the wider ladder for the noise-corrected minimum could not be fitted ({error})")
+        return state
+    wider = TableFit(theta, problem, renderables, at, converged, state.steps + steps, state.rounds + 1, [])
+    again = table_error(targets, tracer, parameters, wider, n_tables, solver, screen, options.seed + 29,
+                        options.noise_correction, progress)  # fmt: skip
+    notes.append(
+        "the noise-corrected minimum lay beyond the first tables' ladder: the tables were traced again over "
+        f"sigma_t {', '.join(f'{lo:.3g}-{hi:.3g}' for lo, hi in ranges)} mm^-1 and their error estimated there"
+    )
+    return dataclasses.replace(again, notes=[*state.notes, *again.notes])
 
 
 def _variance_share(state) -> float:

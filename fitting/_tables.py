@@ -356,6 +356,7 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
             raise FloatingPointError("the noise-corrected fit produced non-finite parameters")
         why = outside(parameters.concrete_materials(theta_c), pooled)
         if why:
+            info["corrected_outside"] = np.asarray(theta_c, np.float64)  # where a wider ladder should reach
             raise ValueError(why)
         ran_off = []
         jackknife = _jackknife(carrier, theta_c, solver.max_steps, parameters, ran_off)
