@@ -18,7 +18,10 @@ about 2 sqrt(n share) (n residuals, share the tables' variance over the image's:
 for a share of 0.1, against a 95% level of 3.84).  Given N independent tables (the fit's
 re-traces for the tables' own error) each profile point's rise is also taken on each table alone;
 their spread over sqrt(N) is the pooled rise's std s, and a point lies outside the 68% (95%) region
-only where the rise exceeds 1 + s (3.84 + 2 s).
+only where the rise exceeds 1 + s (3.84 + 2 s).  The rise itself is corrected for the pooled tables'
+variance term: |r|^2 on them is the exact |r|^2 plus sum_j |r_j - mean r|^2 / (N (N - 1)) in
+expectation, which grows where the tables are noisier (large sigma_t), so its growth from the
+estimate is subtracted (a corrected score, unbiased without the per-pixel variance).
 """
 
 from __future__ import annotations
@@ -99,6 +102,11 @@ class Interval:
         return f"{self.name} unconstrained over {self.reach[0]:.4g} .. {self.reach[1]:.4g}"
 
 
+def _residuals(problem, theta) -> np.ndarray:
+    r, _ = value_and_jacobian(jnp.asarray(theta, jnp.result_type(float)), problem)
+    return np.asarray(r, np.float64)
+
+
 def _chi2(problem, theta) -> float:
     # through the fit's one compiled program (an eager evaluation would trace the render anew)
     r, _ = value_and_jacobian(jnp.asarray(theta, jnp.result_type(float)), problem)
@@ -135,13 +143,23 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
     draws = list(draws or [])
     if draws and len(draws) < 3:
         raise ValueError(f"the rise's noise needs >= 3 independent tables, got {len(draws)}")
-    draw_base = np.array([_chi2(d, theta) for d in draws])
 
-    def noise(held) -> float:
+    def on_each(point):
+        """(per draw |r_j|^2, V): V = sum_j |r_j - mean r|^2 / (N (N - 1)), what the pooled tables'
+        own noise adds to |r|^2 in expectation (its growth along the profile is subtracted)."""
+        r = np.stack([_residuals(d, point) for d in draws])
+        n = len(draws)
+        return np.sum(r**2, axis=1), float(np.sum((r - r.mean(axis=0)) ** 2) / (n * (n - 1)))
+
+    draw_base, variance_base = on_each(theta) if draws else (None, 0.0)
+
+    def noise(held) -> tuple[float, float]:
+        """(the rise's std from the tables' noise, the growth of their variance term)."""
         if not draws:
-            return 0.0
-        rises = np.array([_chi2(d, held) for d in draws]) - draw_base
-        return float(np.std(rises, ddof=1) / np.sqrt(len(draws)) / scale)
+            return 0.0, 0.0
+        chi2s, variance = on_each(held)
+        rises = chi2s - draw_base
+        return float(np.std(rises, ddof=1) / np.sqrt(len(draws)) / scale), variance - variance_base
 
     held_solver = dataclasses.replace(solver, name="lm", max_steps=min(int(solver.max_steps), 60))
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, np.inf))
@@ -174,8 +192,8 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
                     # tables' limit, not the likelihood's, so it is not a limit
                     edges.append("low" if sign < 0 else "high")
                     break
-                rise = max(float(chi2) - base, 0.0) / scale
-                spread = noise(held)
+                spread, growth = noise(held)
+                rise = max(float(chi2) - base - growth, 0.0) / scale
                 worst = max(worst, spread)
                 points.append((step, rise, spread))
                 reach[0 if sign < 0 else 1] = value
