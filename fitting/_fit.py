@@ -31,7 +31,7 @@ from bssrdf_jax.transport import JointPathTable, PathTable
 
 from ._adequacy import adequacy
 from ._guess import brightness_guess, model_error
-from ._intervals import profile_intervals
+from ._intervals import Interval, inside_95, profile_intervals
 from ._options import Render, Tables
 from ._parameters import CHANNELS, COEFFICIENTS, Parameters
 from ._problem import ScreenedOut, as_target, build_problem, floored_mask, noise_known, on_draws
@@ -607,10 +607,15 @@ def _reach_corrected(targets, tracer, parameters, state, beyond, n_tables, solve
         ranges.append((float(both.min()) / options.spread, float(both.max()) * options.spread))
     around = parameters.concrete_materials(state.theta)
     if progress:
-        print("fit: the noise-corrected minimum lies beyond the tables: tracing a ladder that spans it", flush=True)
+        print(
+            "fit: the noise-corrected minimum lies beyond the tables: tracing a ladder that spans it",
+            flush=True,
+        )
     renderables = tracer.trace(around, options.seed + 29, ranges=ranges)
     try:
-        theta, converged, steps, problem, at = irls(targets, renderables, parameters, state.theta, screen, solver)
+        theta, converged, steps, problem, at = irls(
+            targets, renderables, parameters, state.theta, screen, solver
+        )
     except (FloatingPointError, ValueError) as error:
         notes.append(f"the wider ladder for the noise-corrected minimum could not be fitted ({error})")
         return state
@@ -858,10 +863,56 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
     def domain(t):
         return outside(parameters.concrete_materials(t), wide)
 
-    indices = [labels.index(name) for name in names]
     drawn = None if wide_draws is None else [tuple(d[k] for d in wide_draws) for k in range(len(wide))]
-    again = profile_intervals(
-        wide_problem, theta, lap.covariance, solver, indices=indices, labels=labels, domain=domain, scale=scale,
-        bounds=table_bounds(parameters, wide), draws=None if drawn is None else on_draws(wide_problem, drawn),
+    indices = [labels.index(name) for name in names]
+    options = dict(labels=labels, domain=domain, scale=scale, bounds=table_bounds(parameters, wide),
+                   draws=None if drawn is None else on_draws(wide_problem, drawn))  # fmt: skip
+    again, found = profile_intervals(wide_problem, theta, lap.covariance, solver, indices=indices,
+                                     return_points=True, **options)  # fmt: skip
+    # a coefficient whose own profile stayed within the first ladder may trade along the valley of
+    # one that ran off: where that valley's points inside the 95% level carry it beyond its limits,
+    # it is profiled on the wide tables too (with those points as evidence) and keeps the union
+    coupled = [
+        j for j, name in enumerate(labels) if name not in names and _carried(intervals[name], found, j)
+    ]
+    if coupled:
+        more = profile_intervals(
+            wide_problem, theta, lap.covariance, solver, indices=coupled, known=found, **options
+        )
+        again.update({labels[j]: _union(intervals[labels[j]], more[labels[j]]) for j in coupled})
+    return again
+
+
+def _carried(interval: Interval, found, j: int) -> bool:
+    """Whether a profile point inside the 95% level has parameter ``j`` beyond ``interval``'s limits."""
+    for rise, spread, held in found:
+        if inside_95(rise, spread):
+            value = float(np.exp(held[j]))
+            if (interval.low95 is not None and value < interval.low95) or (
+                interval.high95 is not None and value > interval.high95
+            ):
+                return True
+    return False
+
+
+def _union(first: Interval, second: Interval) -> Interval:
+    """One coefficient's interval from its profiles on two sets of tables (each a sample of the same
+    likelihood under different table noise): a value either finds inside is inside."""
+
+    def side(a, b, pick):
+        return None if a is None or b is None else pick(a, b)
+
+    low68, high68 = side(first.low68, second.low68, min), side(first.high68, second.high68, max)
+    low95, high95 = side(first.low95, second.low95, min), side(first.high95, second.high95, max)
+    kind = {(True, True): "interval", (True, False): "lower bound", (False, True): "upper bound",
+            (False, False): "unconstrained"}[(low95 is not None, high95 is not None)]  # fmt: skip
+    edge = tuple(
+        e
+        for e, limit in (("low", low95), ("high", high95))
+        if limit is None and e in (*first.edge, *second.edge)
+    )
+    return dataclasses.replace(
+        first, kind=kind, low68=low68, high68=high68, low95=low95, high95=high95, edge=edge,
+        reach=(min(first.reach[0], second.reach[0]), max(first.reach[1], second.reach[1])),
+        rise_noise=max(first.rise_noise, second.rise_noise),
     )  # fmt: skip
-    return {name: again[name] for name in names}

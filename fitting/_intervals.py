@@ -22,6 +22,13 @@ only where the rise exceeds 1 + s (3.84 + 2 s).  The rise itself is corrected fo
 variance term: |r|^2 on them is the exact |r|^2 plus sum_j |r_j - mean r|^2 / (N (N - 1)) in
 expectation, which grows where the tables are noisier (large sigma_t), so its growth from the
 estimate is subtracted (a corrected score, unbiased without the per-pixel variance).
+
+Every profile point also bounds every other coefficient's profile from above at its own value (the
+profile is the minimum over the others).  A coefficient's refits can stay in a local minimum while
+another coefficient's profile walks the valley past it (sigma_a held on the marble sphere above
+stays near the first tables' sigma_s, while sigma_s's profile carries sigma_a along the flat
+valley to the truth), so a limit is placed beyond the farthest point of any profile inside its
+level, and the profile is walked on from there; the region is taken as connected.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import numpy as np
 
 from ._solve import solve, value_and_jacobian
 
-__all__ = ["Interval", "profile_intervals"]
+__all__ = ["Interval", "inside_95", "profile_intervals"]
 
 DELTA_68, DELTA_95 = 1.0, 3.841458820694124  # chi^2 of one degree of freedom
 # how many stds of its tables' noise a rise must clear beyond each level (one-sided normal quantiles)
@@ -115,7 +122,8 @@ def _chi2(problem, theta) -> float:
 
 
 def profile_intervals(problem, theta, covariance, solver, *, indices=None, labels=None, max_factor: float = 1000.0,
-                      domain=None, transform=np.exp, scale: float = 1.0, bounds=None, draws=None) -> dict:  # fmt: skip
+                      domain=None, transform=np.exp, scale: float = 1.0, bounds=None, draws=None, known=(),
+                      return_points: bool = False):  # fmt: skip
     """The profile-likelihood :class:`Interval` of each parameter in ``indices`` (default all).
 
     Args:
@@ -133,8 +141,11 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
         draws: N >= 3 problems like ``problem`` each on one of the independent tables pooled into
             its tables (:func:`fitting._problem.on_draws`): the rise's own noise (module
             docstring); None: the rise is taken as exact.
+        known: points of other profiles on the same problem and draws, [(rise, spread, held)], as
+            evidence of where the region reaches (below).
+        return_points: also return every profile point, [(rise, spread, held)].
     Returns:
-        {name: Interval}.
+        {name: Interval}, and the points where ``return_points``.
     """
     theta = np.asarray(theta, np.float64)
     names = labels or [n.replace("log_", "").replace("atanh_", "") for n in problem.names]
@@ -163,48 +174,76 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
 
     held_solver = dataclasses.replace(solver, name="lm", max_steps=min(int(solver.max_steps), 60))
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, np.inf))
-    out = {}
+
+    def walk(i, sign, start, steps):
+        """The profile of parameter ``i`` on one side at ``steps`` (log distances from the estimate),
+        each refitted from the last: [(step, rise, spread, held)], and whether the domain stopped it."""
+        points = []
+        for step in steps:
+            value = theta[i] + sign * step
+            trial = theta.copy()
+            trial[i] = value
+            if domain is not None and domain(trial):
+                return points, True
+            trial_start = start.copy()
+            trial_start[i] = value
+            held, _, _ = solve(trial_start, problem, held_solver, held=int(i), bounds=bounds)
+            if domain is not None and domain(held):  # the others ran out of the domain
+                return points, True
+            if _pinned(held, i, bounds):
+                # another coefficient stopped at the tables' edge: the profile there is the
+                # tables' limit, not the likelihood's, so it is not a limit
+                return points, True
+            spread, growth = noise(held)
+            rise = max(_chi2(problem, held) - base - growth, 0.0) / scale
+            points.append((step, rise, spread, held))
+            start = held
+            if rise - _NOISE_Z[DELTA_95] * spread > DELTA_95:  # past the 95% limit: both bracketed
+                break
+        return points, False
+
+    ladders, sides, edges = {}, {}, {i: set() for i in indices}
     for i in indices:
         sigma = float(std[i]) if np.isfinite(std[i]) else np.inf
         steps = sorted({*(s for s in (sigma, 2 * sigma) if s < np.log(1.1)), *np.log(_FACTORS)})
-        steps = [s for s in steps if s <= np.log(max_factor) + 1e-12]
-        sides, edges, reach = {}, [], [theta[i], theta[i]]
-        worst = 0.0
+        ladders[i] = [s for s in steps if s <= np.log(max_factor) + 1e-12]
         for sign in (-1.0, 1.0):
-            points = [(0.0, 0.0, 0.0)]
-            start = theta.copy()
-            for step in steps:
-                value = theta[i] + sign * step
-                trial = theta.copy()
-                trial[i] = value
-                if domain is not None and domain(trial):
-                    edges.append("low" if sign < 0 else "high")
-                    break
-                trial_start = start.copy()
-                trial_start[i] = value
-                held, _, _ = solve(trial_start, problem, held_solver, held=int(i), bounds=bounds)
-                chi2 = _chi2(problem, held)
-                if domain is not None and domain(held):  # the others ran out of the domain
-                    edges.append("low" if sign < 0 else "high")
-                    break
-                if _pinned(held, i, bounds):
-                    # another coefficient stopped at the tables' edge: the profile there is the
-                    # tables' limit, not the likelihood's, so it is not a limit
-                    edges.append("low" if sign < 0 else "high")
-                    break
-                spread, growth = noise(held)
-                rise = max(float(chi2) - base - growth, 0.0) / scale
+            sides[(i, sign)], stopped = walk(i, sign, theta.copy(), ladders[i])
+            if stopped:
+                edges[i].add(sign)
+    # Every point of every profile bounds each coefficient's profile from above at its own value
+    # (the profile is the minimum over the others).  Where a point found along another coefficient's
+    # valley lies inside a level beyond this coefficient's own limit (its refits stayed in a local
+    # minimum), the region reaches that point, and the profile is walked on from there (each step
+    # then has two refits, and the lower counts).
+    found = [*known, *((rise, spread, held) for points in sides.values() for _, rise, spread, held in points)]
+    for i in indices:
+        for sign in (-1.0, 1.0):
+            own = sides[(i, sign)]
+            last = _last_inside(own, DELTA_95)
+            inside = [
+                p for p in _foreign(found, theta, i, sign) if p[0] > last and _inside(p[1], p[2], DELTA_95)
+            ]
+            beyond = max(inside, key=lambda p: p[0], default=None)
+            if beyond is None:
+                continue
+            more, stopped = walk(i, sign, beyond[3], [s for s in ladders[i] if s > beyond[0]])
+            sides[(i, sign)] = own + more
+            if stopped:
+                edges[i].add(sign)
+    out = {}
+    for i in indices:
+        sigma = float(std[i]) if np.isfinite(std[i]) else np.inf
+        limits, reach, worst = {}, [theta[i], theta[i]], 0.0
+        for sign in (-1.0, 1.0):
+            own = [(0.0, 0.0, 0.0), *((s, r, n) for s, r, n, _ in sides[(i, sign)])]
+            foreign = [p[:3] for p in _foreign(found, theta, i, sign)]
+            for step, _, spread in own + foreign:
                 worst = max(worst, spread)
-                points.append((step, rise, spread))
-                reach[0 if sign < 0 else 1] = value
-                start = held
-                if rise - _NOISE_Z[DELTA_95] * spread > DELTA_95:  # past the 95% limit: both bracketed
-                    break
-            sides[sign] = points
-        limits = {}
-        for sign, points in sides.items():
+                k = 0 if sign < 0 else 1
+                reach[k] = min(reach[k], theta[i] - step) if sign < 0 else max(reach[k], theta[i] + step)
             for level, key in ((DELTA_68, "68"), (DELTA_95, "95")):
-                limits[(sign, key)] = _crossing(points, level, theta[i], sign)
+                limits[(sign, key)] = _crossing(own, foreign, level, theta[i], sign)
         low95, high95 = limits[(-1.0, "95")], limits[(1.0, "95")]
         kind = (
             "interval"
@@ -215,14 +254,45 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
             if high95 is not None
             else "unconstrained"
         )
+        edge = tuple(("low" if sign < 0 else "high") for sign in (-1.0, 1.0) if sign in edges[i])
         out[names[i]] = Interval(
             names[i], float(transform(theta[i])), kind,
             _value(limits[(-1.0, "68")], transform), _value(limits[(1.0, "68")], transform),
             _value(low95, transform), _value(high95, transform),
             float(transform(theta[i]) * sigma) if transform is np.exp else sigma,
-            (float(transform(reach[0])), float(transform(reach[1]))), tuple(edges), rise_noise=worst,
+            (float(transform(reach[0])), float(transform(reach[1]))), edge, rise_noise=worst,
         )  # fmt: skip
+    if return_points:  # the profiles' points, with the walks on from another's point
+        return out, [
+            *known,
+            *((rise, spread, held) for points in sides.values() for _, rise, spread, held in points),
+        ]
     return out
+
+
+def _foreign(found, theta, i, sign):
+    """The points of the other profiles on ``sign``'s side of parameter ``i``: [(step, rise,
+    spread, held)], step the log distance from the estimate."""
+    out = []
+    for rise, spread, held in found:
+        step = sign * (held[i] - theta[i])
+        if step > 1e-9:
+            out.append((float(step), rise, spread, held))
+    return out
+
+
+def _inside(rise, spread, level) -> bool:
+    return rise - _NOISE_Z[level] * spread < level
+
+
+def inside_95(rise, spread) -> bool:
+    """Whether a profile point (its rise and the rise's std) lies inside the 95% level."""
+    return _inside(rise, spread, DELTA_95)
+
+
+def _last_inside(points, level) -> float:
+    """The farthest step of ``points`` [(step, rise, spread, ...)] inside ``level`` (0: none)."""
+    return max((p[0] for p in points if _inside(p[1], p[2], level)), default=0.0)
 
 
 def _pinned(held, i, bounds, tolerance: float = 1e-4) -> bool:
@@ -238,13 +308,17 @@ def _value(x, transform):
     return None if x is None else float(transform(x))
 
 
-def _crossing(points, level, centre, sign):
-    """Where the profile's rise, less its noise's share (module docstring), first reaches ``level``
-    (linear between points), or None."""
+def _crossing(own, foreign, level, centre, sign):
+    """The limit at ``level`` on one side: linear between the farthest point inside the level (of
+    this coefficient's profile, ``own``, or of another's, ``foreign``: each [(step, rise, spread)],
+    the rise less its noise's share, module docstring) and the profile's next point beyond it; None
+    where the profile has no point beyond it (the region is taken as connected)."""
     z = _NOISE_Z[level]
-    points = [(step, max(rise - z * spread, 0.0)) for step, rise, spread in points]
-    for (s0, r0), (s1, r1) in zip(points[:-1], points[1:], strict=True):
-        if r1 >= level:
-            frac = (level - r0) / max(r1 - r0, 1e-300) if r1 > r0 else 1.0
-            return centre + sign * (s0 + np.clip(frac, 0.0, 1.0) * (s1 - s0))
-    return None
+    inside = [(s, max(r - z * n, 0.0)) for s, r, n in own + foreign if _inside(r, n, level)]
+    s0, r0 = max(inside)
+    after = sorted((s, max(r - z * n, 0.0)) for s, r, n in own if s > s0)
+    if not after:
+        return None
+    s1, r1 = after[0]
+    frac = (level - r0) / max(r1 - r0, 1e-300) if r1 > r0 else 1.0
+    return centre + sign * (s0 + np.clip(frac, 0.0, 1.0) * (s1 - s0))

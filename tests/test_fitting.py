@@ -477,3 +477,44 @@ def test_fits_of_nearby_seeds_retrace_disjoint_tables():
     assert len(everything) == sum(len(u) for u in used)  # pairwise disjoint
     assert everything.isdisjoint(seeds)
     assert all(0 <= retrace_seed(s) < 2**31 - n_tables for s in seeds)
+
+
+def test_a_point_inside_found_along_another_profile_reaches_the_limit_beyond_it():
+    """Every profile point bounds every coefficient's profile from above at its own value, so a
+    point that another coefficient's profile found inside the 95% level, beyond this coefficient's
+    own crossing, moves the limit out: linear between it and the next own point beyond it (none:
+    no limit).  A rise counts less twice its noise's std at 95%."""
+    from fitting._intervals import DELTA_95, _crossing
+
+    own = [(0.0, 0.0, 0.0), (0.1, 2.0, 0.0), (0.2, 10.0, 0.0)]
+    assert _crossing(own, [], DELTA_95, 0.0, 1.0) == pytest.approx(
+        0.1 + 0.1 * (DELTA_95 - 2.0) / 8.0, rel=1e-12
+    )
+    foreign = [(0.5, 1.0, 0.0), (0.7, 50.0, 0.0)]  # the second is outside: it proves nothing
+    assert _crossing(own, foreign, DELTA_95, 0.0, 1.0) is None
+    walked_on = [*own, (0.8, 9.0, 0.0)]
+    assert _crossing(walked_on, foreign, DELTA_95, 2.0, -1.0) == pytest.approx(
+        2.0 - (0.5 + 0.3 * (DELTA_95 - 1.0) / 8.0), rel=1e-12
+    )
+    # a rise of 5 whose std is 1 is inside at 95% (5 - 2 < 3.84)
+    assert _crossing(walked_on, [(0.9, 5.0, 1.0)], DELTA_95, 0.0, 1.0) is None
+
+
+def test_the_union_of_two_tables_profiles_keeps_what_either_finds_inside():
+    from fitting._fit import _union
+    from fitting._intervals import Interval
+
+    first = Interval("sigma_a[G]", 1.0, "interval", 0.9, 1.1, 0.8, 1.2, 0.05, (0.7, 1.3))
+    second = Interval(
+        "sigma_a[G]", 1.0, "lower bound", 0.95, None, 0.85, None, 0.05, (0.6, 3.0), edge=("high",)
+    )
+    both = _union(first, second)
+    assert (both.kind, both.low95, both.high95, both.low68, both.high68) == (
+        "lower bound",
+        0.8,
+        None,
+        0.9,
+        None,
+    )
+    assert both.reach == (0.6, 3.0) and both.edge == ("high",)
+    assert _union(first, first) == first
