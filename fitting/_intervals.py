@@ -309,16 +309,25 @@ def _value(x, transform):
 
 
 def _crossing(own, foreign, level, centre, sign):
-    """The limit at ``level`` on one side: linear between the farthest point inside the level (of
-    this coefficient's profile, ``own``, or of another's, ``foreign``: each [(step, rise, spread)],
-    the rise less its noise's share, module docstring) and the profile's next point beyond it; None
-    where the profile has no point beyond it (the region is taken as connected)."""
+    """The limit at ``level`` on one side: linear between the farthest point inside the level and
+    the profile's next point beyond it, the rise less its noise's share (module docstring); None
+    where the profile has no point beyond it (the region is taken as connected).  The farther of
+    that limit on this coefficient's own profile (``own``: [(step, rise, spread)]) and on it with
+    the points of the others (``foreign``), which bound the profile from above but are not on it,
+    so they move a limit out, never in."""
     z = _NOISE_Z[level]
-    inside = [(s, max(r - z * n, 0.0)) for s, r, n in own + foreign if _inside(r, n, level)]
-    s0, r0 = max(inside)
-    after = sorted((s, max(r - z * n, 0.0)) for s, r, n in own if s > s0)
-    if not after:
+
+    def limit(points):
+        inside = [(s, max(r - z * n, 0.0)) for s, r, n in points if _inside(r, n, level)]
+        s0, r0 = max(inside)
+        after = sorted((s, max(r - z * n, 0.0)) for s, r, n in own if s > s0)
+        if not after:
+            return None
+        s1, r1 = after[0]
+        frac = (level - r0) / max(r1 - r0, 1e-300) if r1 > r0 else 1.0
+        return s0 + np.clip(frac, 0.0, 1.0) * (s1 - s0)
+
+    alone, joint = limit(own), limit(own + foreign)
+    if alone is None or joint is None:
         return None
-    s1, r1 = after[0]
-    frac = (level - r0) / max(r1 - r0, 1e-300) if r1 > r0 else 1.0
-    return centre + sign * (s0 + np.clip(frac, 0.0, 1.0) * (s1 - s0))
+    return centre + sign * max(alone, joint)

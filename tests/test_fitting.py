@@ -498,6 +498,10 @@ def test_a_point_inside_found_along_another_profile_reaches_the_limit_beyond_it(
     )
     # a rise of 5 whose std is 1 is inside at 95% (5 - 2 < 3.84)
     assert _crossing(walked_on, [(0.9, 5.0, 1.0)], DELTA_95, 0.0, 1.0) is None
+    # a point of another profile is not on this one: inside but above its line, it moves no limit in
+    assert _crossing(own, [(0.11, 3.5, 0.0)], DELTA_95, 0.0, 1.0) == pytest.approx(
+        0.1 + 0.1 * (DELTA_95 - 2.0) / 8.0, rel=1e-12
+    )
 
 
 def test_the_union_of_two_tables_profiles_keeps_what_either_finds_inside():
