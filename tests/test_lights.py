@@ -185,3 +185,36 @@ def test_prepare_small_far_lamps_equal_point_lights():
     back = bj.RectLight(FAR, (1.5, 0, 0), (0, 0, -1.5), 5.0)  # facing away: no light at all
     prepared = bj.prepare(_scene([back], 16), eta=1.0, n_samples=512, progress=False, single=False)
     assert float(np.abs(np.asarray(bj.render_pixels(prepared, material, model="better_dipole"))).max()) == 0.0
+
+
+def test_a_lamp_between_the_camera_and_the_object_hides_its_pixels():
+    """Where a lamp lies before the mesh along a camera ray, the camera sees the lamp (Mitsuba's
+    and the walk's visibility), so the profile models leave that pixel out.  Expectation: the
+    slab test for the 20 mm cube and the ray-plane test for the rectangle, written out here."""
+    cube = data_synth.scenes.mesh("cube")  # [-10, 10]^3 mm
+    camera = data_synth.scenes.framing_camera(cube, 16)
+    origins, directions = camera.rays()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near = np.max(np.minimum((-10 - origins) / directions, (10 - origins) / directions), axis=1)
+        far = np.min(np.maximum((-10 - origins) / directions, (10 - origins) / directions), axis=1)
+    sees_cube = (near <= far) & (far > 0)
+    # a rectangle halfway to the camera, across the left half of the view
+    centre = 0.5 * camera.origin
+    axis = -np.asarray(camera.origin, float) / np.linalg.norm(camera.origin)
+    right = np.cross(axis, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, axis)
+    u, v = 6.0 * right, 20.0 * up
+    lamp = bj.RectLight(centre - 6.0 * right, u, v, 1.0)
+    t = ((lamp.center - origins) @ lamp.normal) / (directions @ lamp.normal)
+    local = origins + t[:, None] * directions - lamp.center
+    crosses = (t > 0) & (np.abs(local @ u) <= u @ u) & (np.abs(local @ v) <= v @ v) & (t < near)
+    expected = sees_cube & ~crosses
+    assert 0 < crosses[sees_cube].sum() < sees_cube.sum()  # the case hides some of the cube, not all
+    prepared = bj.prepare(
+        bj.Scene(cube, camera, [lamp]), eta=1.4, n_samples=512, single=False, progress=False
+    )
+    np.testing.assert_array_equal(prepared.mask.reshape(-1), expected)
+    unlit = bj.Scene(cube, camera, [bj.RectLight(camera.origin * 0.6, 40 * right, 40 * up, 1.0)])
+    with pytest.raises(ValueError, match="a lamp hides all"):
+        bj.prepare(unlit, eta=1.4, n_samples=512, single=False, progress=False)

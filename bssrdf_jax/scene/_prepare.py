@@ -485,8 +485,18 @@ def prepare(
     origins, directions = camera.rays()
     hit, t, faces = first_hit(mesh, origins, directions)
     hit &= np.isfinite(t) & (t > 0)
+    hidden = np.zeros_like(hit)
+    for light in scene.lights:  # a lamp before the mesh: there the camera sees the lamp, as Mitsuba does
+        if isinstance(light, SphereLight | RectLight):
+            hidden |= hit & (light.distance(origins, directions) < t)
+    hit &= ~hidden
     if not np.any(hit):
-        raise ValueError("the camera sees nothing of the mesh (no primary ray hits it)")
+        raise ValueError(
+            "the camera sees nothing of the mesh (no primary ray hits it"
+            + (f"; a lamp hides all {int(hidden.sum())} pixels that would)" if np.any(hidden) else ")")
+        )
+    if np.any(hidden):
+        _log(progress, f"{int(hidden.sum())} pixels of the object lie behind a lamp and are left out")
     pixel_index = np.flatnonzero(hit)
     normals = mesh.face_normals[faces[hit]]
     view = directions[hit]
