@@ -110,14 +110,13 @@ class Interval:
 
 
 def _residuals(problem, theta) -> np.ndarray:
+    # through the fit's one compiled program (an eager evaluation would trace the render anew)
     r, _ = value_and_jacobian(jnp.asarray(theta, jnp.result_type(float)), problem)
     return np.asarray(r, np.float64)
 
 
 def _chi2(problem, theta) -> float:
-    # through the fit's one compiled program (an eager evaluation would trace the render anew)
-    r, _ = value_and_jacobian(jnp.asarray(theta, jnp.result_type(float)), problem)
-    r = np.asarray(r, np.float64)
+    r = _residuals(problem, theta)
     return float(r @ r)
 
 
@@ -211,12 +210,19 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
             sides[(i, sign)], stopped = walk(i, sign, theta.copy(), ladders[i])
             if stopped:
                 edges[i].add(sign)
+
     # Every point of every profile bounds each coefficient's profile from above at its own value
     # (the profile is the minimum over the others).  Where a point found along another coefficient's
     # valley lies inside a level beyond this coefficient's own limit (its refits stayed in a local
     # minimum), the region reaches that point, and the profile is walked on from there (each step
     # then has two refits, and the lower counts).
-    found = [*known, *((rise, spread, held) for points in sides.values() for _, rise, spread, held in points)]
+    def every_point():
+        return [
+            *known,
+            *((rise, spread, held) for points in sides.values() for _, rise, spread, held in points),
+        ]
+
+    found = every_point()
     for i in indices:
         for sign in (-1.0, 1.0):
             own = sides[(i, sign)]
@@ -262,17 +268,14 @@ def profile_intervals(problem, theta, covariance, solver, *, indices=None, label
             float(transform(theta[i]) * sigma) if transform is np.exp else sigma,
             (float(transform(reach[0])), float(transform(reach[1]))), edge, rise_noise=worst,
         )  # fmt: skip
-    if return_points:  # the profiles' points, with the walks on from another's point
-        return out, [
-            *known,
-            *((rise, spread, held) for points in sides.values() for _, rise, spread, held in points),
-        ]
+    if return_points:  # with the walks on from another's point
+        return out, every_point()
     return out
 
 
 def _foreign(found, theta, i, sign):
-    """The points of the other profiles on ``sign``'s side of parameter ``i``: [(step, rise,
-    spread, held)], step the log distance from the estimate."""
+    """The profile points (of every profile, this coefficient's own among them) on ``sign``'s side of
+    parameter ``i``: [(step, rise, spread, held)], step the log distance from the estimate."""
     out = []
     for rise, spread, held in found:
         step = sign * (held[i] - theta[i])
