@@ -149,11 +149,16 @@ def slab(
 SCENES = {"cube": cube, "cylinder": cylinder, "sphere": sphere, "torus": torus, "slab": slab}
 
 
-def softbox(mesh, toward=(0.3, 1.0, 0.6), distance: float = 0.8, half_edge: float = 0.9, radiance=1.0):
+def softbox(mesh, toward=(1.0, 1.2, 0.0), distance: float = 0.8, half_edge: float = 0.9, radiance=1.0):
     """A square :class:`bssrdf_jax.RectLight` facing the mesh's centre from ``toward``: its centre
     ``distance`` bounding radii beyond the bounding sphere, its half edge ``half_edge`` bounding
     radii (the default subtends about 1 sr from the centre: light that varies across the object,
-    bright enough for a path that leaves through a dielectric to find it)."""
+    bright enough for a path that leaves through a dielectric to find it).
+
+    The default direction lies about 45 degrees from :func:`framing_camera`'s, above and to its
+    side: it lights two of the faces a cube shows the camera and grazes the third, and it hides
+    none of the default scenes' pixels from the camera (the earlier default, (0.3, 1, 0.6), sat
+    between the camera and a cube and hid 284 of its 393 pixels at 32 px)."""
     center = mesh.bounds.mean(axis=0)
     radius = 0.5 * float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
     axis = np.asarray(toward, float) / np.linalg.norm(toward)

@@ -218,3 +218,24 @@ def test_a_lamp_between_the_camera_and_the_object_hides_its_pixels():
     unlit = bj.Scene(cube, camera, [bj.RectLight(camera.origin * 0.6, 40 * right, 40 * up, 1.0)])
     with pytest.raises(ValueError, match="a lamp hides all"):
         bj.prepare(unlit, eta=1.4, n_samples=512, single=False, progress=False)
+
+
+def test_the_default_softbox_hides_none_of_the_cube_and_lights_two_of_its_visible_faces():
+    """data_synth's default softbox sits beside the camera, not between it and the object (the
+    earlier default hid most of a cube).  Expectation: the slab test for the 20 mm cube, and the
+    lamp's centre against the three face planes the camera sees, written out here."""
+    base = data_synth.scenes.cube(size=16)
+    lamp = data_synth.scenes.softbox(base.mesh)
+    origins, directions = base.camera.rays()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near = np.max(np.minimum((-10 - origins) / directions, (10 - origins) / directions), axis=1)
+        far = np.min(np.maximum((-10 - origins) / directions, (10 - origins) / directions), axis=1)
+    sees_cube = (near <= far) & (far > 0)
+    prepared = bj.prepare(
+        data_synth.scenes.relit(base, [lamp]), eta=1.4, n_samples=512, single=False, progress=False
+    )
+    np.testing.assert_array_equal(prepared.mask.reshape(-1), sees_cube)
+    # the camera sees the +x, +y, +z faces; the lamp's centre lies beyond the +x and +y planes only
+    assert np.all(np.asarray(base.camera.origin) > 10)
+    centre = np.asarray(lamp.center)
+    assert centre[0] > 10 and centre[1] > 10 and abs(centre[2]) < 10
