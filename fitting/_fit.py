@@ -34,7 +34,7 @@ from ._guess import brightness_guess, model_error
 from ._intervals import Interval, inside_95, profile_intervals
 from ._options import Render, Tables
 from ._parameters import CHANNELS, COEFFICIENTS, Parameters
-from ._problem import ScreenedOut, as_target, build_problem, floored_mask, noise_known, on_draws
+from ._problem import ScreenedOut, as_target, build_problem, floored_mask, noise_known, on_draws, unscreenable
 from ._renderable import ProfileRenderable, as_renderable
 from ._renderer_error import RendererError, estimate_renderer_error
 from ._result import FitResult, IdentifiabilityWarning, InadequateModelWarning
@@ -687,18 +687,26 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
 
     labels = _labels(parameters)
     t0 = time.perf_counter()
-    drawn = outcome.drawn if outcome.drawn and len(outcome.drawn[0]) >= 3 else None
-    intervals = profile_intervals(
-        problem, theta, covariance, solver, labels=labels, domain=domain, scale=lap.scale, bounds=bounds,
-        draws=None if drawn is None else on_draws(problem, drawn),
-    )  # fmt: skip
-    widened = [name for name, iv in intervals.items() if iv.edge and iv.kind != "interval"]
-    if widened and tables.widen and outcome.tracer is not None:
-        intervals.update(
-            _widened(outcome, widened, labels, intervals, targets, solver, tables, lap.scale, progress)
-        )
+    noisy = None
+    if outcome.renderables[0].is_table:
+        screen = tables.screen_for(outcome.name == "layered" or len(parameters.regions) == 2)
+        noisy = unscreenable(outcome.renderables, parameters.concrete_materials(theta), screen)
+    if noisy:  # a profile over such tables measures their noise: none is traced
+        notes.append(f"{noisy}: every coefficient is reported unconstrained")
+        intervals = _all_unconstrained(labels, theta, lap, "the path tables are too noisy to tell (see the notes)")
+    else:
+        drawn = outcome.drawn if outcome.drawn and len(outcome.drawn[0]) >= 3 else None
+        intervals = profile_intervals(
+            problem, theta, covariance, solver, labels=labels, domain=domain, scale=lap.scale, bounds=bounds,
+            draws=None if drawn is None else on_draws(problem, drawn),
+        )  # fmt: skip
+        widened = [name for name, iv in intervals.items() if iv.edge and iv.kind != "interval"]
+        if widened and tables.widen and outcome.tracer is not None:
+            intervals.update(
+                _widened(outcome, widened, labels, intervals, targets, solver, tables, lap.scale, progress)
+            )
+        intervals.update(_noisier_tables(outcome, labels, intervals, solver.condition_threshold, notes))
     interval_seconds = time.perf_counter() - t0
-    intervals.update(_noisier_tables(outcome, labels, intervals, solver.condition_threshold, notes))
     for interval in intervals.values():
         if interval.kind != "interval":
             # where the tables, not the likelihood, stopped the profile the image may well constrain it
@@ -746,6 +754,18 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
         renderer_error=outcome.renderer_error,
         discrepancy=outcome.discrepancy,
     )
+
+
+def _all_unconstrained(labels, theta, lap, reason) -> dict:
+    """Every coefficient as an unconstrained interval with ``reason`` (no profile evaluated)."""
+    values = np.exp(np.asarray(theta, np.float64))  # every fitted coefficient is a log
+    std = np.sqrt(np.clip(np.diag(np.asarray(lap.covariance, np.float64)), 0.0, None)) * values
+    std = np.where(np.isfinite(std), std, np.inf)
+    return {
+        name: Interval(name, float(v), "unconstrained", None, None, None, None, float(s), (float(v), float(v)),
+                       reason=reason)  # fmt: skip
+        for name, v, s in zip(labels, values, std, strict=True)
+    }
 
 
 def _noisier_tables(outcome, labels, intervals, threshold, notes) -> dict:

@@ -27,6 +27,7 @@ __all__ = [
     "floored_mask",
     "noise_known",
     "on_draws",
+    "unscreenable",
     "whitening_of",
     "without_low_rank",
 ]
@@ -34,6 +35,37 @@ __all__ = [
 
 class ScreenedOut(ValueError):
     """No fitted pixel's path-table estimate passes the screen at the materials weighed at."""
+
+
+def unscreenable(renderables, materials, screen) -> str | None:
+    """Why no fit on these tables can be trusted, or None: where no lit pixel of some target's
+    table (an estimate > 0 in every channel) has a relative std <= ``screen`` at ``materials``,
+    the fit saw only pixels no path reached (no signal) or, past the screen, heavy-tailed ones
+    (confidently wrong, measured on issue 45's softbox cube: docs/validation.md).  The reason
+    names the lit pixels' median relative std and about how many paths would pass it."""
+    if not screen:
+        return None
+    at = tuple(materials)
+    for k, renderable in enumerate(renderables):
+        if not renderable.is_table:
+            continue
+        value = np.asarray(renderable.render_pixels(at), np.float64)
+        std = np.sqrt(np.asarray(renderable.pixel_variance(at), np.float64))
+        lit = np.all(value > 0, axis=1)  # (a smoothed entry may dip below 0 where paths are few)
+        if np.any(lit & np.all(std <= screen * value, axis=1)):
+            continue
+        if not np.any(lit):
+            return f"target {k}: no path of its tables reached a light at any pixel"
+        relative = float(np.median(np.max(std[lit] / value[lit], axis=1)))
+        stats = renderable.table.stats_dict()
+        paths = int(stats.get("max_spp") or stats.get("spp") or 0)
+        needed = paths * 2 ** int(np.ceil(np.log2(max((relative / screen) ** 2, 1.0))))
+        return (
+            f"target {k}: no lit pixel's path-table estimate has a relative std <= {screen:g} (over its "
+            f"{int(lit.sum())} lit pixels the median is {relative:.0%} at {paths} paths), so the tables cannot "
+            f"tell the coefficients apart; about {needed} paths per pixel would pass (Tables(max_spp={needed}))"
+        )
+    return None
 
 
 def as_target(target):

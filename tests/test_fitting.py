@@ -522,3 +522,33 @@ def test_the_union_of_two_tables_profiles_keeps_what_either_finds_inside():
     )
     assert both.reach == (0.6, 3.0) and both.edge == ("high",)
     assert _union(first, first) == first
+
+
+def test_tables_whose_lit_pixels_all_fail_the_screen_report_every_coefficient_unconstrained():
+    """Through a dielectric a lamp is reached only by paths that refract out toward it, so at few
+    paths every lit pixel is noisier than the screen; a fit on such tables would see only the unlit
+    pixels (no signal) or, past the screen, heavy-tailed ones (confidently wrong on issue 45's
+    softbox cube).  Expectation: the lit pixels' relative stds computed here from the table's own
+    estimate and variance, and the paths that would bring their median under the screen."""
+    base = data_synth.scenes.cube(size=10)
+    scene = data_synth.scenes.relit(base, [data_synth.scenes.softbox(base.mesh)])
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.4)
+    table = bj.trace_paths(scene, truth, spp=8, seed=3, progress=False)
+    value = np.asarray(table.render_pixels(truth), np.float64)
+    std = np.sqrt(np.asarray(table.pixel_variance(truth), np.float64))
+    lit = np.all(value > 0, axis=1)
+    assert lit.sum() > 10 and not np.any(lit & np.all(std <= 0.1 * value, axis=1))
+    relative = np.median(np.max(std[lit] / value[lit], axis=1))
+    needed = 8 * 2 ** int(np.ceil(np.log2((relative / 0.1) ** 2)))
+    clean = np.asarray(table.render(truth), np.float64)
+    target = data_synth.Target(clean.astype(np.float32), table.mask, np.full_like(clean, 1e-3, np.float32), {})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = fitting.fit(target, table, init=truth)
+    assert len(result.intervals) == 6
+    for interval in result.intervals.values():
+        assert interval.kind == "unconstrained" and interval.low95 is None and interval.high95 is None
+        assert "too noisy" in interval.reason
+    (note,) = [w for w in result.warnings if "no lit pixel" in w]
+    assert f"over its {lit.sum()} lit pixels the median is {relative:.0%} at 8 paths" in note
+    assert f"Tables(max_spp={needed})" in note
