@@ -504,8 +504,9 @@ def _run_fit(args):
         model = layer
     render = fitting.Render(n_samples=args.samples, seed=args.seed)
     tables = fitting.Tables(
-        spp=args.paths, seed=args.seed, table_error="auto" if args.table_error is None else args.table_error
-    )
+        spp=args.paths, max_spp=args.max_paths, seed=args.seed,
+        table_error="auto" if args.table_error is None else args.table_error,
+    )  # fmt: skip
     solver = fitting.Solver(name=getattr(args, "solver", "lm"))
     result = fitting.fit(
         target, scene, model=model, free=tuple(free) or ("sigma_a", "sigma_s"),
@@ -700,6 +701,14 @@ def build_parser() -> argparse.ArgumentParser:
         )
         p.add_argument(
             "--paths", type=_positive_int(2), default=256, help="exact rungs: camera paths per pixel and node"
+        )
+        p.add_argument(
+            "--max-paths",
+            type=_positive_int(2),
+            default=None,
+            metavar="N",
+            help="exact rungs: a pixel noisier than 5%% after --paths gets more, up to N (fitting.Tables(max_spp=N); "
+            "through a dielectric under an area light or a map the fit says when it needs them)",
         )
         p.add_argument(
             "--table-error",

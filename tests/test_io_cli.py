@@ -167,6 +167,8 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
     assert exit_info.value.code == 2
     assert main(["fit", str(target), "--model", "pbd", "--table-error", "3", "--out", str(out)]) == 2
     assert "applies to the exact rungs" in capsys.readouterr().err
+    assert main([*args, "--max-paths", "16", "--out", str(out)]) == 2  # fewer than --paths 32
+    assert "Tables.max_spp must be None or an integer >= spp (32), got 16" in capsys.readouterr().err
 
 
 @pytest.mark.slow
