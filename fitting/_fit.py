@@ -693,7 +693,9 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
         noisy = unscreenable(outcome.renderables, parameters.concrete_materials(theta), screen)
     if noisy:  # a profile over such tables measures their noise: none is traced
         notes.append(f"{noisy}: every coefficient is reported unconstrained")
-        intervals = _all_unconstrained(labels, theta, lap, "the path tables are too noisy to tell (see the notes)")
+        intervals = _all_unconstrained(
+            labels, theta, lap, "the path tables are too noisy to tell (see the notes)"
+        )
     else:
         drawn = outcome.drawn if outcome.drawn and len(outcome.drawn[0]) >= 3 else None
         intervals = profile_intervals(
@@ -762,8 +764,9 @@ def _all_unconstrained(labels, theta, lap, reason) -> dict:
     std = np.sqrt(np.clip(np.diag(np.asarray(lap.covariance, np.float64)), 0.0, None)) * values
     std = np.where(np.isfinite(std), std, np.inf)
     return {
-        name: Interval(name, float(v), "unconstrained", None, None, None, None, float(s), (float(v), float(v)),
-                       reason=reason)  # fmt: skip
+        name: Interval(
+            name, float(v), "unconstrained", *(None,) * 4, float(s), (float(v), float(v)), reason=reason
+        )
         for name, v, s in zip(labels, values, std, strict=True)
     }
 

@@ -541,7 +541,9 @@ def test_tables_whose_lit_pixels_all_fail_the_screen_report_every_coefficient_un
     relative = np.median(np.max(std[lit] / value[lit], axis=1))
     needed = 8 * 2 ** int(np.ceil(np.log2((relative / 0.1) ** 2)))
     clean = np.asarray(table.render(truth), np.float64)
-    target = data_synth.Target(clean.astype(np.float32), table.mask, np.full_like(clean, 1e-3, np.float32), {})
+    target = data_synth.Target(
+        clean.astype(np.float32), table.mask, np.full_like(clean, 1e-3, np.float32), {}
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = fitting.fit(target, table, init=truth)
