@@ -37,6 +37,11 @@ class ScreenedOut(ValueError):
     """No fitted pixel's path-table estimate passes the screen at the materials weighed at."""
 
 
+def _passes(std, value, screen) -> np.ndarray:
+    """(P,) whether a pixel's table estimate has a relative std <= ``screen`` in every channel."""
+    return np.all(std <= screen * np.abs(value), axis=1)
+
+
 def unscreenable(renderables, materials, screen) -> str | None:
     """Why no fit on these tables can be trusted, or None: where no lit pixel of some target's
     table (an estimate > 0 in every channel) has a relative std <= ``screen`` at ``materials``,
@@ -49,10 +54,11 @@ def unscreenable(renderables, materials, screen) -> str | None:
     for k, renderable in enumerate(renderables):
         if not renderable.is_table:
             continue
-        value = np.asarray(renderable.render_pixels(at), np.float64)
-        std = np.sqrt(np.asarray(renderable.pixel_variance(at), np.float64))
+        n = len(pixel_rows(renderable))
+        value = np.asarray(renderable.render_pixels(at), np.float64)[:n]
+        std = np.sqrt(np.asarray(renderable.pixel_variance(at), np.float64)[:n])
         lit = np.all(value > 0, axis=1)  # (a smoothed entry may dip below 0 where paths are few)
-        if np.any(lit & np.all(std <= screen * value, axis=1)):
+        if np.any(lit & _passes(std, value, screen)):
             continue
         if not np.any(lit):
             return f"target {k}: no path of its tables reached a light at any pixel"
@@ -260,8 +266,8 @@ def build_problem(
             at = tuple(weigh_at)
             table_var = np.asarray(renderable.pixel_variance(at), np.float64)[: len(rows)]
             if screen:
-                value = np.abs(np.asarray(renderable.render_pixels(at), np.float64)[: len(rows)])
-                reliable = np.all(np.sqrt(table_var) <= screen * value, axis=1)
+                value = np.asarray(renderable.render_pixels(at), np.float64)[: len(rows)]
+                reliable = _passes(np.sqrt(table_var), value, screen)
                 if not np.any(use & reliable):
                     raise ScreenedOut(
                         f"target {k}: no fitted pixel's path-table estimate has a relative std <= {screen} "
