@@ -380,10 +380,8 @@ def _synth(args) -> int:
     data_synth.parse_noise(args.noise)  # a bad --noise fails here, before any rendering
     if args.layers:
         return _synth_layers(args)
-    if args.backend == "paths":
-        raise UsageError("--backend paths renders a layered object (--layers)")
-
-    data_synth.parse_noise(args.noise)  # a bad --noise fails here, before any rendering
+    if args.backend == "paths" and args.suite:
+        raise UsageError("--suite renders with both profile and mitsuba backends: leave out --backend paths")
     if args.suite:
         if args.suite != "small":
             raise UsageError("--suite: only 'small' is defined")
@@ -586,7 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
     model_help = "profile model (see `bssrdf models`; default tabulated)"
     own_help = (
         "profile model (see `bssrdf models`; default tabulated), or own-shape: exact transport in the "
-        "object's own mesh (path tables; eta = 1 with any light, eta != 1 with --light env only)"
+        "object's own mesh (path tables; any light, through a smooth boundary by refracted connections)"
     )
     paths_help = "--model own-shape: camera paths per pixel and extinction node"
     light_help = (
@@ -644,12 +642,18 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--material", default="marble")
     synth.add_argument(
         "--backend", default="bssrdf", choices=("bssrdf", "mitsuba", "paths"),
-        help="bssrdf (profile model), mitsuba (volpath), paths (this package's exact walk; --layers only)",
+        help="bssrdf (profile model), mitsuba (volpath), paths (this package's exact walk, --spp paths per "
+        "pixel: a layered object, or a directional or point light behind --eta != 1, which mitsuba cannot reach)",
     )  # fmt: skip
     synth.add_argument("--layers", help=layers_help.replace("--paths per pixel", "--spp per pixel"))
     synth.add_argument("--size", type=_positive_int(1, 8192), default=128)
     synth.add_argument("--noise", default="none", help="none | gaussian:STD | shot:PHOTONS[:READ_STD]")
-    synth.add_argument("--spp", type=_positive_int(1), default=256, help="mitsuba samples per pixel per pass")
+    synth.add_argument(
+        "--spp",
+        type=_positive_int(1),
+        default=256,
+        help="mitsuba samples per pixel per pass; paths: per pixel",
+    )
     synth.add_argument(
         "--passes", type=_positive_int(2), default=16, help="mitsuba passes (their spread is the MC error)"
     )

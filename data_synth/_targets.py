@@ -216,7 +216,9 @@ def make_target(
 
     A :class:`bssrdf_jax.LayeredScene` carries its media (``material`` None) and renders with
     ``"mitsuba"`` or ``"paths"`` (this package's exact walk through the regions,
-    :func:`bssrdf_jax.transport.walk_direct`, ``spp`` paths per pixel).
+    :func:`bssrdf_jax.transport.walk_direct`, ``spp`` paths per pixel).  A :class:`bssrdf_jax.Scene`
+    renders with ``"paths"`` too (walk seed ``1_000_003 + seed``): behind a smooth dielectric
+    under a directional or point light, which Mitsuba's volpath cannot reach, it is the reference.
 
     Args:
         backend: ``"bssrdf"`` (this renderer; ``n_samples`` surface samples, sample seed
@@ -242,13 +244,20 @@ def make_target(
         if backend not in ("mitsuba", "paths"):
             raise ValueError(f"a LayeredScene renders with backend 'mitsuba' or 'paths', got {backend!r}")
     if backend == "paths":
-        if not layered:
-            raise ValueError("backend 'paths' is for a LayeredScene (use 'bssrdf' or 'mitsuba')")
         from bssrdf_jax.transport import render_direct
 
-        clean, mc_std = render_direct(scene, spp=spp, seed=seed, progress=progress)
+        if layered:
+            clean, mc_std = render_direct(scene, spp=spp, seed=seed, progress=progress)
+        else:  # behind a dielectric under a delta light, where Mitsuba's volpath sees nothing
+            if material is None:
+                raise ValueError("backend 'paths' of a Scene needs its material")
+            walk_seed = 1_000_003 + seed  # never a table's own paths (tables default to seeds 0, 1, ...)
+            clean, mc_std = render_direct(
+                scene, spp=spp, seed=walk_seed, progress=progress, material=material
+            )
         origins, directions = scene.camera.rays()
-        mask = (scene.outer_mesh.ray.intersects_first(origins, directions) >= 0).reshape(clean.shape[:2])
+        outer = scene.outer_mesh if layered else scene.mesh
+        mask = (outer.ray.intersects_first(origins, directions) >= 0).reshape(clean.shape[:2])
         settings = {"spp": spp, "seed": seed}
     elif backend == "bssrdf":
         model = bj.models.resolve_model(model)
@@ -280,7 +289,8 @@ def make_target(
             raise ValueError(
                 "the mitsuba backend cannot render directional or point lights through a smooth dielectric "
                 f"boundary (eta = {float(material.eta)}): no sampled path reaches a delta light through a delta "
-                "interface. Use eta = 1 (index-matched), an EnvironmentLight, a SphereLight or a RectLight."
+                "interface. Use backend='paths' (this package's walk connects through the boundary), eta = 1 "
+                "(index-matched), an EnvironmentLight, a SphereLight or a RectLight."
             )
         clean, mc_std = render_mitsuba(
             scene,

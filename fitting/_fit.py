@@ -56,7 +56,6 @@ TABLE_VARIANCE_SHARE = 0.05
 # likelihood (measured: docs/validation.md, the uniform-light sphere), so the coefficients of
 # that direction are reported unconstrained
 TABLES_NOISIER = 1.0
-_GUESS_RANGE = 30.0  # a fast fit this far from the brightness guess is not a table's start
 
 
 def fit(
@@ -462,11 +461,12 @@ def _profile_rung(targets, scenes, model, coefficients, scale, start, solver, re
 
 
 def _exact_unreachable(scenes, eta: float) -> str | None:
-    """Why the exact rung cannot render these scenes (a delta light behind a smooth dielectric), or None."""
+    """Why the exact rung cannot render these scenes (a delta light behind a layered object's
+    smooth dielectric: its walk has no refracted connections), or None."""
     if eta == 1.0:
         return None
     for scene in scenes:
-        if isinstance(scene, bj.Scene) and any(
+        if isinstance(scene, bj.LayeredScene) and any(
             isinstance(light, bj.DirectionalLight | bj.PointLight) for light in scene.lights
         ):
             return (
@@ -643,9 +643,22 @@ def _tables_matter(state) -> bool:
     return _variance_share(state) > TABLE_VARIANCE_SHARE
 
 
+def _chi2_at(outcome, materials) -> float:
+    """The profile rung's chi^2 (its own weighted residuals) at ``materials`` (one per region),
+    at its fitted image scale; inf where it does not render them finitely."""
+    parameters = outcome.problem.parameters
+    theta = parameters.theta_of(materials, np.asarray(parameters.scales(outcome.theta), np.float64))
+    if not np.all(np.isfinite(theta)):
+        return np.inf
+    r = np.asarray(outcome.problem.residuals(jnp.asarray(theta, jnp.result_type(float))), np.float64)
+    return float(r @ r) if np.all(np.isfinite(r)) else np.inf
+
+
 def _table_start(targets, scenes, start, previous, coefficients, solver, progress, notes):
-    """The first table's material: ``init``, else the profile rung's fit, else a fast pbd fit
-    (the brightness guess where that runs off)."""
+    """The first table's material: ``init``, else whichever of the profile rung's fit (a fast
+    pbd fit where there is none) and the brightness guess explains the image better (the lower
+    chi^2 on the profile rung's pixels); never by their distance (on a translucent material the
+    brightness guess can be the one that is far off)."""
     if not start.guess:
         return start.materials
     eta, g = float(start.materials[0].eta), float(np.mean(np.asarray(start.materials[0].g)))
@@ -653,18 +666,16 @@ def _table_start(targets, scenes, start, previous, coefficients, solver, progres
         previous = _profile_rung(
             targets, scenes, "pbd", coefficients, None, start, solver, Render(renderer_error=None), progress
         )
-    fast = previous.problem.parameters.concrete_materials(previous.theta)[0]
+    fitted = previous.problem.parameters.concrete_materials(previous.theta)
+    fast = fitted[0]
     brightness = brightness_guess(targets, previous.renderables, g, eta)
-    ratios = np.concatenate(
-        [
-            np.asarray(fast.sigma_a) / np.asarray(brightness.sigma_a),
-            np.asarray(fast.sigma_s) / np.asarray(brightness.sigma_s),
-        ]
-    )
-    if not previous.converged or not np.all((ratios > 1 / _GUESS_RANGE) & (ratios < _GUESS_RANGE)):
+    chi2_fast = _chi2_at(previous, fitted) if previous.converged else np.inf
+    chi2_guess = _chi2_at(previous, [brightness, *fitted[1:]])
+    if not chi2_fast <= chi2_guess:
         notes.append(
-            f"the {previous.name} fit ran {np.round(ratios, 3).tolist()} x from the brightness guess (or did not "
-            "converge); the path tables start from the brightness guess"
+            f"the path tables start from the brightness guess: it explains the image better than the "
+            f"{previous.name} fit (chi^2 {chi2_guess:.4g} against {chi2_fast:.4g}"
+            f"{'' if previous.converged else ', which did not converge'})"
         )
         return [brightness]
     return [bj.Material(fast.sigma_a, fast.sigma_s, g, eta)]

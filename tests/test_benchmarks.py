@@ -29,7 +29,9 @@ def test_benchmarks_smoke_tier(tmp_path):
     assert records["fit"]["results"]["profile_cube"]["rung"] == "tabulated"
     # auto tries the cheapest rung first and ends on one it tried, and a forced rung is the one fitted
     rows = records["choice"]["results"]["skin1_cube_20mm"]["rows"]
-    assert rows["auto"]["rungs_tried"][0] == "tabulated" and rows["auto"]["rung"] in rows["auto"]["rungs_tried"]
+    assert (
+        rows["auto"]["rungs_tried"][0] == "tabulated" and rows["auto"]["rung"] in rows["auto"]["rungs_tried"]
+    )
     assert rows["tabulated"]["rung"] == "tabulated" and rows["own-shape"]["rung"] == "own-shape"
     assert records["demo"]["results"]["warm_seconds"] > 0
     # the default pool and a dask cluster trace the one-thread table bit for bit

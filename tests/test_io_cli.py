@@ -149,9 +149,23 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
     assert image.exists()
     assert main([*args, "--terms", "single", "--out", str(image)]) == 2
     assert "apply to profile models" in capsys.readouterr().err
-    # eta 1.3 under the default directional light: refused in one line
-    assert main(["render", "--model", "own-shape", "--material", "marble", "--out", str(image)]) == 2
-    assert "EnvironmentLight" in capsys.readouterr().err
+    # behind eta 1.4 under the default directional light: reached by refracted connections
+    dielectric = tmp_path / "dielectric.exr"
+    args = [
+        "render",
+        "--model",
+        "own-shape",
+        "--material",
+        "skin1",
+        "--eta",
+        "1.4",
+        "--size",
+        "12",
+        "--paths",
+        "16",
+    ]
+    assert main([*args, "--out", str(dielectric)]) == 0
+    assert io.read_image(dielectric).max() > 0
     target = tmp_path / "skin"
     synth = ["synth", "--backend", "mitsuba", "--scene", "cube", "--material", "skin1", "--eta", "1"]
     synth += ["--size", "12", "--spp", "64", "--passes", "4", "--noise", "shot:1e5", "--out", str(target)]

@@ -137,7 +137,8 @@ def test_walk_small_far_lamps_equal_point_lights():
 
 def test_walk_one_colour_map_is_the_constant_environment():
     """A map of one colour is the constant environment: index-matched (next-event connections
-    from the map, MIS) and behind a dielectric (escapes only); and the white furnace holds."""
+    from the map, MIS) and behind a dielectric (refracted connections, MIS); and the white
+    furnace holds (exactly where every path escapes with the map's radiance)."""
     cube = data_synth.scenes.mesh("cube")
     image = np.full((8, 16, 3), 0.7)
     for eta in (1.0, 1.5):
@@ -156,9 +157,9 @@ def test_walk_one_colour_map_is_the_constant_environment():
         )
     white = bj.Material(0.0, 1.0, 0.0, 1.5)
     furnace, _ = bj.transport.walk_direct(
-        _scene([bj.EnvironmentLight(image)], 8, cube), white, spp=16, seed=3
+        _scene([bj.EnvironmentLight(image)], 8, cube), white, spp=16, seed=3, connections=False
     )
-    np.testing.assert_allclose(furnace, 0.7, rtol=1e-12)  # behind a dielectric: every path escapes
+    np.testing.assert_allclose(furnace, 0.7, rtol=1e-12)  # behind a dielectric, escapes alone
     white = bj.Material(0.0, 1.0, 0.0, 1.0)
     furnace, variance = bj.transport.walk_direct(
         _scene([bj.EnvironmentLight(image)], 8, cube), white, spp=256, seed=4

@@ -341,3 +341,52 @@ def env_sample(cdf_rows, cdf_cells, u1, u2, u3, u4):
     st = np.sin(theta)
     dx, dy, dz = np.sin(phi) * st, np.cos(theta), -np.cos(phi) * st
     return dx, dy, dz, env_pdf(cdf_rows, cdf_cells, dx, dy, dz)
+
+
+@numba.njit(cache=True)
+def lamp_area_pdf(spheres, rects, j):
+    """The area density (1/mm^2) of :func:`sample_lamp_area` on lamp ``j``: one over its area."""
+    if j < spheres.shape[0]:
+        r = spheres[j, 3]
+        return 1.0 / (4.0 * np.pi * r * r)
+    rect = rects[j - spheres.shape[0]]
+    return 1.0 / (
+        4.0
+        * np.sqrt((rect[3] ** 2 + rect[4] ** 2 + rect[5] ** 2) * (rect[6] ** 2 + rect[7] ** 2 + rect[8] ** 2))
+    )
+
+
+@numba.njit(cache=True)
+def sample_lamp_area(spheres, rects, j, u1, u2):
+    """A point uniform over lamp ``j``'s area (a sphere's whole surface, a rectangle's emitting
+    face): (point (3), its unit normal on the emitting side (3), area density 1/mm^2), for
+    connections that cannot aim at the lamp from the vertex (through a refracting boundary)."""
+    if j < spheres.shape[0]:
+        cz = 1.0 - 2.0 * u1
+        sz = np.sqrt(max(0.0, 1.0 - cz * cz))
+        phi = 2.0 * np.pi * u2
+        nx, ny, nz = sz * np.cos(phi), sz * np.sin(phi), cz
+        r = spheres[j, 3]
+        return (
+            spheres[j, 0] + r * nx, spheres[j, 1] + r * ny, spheres[j, 2] + r * nz, nx, ny, nz,
+            lamp_area_pdf(spheres, rects, j),
+        )  # fmt: skip
+    rect = rects[j - spheres.shape[0]]
+    s, q = 2.0 * u1 - 1.0, 2.0 * u2 - 1.0
+    return (
+        rect[0] + s * rect[3] + q * rect[6], rect[1] + s * rect[4] + q * rect[7],
+        rect[2] + s * rect[5] + q * rect[8], rect[9], rect[10], rect[11], lamp_area_pdf(spheres, rects, j),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def lamp_cosine(spheres, rects, j, hx, hy, hz, dx, dy, dz):
+    """The cosine at lamp ``j``'s point (hx, hy, hz) between its emitting normal and the reversed
+    unit ray (dx, dy, dz) that met it."""
+    if j < spheres.shape[0]:
+        r = spheres[j, 3]
+        nx, ny, nz = (hx - spheres[j, 0]) / r, (hy - spheres[j, 1]) / r, (hz - spheres[j, 2]) / r
+    else:
+        rect = rects[j - spheres.shape[0]]
+        nx, ny, nz = rect[9], rect[10], rect[11]
+    return -(dx * nx + dy * ny + dz * nz)

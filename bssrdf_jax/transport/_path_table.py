@@ -15,11 +15,13 @@ entry's node values are first replaced by their least-squares cubic spline in ln
 pieces (:func:`sigma_t_smoothing`).  The three channels read the same table (the lights' colours
 multiply).
 
-Supported: any closed mesh; eta = 1 (index-matched) with directional, point, area (sphere,
-rectangle) and environment lights (constant or a map), connected by next-event estimation with
-MIS; eta != 1 (a smooth dielectric boundary: Fresnel reflection and refraction, total internal
-reflection) with area and environment lights, found by the paths that refract out (a delta light
-cannot be reached through a delta interface).  Units: mm, mm^-1.
+Supported: any closed mesh with directional, point, area (sphere, rectangle) and environment
+lights (constant or a map).  At eta = 1 (index-matched) they are connected by next-event
+estimation with MIS; at eta != 1 (a smooth dielectric boundary: Fresnel reflection and
+refraction, total internal reflection) by refracted next-event connections through the boundary's
+flat facets (:mod:`._connect`), area lamps and maps combined by MIS with the paths that refract
+out and hit them.  A layered object's walk reaches delta lights only through index-matched
+interfaces.  Units: mm, mm^-1.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from ..scene._layered import LayeredScene
 from ..scene._prepare import pixel_mask
 from ..scene._scene import Scene
 from ._bvh import build_bvh
+from ._connect import Facets
 from ._dispatch import pixel_chunks, run_tasks
 from ._emitters import Emitters
 from ._layered_walk import walk_layered_pixels
@@ -59,7 +62,9 @@ DEFAULT_SIGMA_T_RATIO = 1.25  # neighbouring extinction nodes (measured: docs/va
 DEFAULT_ALBEDO_NODES = 48
 DEFAULT_SPP = 256
 DEFAULT_RELATIVE_STD = 0.05  # what max_spp refines a pixel's estimate towards
-DEFAULT_VARIANCE_WINDOW = 1  # pixels per side whose relative variance an entry's shares (opt-in: docs/validation.md)
+DEFAULT_VARIANCE_WINDOW = (
+    1  # pixels per side whose relative variance an entry's shares (opt-in: docs/validation.md)
+)
 # the longest piece of the smoothing spline in sigma_t: a single cubic over a factor 5.5 left a
 # squared bias below 0.016 of a 1,024-path node's variance (32 px marble cube behind eta = 1.5,
 # two seeds' residuals multiplied; an experiment of stop 29, not a committed script)
@@ -313,14 +318,14 @@ def _pixels_of_object(mesh, camera) -> np.ndarray:
     return np.flatnonzero(grown.reshape(-1))
 
 
-def _emitters(scene, eta_matched: bool) -> Emitters:
-    """The scene's lights for the walk, refusing delta lights behind a smooth dielectric."""
+def _emitters(scene, delta_reachable: bool, why: str = "") -> Emitters:
+    """The scene's lights for the walk, refusing delta lights where no path can reach them."""
     emitters = Emitters(scene.lights)
-    if not eta_matched and emitters.has_delta:
+    if not delta_reachable and emitters.has_delta:
         raise ValueError(
             "a directional or point light cannot be reached through a smooth dielectric boundary "
-            "(a delta light seen through a delta interface): light the scene with an EnvironmentLight, "
-            "a SphereLight or a RectLight, or make the boundary index-matched (eta = 1)"
+            f"{why}: light the scene with an EnvironmentLight, a SphereLight or a RectLight, or make "
+            "the boundary index-matched (eta = 1)"
         )
     return emitters
 
@@ -341,11 +346,15 @@ class _WalkerBase:
 class _Walker(_WalkerBase):
     """The material-independent set-up of a scene's walks: BVH, pixels, camera frame, lights."""
 
-    def __init__(self, scene: Scene, eta: float = 1.0):
-        self.emitters = _emitters(scene, eta == 1.0)
+    def __init__(self, scene: Scene, eta: float = 1.0, connections: bool = True):
+        self.emitters = _emitters(
+            scene, eta == 1.0 or connections, "without refracted connections (connections=False)"
+        )
         self.colors = self.emitters.colors
         self.eta = float(eta)
+        self.connections = bool(connections)
         self.bvh = build_bvh(scene.mesh.vertices, scene.mesh.faces)
+        self.facets = Facets(self.bvh.v0, self.bvh.e1, self.bvh.e2)
         self.rows = _pixels_of_object(scene.mesh, scene.camera).astype(np.int64)
         self.camera = _camera_arguments(scene.camera)
         # the step past a crossed surface, far below any feature of the mesh
@@ -356,7 +365,7 @@ class _Walker(_WalkerBase):
         return walk_pixels(
             rows, *self.camera, int(spp), int(first_sample), int(seed), float(sigma_t), float(alpha0),
             float(g), self.eta, ratios, *self.emitters.arrays(), self.eps, int(max_scatter), *self.bvh.arrays(),
-            self.stop,
+            *self.facets.arrays(), self.connections, self.stop,
         )  # fmt: skip
 
 
@@ -373,7 +382,9 @@ class _LayeredWalker(_WalkerBase):
         matched = all(
             r.eta == (1.0 if r.inside is None else scene.region(r.inside).eta) for r in scene.regions
         )
-        self.emitters = _emitters(scene, matched)
+        self.emitters = _emitters(
+            scene, matched, "of a layered object (its walk has no refracted connections yet)"
+        )
         self.colors = self.emitters.colors
         self.nee = bool(matched)
         names = scene.names
@@ -459,9 +470,9 @@ def _check_material(around):
     return g, float(eta)
 
 
-def _walker_for(scene, material, region):
+def _walker_for(scene, material, region, connections: bool = True):
     """(walker, g, free material) for a Scene or a LayeredScene (``material`` None: the region's
-    own medium)."""
+    own medium); ``connections``: :class:`_Walker`'s refracted connections."""
     if isinstance(scene, LayeredScene):
         if region not in scene.names:
             raise ValueError(
@@ -484,7 +495,7 @@ def _walker_for(scene, material, region):
     if material is None:
         raise ValueError("a Scene's walk needs its material")
     g, eta = _check_material(material)
-    return _Walker(scene, eta), g, material
+    return _Walker(scene, eta, connections), g, material
 
 
 def walk_direct(
@@ -498,6 +509,7 @@ def walk_direct(
     progress: bool = False,
     pixels=None,
     executor=None,
+    connections: bool = True,
 ):
     """The walk at ``material``'s exact per-channel extinction and albedo, no table: (values (P,
     3), variance of their means (P, 3)) for the pixels a table of ``scene`` holds (same order),
@@ -510,6 +522,9 @@ def walk_direct(
     walked (default: each channel's albedo itself, no reweighting); with a table's ``alpha0``,
     ``seed`` and ``spp`` the walks are the table's own, so the two differ only by the
     interpolation in sigma_t.  ``executor``: where the walks run (:func:`trace_paths`).
+    ``connections``: behind a smooth dielectric, reach the lights by refracted next-event
+    connections as well as by escaping paths (the default, as tables do); False: by escaping
+    paths alone, the estimator the connections are checked against (no delta light then).
     """
     if isinstance(scene, LayeredScene) and region is None:
         if material is not None:
@@ -519,7 +534,7 @@ def walk_direct(
         if not any(r.medium is not None for r in scene.regions):
             raise ValueError("the LayeredScene has no region with a medium")
         return _walk_layered_media(scene, spp, seed, max_scatter, progress, executor)
-    walker, g, material = _walker_for(scene, material, region)
+    walker, g, material = _walker_for(scene, material, region, connections)
     if pixels is not None:
         walker.rows = np.asarray(pixels, np.int64).reshape(-1)
         size = scene.camera.height * scene.camera.width
@@ -581,16 +596,23 @@ def _walk_layered_media(scene, spp, seed, max_scatter, progress, executor):
     return values, variance
 
 
-def render_direct(scene, spp: int = DEFAULT_SPP, seed: int = 0, progress: bool = True):
-    """The exact image of a :class:`LayeredScene` (every region's own medium): (image (H, W, 3),
-    its Monte Carlo std (H, W, 3)); pixels that miss the object see the environment (or 0).
-    Units: radiance of the lights' units."""
-    if not isinstance(scene, LayeredScene):
-        raise TypeError(f"render_direct renders a bssrdf_jax.LayeredScene, got {type(scene).__name__}")
+def render_direct(scene, spp: int = DEFAULT_SPP, seed: int = 0, progress: bool = True, material=None):
+    """The exact image of a :class:`LayeredScene` (every region's own medium), or of a
+    :class:`Scene` of ``material`` (mm^-1; behind a smooth dielectric any light, delta lights
+    included, by refracted connections): (image (H, W, 3), its Monte Carlo std (H, W, 3));
+    pixels that miss the object see the environment (or 0).  Units: radiance of the lights'
+    units."""
+    if not isinstance(scene, LayeredScene | Scene):
+        raise TypeError(
+            f"render_direct renders a bssrdf_jax.Scene or LayeredScene, got {type(scene).__name__}"
+        )
+    if isinstance(scene, Scene) and material is None:
+        raise ValueError("render_direct of a Scene needs its material=")
     if int(spp) != spp or spp < 2:
         raise ValueError(f"spp must be an integer >= 2, got {spp}")
-    values, variance = walk_direct(scene, spp=int(spp), seed=seed, progress=progress)
-    rows = _pixels_of_object(scene.outer_mesh, scene.camera)
+    values, variance = walk_direct(scene, material, spp=int(spp), seed=seed, progress=progress)
+    outer = scene.outer_mesh if isinstance(scene, LayeredScene) else scene.mesh
+    rows = _pixels_of_object(outer, scene.camera)
     cam = scene.camera
     image = np.zeros((cam.height * cam.width, 3))
     image[:] = _background(Emitters(scene.lights), cam, seed)
@@ -624,9 +646,9 @@ def trace_paths(
         scene: a :class:`Scene` (closed mesh in mm, camera, lights: directional, point, sphere,
             rectangle, at most one environment), or a :class:`LayeredScene` with ``region``: the table varies that
             region's material, the other regions keep the scene's.
-        around: a material guess (mm^-1): its g and eta are the table's (eta != 1: area and
-            environment lights only, the boundary a smooth dielectric; for a layered region, eta must be the
-            region's index); its extinctions set the default ladder and its albedos the default
+        around: a material guess (mm^-1): its g and eta are the table's (eta != 1: the boundary
+            a smooth dielectric, every light reached by refracted connections; for a layered
+            region, eta must be the region's index, and delta lights need index-matched interfaces); its extinctions set the default ladder and its albedos the default
             alpha0.  For a layered scene, None: the region's own medium.
         sigma_t_range: (low, high) extinction covered, mm^-1 (default: the guess's lowest sigma_t
             / 2 to its highest x 2).
@@ -659,7 +681,7 @@ def trace_paths(
             ``dask.distributed`` client's ``get_executor()`` spreads them over a cluster.  The
             table does not depend on it: the same seed gives the same table bit for bit.
     Raises:
-        ValueError: naming the argument, for delta lights with eta != 1, a non-uniform g, or
+        ValueError: naming the argument, for delta lights behind a layered object's dielectric, a non-uniform g, or
             values out of range.
     """
     walker, g, around = _walker_for(scene, around, region)
@@ -764,7 +786,9 @@ def trace_paths(
     n = counts[None, None, None, :, None]
     mean = sums / n
     var = np.maximum(squares / n - mean * mean, 0.0) / (n - 1)
-    var = neighbourhood_variance(mean, var, rows, scene.camera.height, scene.camera.width, variance_window, counts)
+    var = neighbourhood_variance(
+        mean, var, rows, scene.camera.height, scene.camera.width, variance_window, counts
+    )
     events, truncated, leaks = tally["events"], tally["cut"], tally["lost"]
     dtype = jnp.result_type(float)
     x = jnp.asarray(np.log(nodes), dtype)

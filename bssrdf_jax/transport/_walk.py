@@ -28,15 +28,20 @@ import numba
 import numpy as np
 
 from ._bvh import closest_hit
+from ._connect import ROW, connect
+from ._connect import fresnel as _fresnel
 from ._emitters import (
     env_eval,
     env_pdf,
     env_sample,
+    lamp_area_pdf,
+    lamp_cosine,
     nearest_lamp,
     orthonormal_frame,
     power_heuristic,
     rect_pdf,
     sample_lamp,
+    sample_lamp_area,
     sphere_cone_pdf,
 )
 
@@ -89,20 +94,6 @@ def _sample_hg(dx, dy, dz, g, u1, u2):
     nz = c * tz + s_ * bz + mu * dz
     norm = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
     return nx * norm, ny * norm, nz * norm
-
-
-@numba.njit(cache=True)
-def _fresnel(cos_i, ratio):
-    """(unpolarised Fresnel reflectance of a smooth dielectric, cos of the refracted angle) for
-    incidence cosine ``cos_i`` >= 0 and ``ratio`` = eta_incident / eta_transmitted; (1, 0) under
-    total internal reflection (Born & Wolf; pbrt-v4 FrDielectric)."""
-    sin2_t = ratio * ratio * max(0.0, 1.0 - cos_i * cos_i)
-    if sin2_t >= 1.0:
-        return 1.0, 0.0
-    cos_t = np.sqrt(1.0 - sin2_t)
-    r_s = (ratio * cos_i - cos_t) / (ratio * cos_i + cos_t)
-    r_p = (cos_i - ratio * cos_t) / (cos_i + ratio * cos_t)
-    return 0.5 * (r_s * r_s + r_p * r_p), cos_t
 
 
 @numba.njit(cache=True)
@@ -181,6 +172,150 @@ def _shadow(
     return np.exp(-sigma_t * length)
 
 
+@numba.njit(cache=True)
+def _point_irradiance(row, eta):
+    """Irradiance at the vertex, normal to the ray, of a unit-intensity point through the row's
+    connection (:mod:`._connect`): 1 / ((d_out + d_in / eta) (d_out cos_t / cos_o + d_in cos_o /
+    (eta cos_t)))."""
+    d_in, d_out, cos_t, cos_o = row[3], row[4], row[5], row[6]
+    return 1.0 / ((d_out + d_in / eta) * (d_out * cos_t / cos_o + d_in * cos_o / (eta * cos_t)))
+
+
+@numba.njit(cache=True)
+def _jacobian(row, kind, eta, cos_source):
+    """d omega_inside / dA at the source (kind 0; ``cos_source`` its cosine there) or d
+    omega_inside / d omega_outside (kind 1) of the row's connection."""
+    if kind == 0:
+        return _point_irradiance(row, eta) * cos_source / (eta * eta)
+    return row[6] / (eta * eta * row[5])
+
+
+@numba.njit(cache=True)
+def _matching_connection(
+    vx, vy, vz, kind, qx, qy, qz, eta, target_lamp, exit_plane, cos_source, face_plane, plane_normals,
+    plane_offsets, plane_lower, plane_upper, large_planes, is_large, walk_planes, spheres, rects, eps, lower, upper, first, count,
+    v0, e1, e2, rows,
+):  # fmt: skip
+    """(Jacobian, Fresnel transmittance) of the refracted connection from the vertex v through
+    ``exit_plane`` toward q, the one an escaping path took; (0, 0) where the connections do not
+    generate it (then the escape is its only strategy)."""
+    m = connect(
+        vx, vy, vz, kind, qx, qy, qz, eta, target_lamp, 0.0, 0.0, face_plane, plane_normals, plane_offsets, plane_lower, plane_upper,
+        large_planes, is_large, walk_planes, spheres, rects, eps, lower, upper, first, count, v0, e1, e2,
+        rows,
+    )  # fmt: skip
+    for i in range(m):
+        if int(rows[i, 8]) == exit_plane:
+            return _jacobian(rows[i], kind, eta, cos_source), rows[i, 7]
+    return 0.0, 0.0
+
+
+@numba.njit(cache=True)
+def _connected(
+    x, y, z, dx, dy, dz, kind, qx, qy, qz, target_lamp, nx, ny, nz, p_source, sigma_t, g, eta, u, face_plane,
+    plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large, walk_planes, spheres,
+    rects, eps, lower, upper, first, count, v0, e1, e2, rows,
+):  # fmt: skip
+    """The sum over the refracted connections from the vertex (x, y, z), reached along (dx, dy,
+    dz), toward q of phase x Fresnel transmittance x inside transmittance x the connection's
+    factor, per unit of the light, in the walk's radiance units (radiance / eta^2):
+
+    - ``p_source`` 0: a delta light, a point (kind 0: its irradiance / eta^2) or a direction
+      (kind 1: cos_o / (eta^2 cos_t));
+    - ``p_source`` > 0: a point sampled on ``target_lamp`` (kind 0, emitting normal n, area
+      density) or a direction sampled from the map (kind 1, solid-angle density): the Jacobian of
+      the inside direction over the source's measure / p_source, weighted by the power heuristic
+      against the escaping path's density (phase x transmittance x Jacobian)."""
+    m = connect(
+        x, y, z, kind, qx, qy, qz, eta, target_lamp, sigma_t, u, face_plane, plane_normals, plane_offsets,
+        plane_lower, plane_upper, large_planes, is_large, walk_planes, spheres, rects, eps, lower, upper,
+        first, count, v0, e1, e2, rows,
+    )  # fmt: skip
+    total = 0.0
+    for i in range(m):
+        depth = sigma_t * rows[i, 3]
+        if depth > 40.0:
+            continue
+        if kind == 0 and p_source > 0.0:
+            ox, oy, oz = qx - rows[i, 9], qy - rows[i, 10], qz - rows[i, 11]
+            cos_lamp = -(ox * nx + oy * ny + oz * nz) / np.sqrt(ox * ox + oy * oy + oz * oz)
+            if cos_lamp <= 0.0:
+                continue
+            jacobian = _jacobian(rows[i], 0, eta, cos_lamp)
+        elif kind == 0:
+            jacobian = _point_irradiance(rows[i], eta) / (eta * eta)
+        else:
+            jacobian = _jacobian(rows[i], 1, eta, 1.0)
+        f = _hg(dx * rows[i, 0] + dy * rows[i, 1] + dz * rows[i, 2], g)
+        transmit = rows[i, 7]
+        value = f * transmit * np.exp(-depth) * jacobian * rows[i, 12]
+        if p_source > 0.0:
+            value *= power_heuristic(p_source, f * transmit * jacobian) / p_source
+        total += value
+    return total
+
+
+@numba.njit(cache=True)
+def _refracted_next_events(
+    x, y, z, dx, dy, dz, state, acc, w, sigma_t, alpha0, g, eta, light_dirs, point_positions, spheres, rects,
+    env_kind, env_texture, env_cdf_rows, env_cdf_cells, face_plane, plane_normals, plane_offsets, plane_lower,
+    plane_upper, large_planes, is_large, walk_planes, eps, lower, upper, first, count, v0, e1, e2, rows,
+):  # fmt: skip
+    """Add to ``acc`` the refracted next-event connections (:mod:`._connect`) of the scattering
+    vertex (x, y, z), reached along (dx, dy, dz), to every light: delta lights by the
+    connections alone, area lamps (a point uniform on the lamp's area) and a map (a direction from
+    its distribution) weighted by MIS against the escaping paths.  Returns the random state."""
+    n_nodes = w.shape[0]
+    n_dir = light_dirs.shape[0]
+    n_point = point_positions.shape[0]
+    n_lamps = spheres.shape[0] + rects.shape[0]
+    geometry = (
+        face_plane, plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large, walk_planes,
+        spheres, rects, eps, lower, upper, first, count, v0, e1, e2, rows,
+    )  # fmt: skip
+    for j in range(n_dir + n_point + n_lamps):
+        u, state = _uniform(state)  # the roulette's
+        if j < n_dir:
+            kind, target, p_source, nx, ny, nz = 1, -1, 0.0, 0.0, 0.0, 0.0
+            qx, qy, qz = -light_dirs[j, 0], -light_dirs[j, 1], -light_dirs[j, 2]
+        elif j < n_dir + n_point:
+            kind, target, p_source, nx, ny, nz = 0, -1, 0.0, 0.0, 0.0, 0.0
+            qx, qy, qz = (
+                point_positions[j - n_dir, 0],
+                point_positions[j - n_dir, 1],
+                point_positions[j - n_dir, 2],
+            )
+        else:
+            kind, target = 0, j - n_dir - n_point
+            u1, state = _uniform(state)
+            u2, state = _uniform(state)
+            qx, qy, qz, nx, ny, nz, p_source = sample_lamp_area(spheres, rects, target, u1, u2)
+        c = alpha0 * _connected(
+            x, y, z, dx, dy, dz, kind, qx, qy, qz, target, nx, ny, nz, p_source, sigma_t, g, eta, u, *geometry
+        )
+        if c > 0.0:
+            for k in range(n_nodes):
+                acc[j, k] += c * w[k]
+    if env_kind == 2:
+        u, state = _uniform(state)
+        u1, state = _uniform(state)
+        u2, state = _uniform(state)
+        u3, state = _uniform(state)
+        u4, state = _uniform(state)
+        lx, ly, lz, p_env = env_sample(env_cdf_rows, env_cdf_cells, u1, u2, u3, u4)
+        if p_env > 0.0:
+            c = alpha0 * _connected(
+                x, y, z, dx, dy, dz, 1, lx, ly, lz, -1, 0.0, 0.0, 0.0, p_env, sigma_t, g, eta, u, *geometry
+            )
+            if c > 0.0:
+                radiance = env_eval(env_texture, lx, ly, lz)
+                env_slot = n_dir + n_point + n_lamps
+                for ch in range(3):
+                    for k in range(n_nodes):
+                        acc[env_slot + ch, k] += c * radiance[ch] * w[k]
+    return state
+
+
 @numba.njit(cache=True, nogil=True)
 def walk_pixels(
     pixel_rows,
@@ -216,6 +351,15 @@ def walk_pixels(
     v0,
     e1,
     e2,
+    face_plane,
+    plane_normals,
+    plane_offsets,
+    plane_lower,
+    plane_upper,
+    large_planes,
+    is_large,
+    walk_planes,
+    connections,
     stop,
 ):
     """Sums and sums of squares (P, slots, K) of the paths' totals per light slot and albedo node,
@@ -225,7 +369,11 @@ def walk_pixels(
     ``env_cdf_cells``: its :meth:`~._emitters.Emitters.arrays`).  Also returns per pixel the
     number of scattering events, of paths cut at ``max_scatter`` scatterings or boundary hits,
     and of paths that lost the mesh (leaks).  ``eta``: the boundary's relative index (1:
-    index-matched, with next-event connections; else the caller passes no delta light).
+    index-matched, with next-event connections along straight shadow rays).  Behind a smooth
+    dielectric, with ``connections``, every light is also reached by refracted next-event
+    connections (:func:`._connect.connect`, over the planes ``face_plane`` ... ``walk_planes``
+    of :class:`._connect.Facets`), area lamps and maps combined with the escaping paths by MIS;
+    without, only by escaping paths (then the caller passes no delta light).
     """
     n_pixels = pixel_rows.shape[0]
     n_nodes = ratios.shape[0]
@@ -235,7 +383,10 @@ def walk_pixels(
     lamp_slot = n_dir + n_point
     env_slot = lamp_slot + n_lamps
     n_slots = env_slot + (1 if env_kind == 1 else 3 if env_kind == 2 else 0)
-    nee = eta == 1.0  # next-event connections reach lamps and the map only through a matched boundary
+    nee = eta == 1.0  # straight next-event connections: only through a matched boundary
+    refract = connections and not nee  # refracted connections through a smooth dielectric
+    rows = np.empty((max(1, large_planes.shape[0] + 1), ROW))
+    match = np.empty((max(1, large_planes.shape[0] + 1), ROW))
     sums = np.zeros((n_pixels, n_slots, n_nodes))
     squares = np.zeros((n_pixels, n_slots, n_nodes))
     events = np.zeros(n_pixels, np.int64)
@@ -269,6 +420,8 @@ def walk_pixels(
             hits = 0
             # the last scattering vertex and its phase density of the direction taken (for MIS)
             vx, vy, vz, p_phase = x, y, z, 0.0
+            bounces = 0  # boundary events since the last scattering vertex
+            exit_face = -1  # where the path last left the medium
             while True:
                 t_hit, face = closest_hit(x, y, z, dx, dy, dz, lower, upper, first, count, v0, e1, e2)
                 if not inside:
@@ -286,6 +439,18 @@ def walk_pixels(
                                             vx, vy, vz, hx, hy, hz, rects[lamp - spheres.shape[0]]
                                         )
                                     weight = power_heuristic(p_phase, p_lamp)
+                                elif refract and n > 0 and bounces == 1:
+                                    hx, hy, hz = x + t_lamp * dx, y + t_lamp * dy, z + t_lamp * dz
+                                    p_area = lamp_area_pdf(spheres, rects, lamp)
+                                    jacobian, transmit = _matching_connection(
+                                        vx, vy, vz, 0, hx, hy, hz, eta, lamp, face_plane[exit_face],
+                                        lamp_cosine(spheres, rects, lamp, hx, hy, hz, dx, dy, dz),
+                                        face_plane, plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large,
+                                        walk_planes, spheres, rects, eps, lower, upper, first, count, v0, e1,
+                                        e2, match,
+                                    )  # fmt: skip
+                                    if jacobian > 0.0:
+                                        weight = power_heuristic(p_phase * transmit * jacobian, p_area)
                                 for k in range(n_nodes):
                                     acc[lamp_slot + lamp, k] += weight * w[k]
                             break
@@ -300,6 +465,18 @@ def walk_pixels(
                                 weight = power_heuristic(
                                     p_phase, env_pdf(env_cdf_rows, env_cdf_cells, dx, dy, dz)
                                 )
+                            elif refract and n > 0 and bounces == 1:
+                                jacobian, transmit = _matching_connection(
+                                    vx, vy, vz, 1, dx, dy, dz, eta, -1, face_plane[exit_face], 1.0,
+                                    face_plane, plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large,
+                                    walk_planes, spheres, rects, eps, lower, upper, first, count, v0, e1,
+                                    e2, match,
+                                )  # fmt: skip
+                                if jacobian > 0.0:
+                                    weight = power_heuristic(
+                                        p_phase * transmit * jacobian,
+                                        env_pdf(env_cdf_rows, env_cdf_cells, dx, dy, dz),
+                                    )
                             for c in range(3):
                                 for k in range(n_nodes):
                                     acc[env_slot + c, k] += weight * radiance[c] * w[k]
@@ -312,6 +489,7 @@ def walk_pixels(
                     )
                     inside = crossed
                     hits += 1
+                    bounces += 1
                     if hits >= max_scatter:  # trapped by total internal reflection
                         truncated[ip] += 1
                         break
@@ -330,16 +508,26 @@ def walk_pixels(
                     )
                     inside = not crossed
                     hits += 1
+                    bounces += 1
+                    exit_face = face
                     if hits >= max_scatter:
                         truncated[ip] += 1
                         break
                     continue
                 x, y, z = x + t * dx, y + t * dy, z + t * dz
                 n += 1
+                bounces = 0
                 for k in range(n_nodes):
                     w[k] *= ratios[k]
                 events[ip] += 1
-                for j in range(n_dir):
+                if refract:
+                    state = _refracted_next_events(
+                        x, y, z, dx, dy, dz, state, acc, w, sigma_t, alpha0, g, eta, light_dirs, point_positions,
+                        spheres, rects, env_kind, env_texture, env_cdf_rows, env_cdf_cells, face_plane,
+                        plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large,
+                        walk_planes, eps, lower, upper, first, count, v0, e1, e2, rows,
+                    )  # fmt: skip
+                for j in range(n_dir if nee else 0):
                     lx, ly, lz = light_dirs[j, 0], light_dirs[j, 1], light_dirs[j, 2]
                     length = _inside_length(
                         x, y, z, -lx, -ly, -lz, np.inf, sigma_t, eps, lower, upper, first, count, v0, e1, e2
@@ -348,7 +536,7 @@ def walk_pixels(
                         c = alpha0 * _hg(-(lx * dx + ly * dy + lz * dz), g) * np.exp(-sigma_t * length)
                         for k in range(n_nodes):
                             acc[j, k] += c * w[k]
-                for j in range(n_point):
+                for j in range(n_point if nee else 0):
                     lx = x - point_positions[j, 0]
                     ly = y - point_positions[j, 1]
                     lz = z - point_positions[j, 2]
