@@ -17,7 +17,7 @@ from pathlib import Path
 
 from ._record import RESULTS, ROOT, TIERS, load, stamp
 
-NAMES = ("render", "fit", "choice", "lights", "calibration", "executor", "demo")
+NAMES = ("render", "fit", "choice", "lights", "connections", "calibration", "executor", "demo")
 DOC = ROOT / "docs" / "benchmarks.md"
 
 

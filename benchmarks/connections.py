@@ -3,9 +3,11 @@
 Noise: per scene, the exact walk at the truth (:func:`bssrdf_jax.transport.walk_direct`, what one
 extinction node of a path table walks) with the connections (the default) and by escaping paths
 alone (``connections=False``), the same number of paths, in one run: the median over the lit
-pixels (those above 5% of the brightest, by the connected estimate) of the relative Monte Carlo
-std of a ``paths``-path estimate (worst channel), the median ratio of the variance per path
-(escape / connections), and the walks' times (the connections' cost per path).  A point light
+pixels (the object's pixels above 5% of the brightest in every channel, by the connected
+estimate) of the relative Monte Carlo
+std of a ``paths``-path estimate (worst channel), the ratio of the variance of the lit pixels'
+sum (escape / connections, per channel: per path, as both walk the same paths), and the walks'
+times (the connections' cost per path).  A point light
 is reached by no escaping path at all.
 
 Fits: each scene from a per-channel target (Mitsuba 3 for the lamp and the map; this package's
@@ -78,11 +80,13 @@ def scenes(size: int) -> dict:
 def noise(s) -> dict:
     out = {}
     for name, (scene, truth, _) in scenes(s["size"]).items():
-        bj.transport.walk_direct(scene, truth, spp=2, seed=9)  # compile outside the timing
+        origins, directions = scene.camera.rays()
+        rows = np.flatnonzero(scene.mesh.ray.intersects_any(origins, directions))  # the object's pixels
+        bj.transport.walk_direct(scene, truth, spp=2, seed=9, pixels=rows[:4])  # compile outside the timing
         t0 = time.perf_counter()
-        connected, c_var = bj.transport.walk_direct(scene, truth, spp=s["paths"], seed=1)
+        connected, c_var = bj.transport.walk_direct(scene, truth, spp=s["paths"], seed=1, pixels=rows)
         c_seconds = time.perf_counter() - t0
-        lit = connected.max(1) > 0.05 * connected.max()
+        lit = np.all(connected > 0.05 * connected.max(axis=0), axis=1)
         row = {
             "lit_pixels": int(lit.sum()),
             "connected_relative_std": float(np.median(np.sqrt(c_var[lit]) / connected[lit], axis=0).max()),
@@ -92,15 +96,16 @@ def noise(s) -> dict:
             row.update({"escape_relative_std": None, "variance_ratio": None, "escape_seconds": None})
         else:
             t0 = time.perf_counter()
-            escaped, e_var = bj.transport.walk_direct(scene, truth, spp=s["paths"], seed=2, connections=False)
+            escaped, e_var = bj.transport.walk_direct(
+                scene, truth, spp=s["paths"], seed=2, pixels=rows, connections=False
+            )
             e_seconds = time.perf_counter() - t0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                e_rel = np.sqrt(e_var[lit]) / connected[lit]  # std over the (unbiased) connected mean
-                ratio = e_var[lit] / c_var[lit]
+            e_rel = np.sqrt(e_var[lit]) / connected[lit]  # std over the (unbiased) connected mean
             row.update(
                 {
                     "escape_relative_std": float(np.median(e_rel, axis=0).max()),
-                    "variance_ratio": np.median(ratio, axis=0).tolist(),
+                    # of the lit pixels' sum: robust where a pixel's few escapes all missed the lamp
+                    "variance_ratio": (e_var[lit].sum(0) / c_var[lit].sum(0)).tolist(),
                     "escape_seconds": e_seconds,
                 }
             )
@@ -155,24 +160,27 @@ def section(record: dict) -> str:
         "",
         f"{s['size']} px, the exact walk at the truth with {s['paths']} paths per pixel, with the refracted "
         "connections and by escaping paths alone, one after the other in one run. Relative std: the median over "
-        "the lit pixels of a pixel's relative Monte Carlo std (worst channel). Variance ratio: the median over the "
-        "lit pixels of escape / connected variance per path (R, G, B). Goal (issue 57): ≥ 10x under the area "
-        "lights and maps.",
+        "the lit pixels of a pixel's relative Monte Carlo std (worst channel). Variance ratio: escape / connected "
+        "variance of the lit pixels' sum, per path (R, G, B). Efficiency: that ratio over the time ratio (the "
+        "connections' gain at equal time). Goal (issue 57): ≥ 10x less variance per path under the area lights "
+        "and maps.",
         "",
-        "| scene | lit pixels | relative std, connected | relative std, escapes alone | variance ratio | time connected / escapes |",
-        "|---|---|---|---|---|---|",
+        "| scene | lit pixels | relative std, connected | relative std, escapes alone | variance ratio | time connected / escapes | efficiency |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, row in r["noise"].items():
         if row["variance_ratio"] is None:
             lines.append(
                 f"| {name} | {row['lit_pixels']} | {100 * row['connected_relative_std']:.1f}% | no path reaches a point light | - | "
-                f"{row['connected_seconds']:.1f} s / - |"
+                f"{row['connected_seconds']:.1f} s / - | - |"
             )
         else:
+            speed = row["escape_seconds"] / row["connected_seconds"]
             lines.append(
                 f"| {name} | {row['lit_pixels']} | {100 * row['connected_relative_std']:.1f}% | "
                 f"{100 * row['escape_relative_std']:.1f}% | {', '.join(f'{x:.1f}' for x in row['variance_ratio'])} | "
-                f"{row['connected_seconds']:.1f} s / {row['escape_seconds']:.1f} s |"
+                f"{row['connected_seconds']:.1f} s / {row['escape_seconds']:.1f} s | "
+                f"{', '.join(f'{x * speed:.1f}' for x in row['variance_ratio'])} |"
             )
     if r["fits"]:
         lines += [

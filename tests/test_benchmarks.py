@@ -25,6 +25,12 @@ def test_benchmarks_smoke_tier(tmp_path):
     for name, row in records["lights"]["results"]["forward"].items():
         ratio, std = np.asarray(row["mean_ratio"]), np.asarray(row["mean_ratio_std"])
         assert np.all(np.abs(ratio - 1) < 4 * std + 0.02), (name, ratio, std)
+    # through a dielectric the connections estimate a lamp's or a map's image with less noise per
+    # path than the escaping paths alone (issue 57 measured 7-40x at 32 px); a point light has one
+    for name, row in records["connections"]["results"]["noise"].items():
+        assert row["connected_relative_std"] > 0, name
+        if row["variance_ratio"] is not None:
+            assert min(row["variance_ratio"]) > 1, (name, row["variance_ratio"])
     # the default profile model's own target: the fit stays on that rung
     assert records["fit"]["results"]["profile_cube"]["rung"] == "tabulated"
     # auto tries the cheapest rung first and ends on one it tried, and a forced rung is the one fitted

@@ -384,7 +384,8 @@ def walk_pixels(
     env_slot = lamp_slot + n_lamps
     n_slots = env_slot + (1 if env_kind == 1 else 3 if env_kind == 2 else 0)
     nee = eta == 1.0  # straight next-event connections: only through a matched boundary
-    refract = connections and not nee  # refracted connections through a smooth dielectric
+    # refracted connections through a smooth dielectric, where there is a light to connect to
+    refract = connections and not nee and (n_dir + n_point + n_lamps > 0 or env_kind == 2)
     rows = np.empty((max(1, large_planes.shape[0] + 1), ROW))
     match = np.empty((max(1, large_planes.shape[0] + 1), ROW))
     sums = np.zeros((n_pixels, n_slots, n_nodes))
