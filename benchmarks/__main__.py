@@ -73,25 +73,58 @@ def ladder_block(tier: str, folder: Path = RESULTS) -> str | None:
     lines += [
         "",
         f"{s['size']} px, {s['n_samples']:,} surface samples, marble's coefficients index-matched under a "
-        f"directional light, error against the exact walk at {s['reference_spp']} spp; "
-        f"{stamp(record).strip('*')} Every profile model assumes a half-space: its error grows as the "
-        "object shrinks against the diffusion length ([docs/profiles.md](docs/profiles.md) compares them on a "
-        "half-space). `fit` picks the rung; `model=` forces one.",
+        f"directional light, error against the exact walk at {s['reference_spp']} spp "
+        "(`python -m benchmarks.render --quick`; its commit and machine in [docs/benchmarks.md](docs/benchmarks.md)). "
+        "Every profile model assumes a half-space: its error grows as the object shrinks against the diffusion "
+        "length ([docs/profiles.md](docs/profiles.md)). `fit` picks the rung; `model=` forces one.",
     ]
     return "\n".join(lines)
 
 
+def connections_block(tier: str, folder: Path = RESULTS) -> str | None:
+    """The README's table of fits through a dielectric (None if the benchmark has not run)."""
+    record = load("connections", tier, folder)
+    if record is None:
+        return None
+    noise, fits = record["results"]["noise"], record["results"]["fits"]
+    lines = [
+        "| object behind a dielectric, light | pixel noise of 256 paths: connected / escapes alone | σ_a, σ_s worst error | truths in 95% | fit |",
+        "|---|---|---|---|---|",
+    ]
+    for name, row in fits.items():
+        n = noise[name]
+        escapes = "no path" if n["escape_relative_std"] is None else f"{100 * n['escape_relative_std']:.0f}%"
+        worst_a = max(abs(x) for x in row["sigma_a_error"])
+        worst_s = max(abs(x) for x in row["sigma_s_error"])
+        held = sum(row["sigma_a_in_95"] + row["sigma_s_in_95"])
+        lines.append(
+            f"| {name.replace('_', ' ').replace('/', ', ')} | {100 * n['connected_relative_std']:.0f}% / {escapes} | "
+            f"{100 * worst_a:.1f}%, {100 * worst_s:.1f}% | {held} of 6 | {row['seconds']:.0f} s |"
+        )
+    return "\n".join(lines)
+
+
 def update_readme(tier: str, folder: Path = RESULTS, readme: Path = README) -> bool:
-    block = ladder_block(tier, folder)
-    if block is None:
-        return False
+    """Write the README's generated blocks (the ladder, the fits through a dielectric) from the
+    tier's results; False where neither has run."""
     text = readme.read_text()
-    start, end = "<!-- begin ladder -->\n", "<!-- end ladder -->"
-    i, j = text.index(start) + len(start), text.index(end)
+    wrote = []
+    for name, block in (
+        ("ladder", ladder_block(tier, folder)),
+        ("connections", connections_block(tier, folder)),
+    ):
+        if block is None:
+            continue
+        start, end = f"<!-- begin {name} -->\n", f"<!-- end {name} -->"
+        i, j = text.index(start) + len(start), text.index(end)
+        text = text[:i] + block + "\n" + text[j:]
+        wrote.append(name)
+    if not wrote:
+        return False
     partial = readme.with_suffix(".md.partial")
-    partial.write_text(text[:i] + block + "\n" + text[j:])
+    partial.write_text(text)
     partial.replace(readme)
-    print(f"wrote {readme}'s ladder")
+    print(f"wrote {readme}'s {' and '.join(wrote)}")
     return True
 
 

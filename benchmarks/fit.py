@@ -1,7 +1,8 @@
 """The one ``fit``: the rung it picks, its time and its errors, on targets of known truth.
 
-Cases: (1) the demo's marble cube, a target of the default profile model's own image (the fit
-should stay on that rung); (2) a per-channel Mitsuba 3 target of a skin1 cube, index-matched under
+Cases: (1) the demo's marble cube, a target of the default profile model's own image, fitted on
+that rung (behind its eta 1.5 the exact rung now sees the directional light, and ``auto`` would
+climb: a model's own image is no test of the choice); (2) a per-channel Mitsuba 3 target of a skin1 cube, index-matched under
 a directional light, where no half-space model is adequate (the fit should climb to the object's
 own shape); (3) the same target with a free image scale per channel (what an unknown exposure
 costs); (4) the Mitsuba target again with each rung forced (``model="tabulated"``, the cheapest,
@@ -77,8 +78,10 @@ def run(tier: str) -> dict:
         scene, marble, noise="shot:1e4", seed=1, n_samples=4 * s["n_samples"], progress=False
     )
     render = fitting.Render(n_samples=s["n_samples"])
-    first, t_first = _timed(target, scene, eta=1.5, render=render)
-    _, t_second = _timed(target, scene, eta=1.5, render=render)
+    # the profile rung on its own image (auto would judge it against exact transport through the
+    # boundary and climb: the model's own image is no test of that)
+    first, t_first = _timed(target, scene, eta=1.5, render=render, model="tabulated")
+    _, t_second = _timed(target, scene, eta=1.5, render=render, model="tabulated")
     out["profile_cube"] = {**_row(first, marble, t_first), "second_seconds": t_second}
     print("profile_cube", out["profile_cube"], flush=True)
 

@@ -735,7 +735,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--solver", default="lm", choices=("lm", "gauss_newton", "bfgs"))
         else:
             p.add_argument("--walkers", type=_positive_int(2), default=32)
-            p.add_argument("--steps", type=_positive_int(10), default=2000)
+            p.add_argument(
+                "--steps", type=_positive_int(10), default=2000,
+                help="the chain's first run; it goes on until 50 autocorrelation times long, at most 10x",
+            )  # fmt: skip
         p.set_defaults(run=runner)
 
     demo = sub.add_parser(
@@ -743,7 +746,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", default="demo_out")
     demo.add_argument("--size", type=_positive_int(16, 1024), default=64)
-    demo.add_argument("--steps", type=_positive_int(10), default=2000)
+    demo.add_argument(
+        "--steps", type=_positive_int(10), default=2000,
+        help="MCMC's first run; it goes on until 50 autocorrelation times long, at most 10x",
+    )  # fmt: skip
     demo.add_argument("--model", default=None, help=model_help)
     demo.set_defaults(run=_demo)
 

@@ -307,13 +307,17 @@ def sample(
     seed: int = 0,
     progress: bool = True,
     likelihood: str = "custom",
+    max_steps: int | None = None,
 ) -> MCMCResult:
     """Run emcee's ensemble sampler (``vectorize=True``) from ``start`` (n_walkers, p).
 
     ``log_prob``: (n, p) -> (n,) (e.g. a :class:`LogPosterior`).  ``names``: parameter names
     (``log_sigma_a[R]`` ... as in :class:`FitResult`), which decide the sigma-unit samples.
-    Burn-in is twice, thinning half the integrated autocorrelation time; a chain shorter than 50
-    of them warns (:class:`ChainTooShortWarning`).
+    The chain runs ``n_steps``, then on until it is 50 integrated autocorrelation times long
+    (emcee's own rule of thumb; with 10% to spare for the estimate's noise), at most
+    ``max_steps`` (default 10 x ``n_steps``; ``n_steps`` for a fixed length).  A chain that
+    reaches the cap still short warns (:class:`ChainTooShortWarning`), saying how long it
+    would need.  Burn-in is twice, thinning half the autocorrelation time.
     """
     start = np.asarray(start, np.float64)
     if start.ndim != 2:
@@ -325,21 +329,31 @@ def sample(
     if int(n_steps) != n_steps or n_steps < 10:
         raise ValueError(f"n_steps must be an integer >= 10, got {n_steps}")
     n_steps = int(n_steps)
+    max_steps = 10 * n_steps if max_steps is None else int(max_steps)
+    if max_steps < n_steps:
+        raise ValueError(f"max_steps must be >= n_steps ({n_steps}), got {max_steps}")
     rng = np.random.default_rng(seed)
     log_prob(start[:2])  # compile outside the timed run
     sampler = emcee.EnsembleSampler(n_walkers, ndim, log_prob, vectorize=True)
     # emcee draws its moves from a RandomState carried by the initial State: this seeds them
     moves_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
     t0 = time.perf_counter()
-    sampler.run_mcmc(emcee.State(start, random_state=moves_state), n_steps, progress=progress)
+    state = sampler.run_mcmc(emcee.State(start, random_state=moves_state), n_steps, progress=progress)
+    while True:
+        tau = np.asarray(sampler.get_autocorr_time(tol=0, quiet=True), np.float64)
+        tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(n_steps)
+        done = sampler.iteration
+        wanted = int(np.ceil(55 * tau_max))  # 50 times, and 10% for the estimate's own noise
+        if done >= wanted or done >= max_steps:
+            break
+        state = sampler.run_mcmc(state, min(wanted, max_steps) - done, progress=progress)
     seconds = time.perf_counter() - t0
-    tau = np.asarray(sampler.get_autocorr_time(tol=0, quiet=True), np.float64)
+    n_steps = sampler.iteration
     notes = []
-    tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(n_steps)
     if n_steps < 50 * tau_max:
         notes.append(
-            f"chain of {n_steps} steps is shorter than 50 autocorrelation times ({tau_max:.0f} steps): "
-            "the estimates are unreliable; run longer"
+            f"chain of {n_steps} steps (its cap, max_steps) is shorter than 50 autocorrelation times "
+            f"({tau_max:.0f} steps): the estimates are unreliable; run it with max_steps >= {wanted}"
         )
     burn = min(int(np.ceil(2 * tau_max)), n_steps // 2)
     thin = max(1, int(0.5 * np.nanmin(tau))) if np.all(np.isfinite(tau)) else 1
@@ -391,6 +405,7 @@ def mcmc(
     *,
     n_walkers: int = 32,
     n_steps: int = 5000,
+    max_steps: int | None = None,
     seed: int = 0,
     progress: bool = True,
     init_scale: float = 0.1,
@@ -402,7 +417,9 @@ def mcmc(
     emcee: :func:`log_posterior` then :func:`sample`.
 
     Walkers start in a Gaussian ball of ``init_scale`` times the Laplace standard deviation
-    around the estimate; ``seed`` seeds that ball and emcee's moves.  Where the fit carries the
+    around the estimate; ``seed`` seeds that ball and emcee's moves.  The chain runs ``n_steps``
+    and on until it is 50 autocorrelation times long, at most ``max_steps`` (default 10 x
+    ``n_steps``; :func:`sample`).  Where the fit carries the
     tables' correlated error (an offset C of the estimate over tables), the chain samples the
     noise's likelihood with each table's per-pixel variance and every sample is then widened by a
     draw of N(0, C) (``chain`` is the raw chain): in the likelihood, as the low-rank covariance of
@@ -422,6 +439,7 @@ def mcmc(
         seed=int(rng.integers(2**31)),
         progress=progress,
         likelihood=posterior.likelihood,
+        max_steps=max_steps,
     )
     chain = dataclasses.replace(chain, adequacy=result.adequacy)
     extra = None if result.table_error is None else result.table_error.get("covariance")

@@ -31,7 +31,7 @@ def test_benchmarks_smoke_tier(tmp_path):
         assert row["connected_relative_std"] > 0, name
         if row["variance_ratio"] is not None:
             assert min(row["variance_ratio"]) > 1, (name, row["variance_ratio"])
-    # the default profile model's own target: the fit stays on that rung
+    # the default profile model's own target, fitted on that rung
     assert records["fit"]["results"]["profile_cube"]["rung"] == "tabulated"
     # auto tries the cheapest rung first and ends on one it tried, and a forced rung is the one fitted
     rows = records["choice"]["results"]["skin1_cube_20mm"]["rows"]

@@ -133,7 +133,7 @@ def test_calibration_over_noise_seeds():
     target, result = first
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fitting.ChainTooShortWarning)
-        chain = fitting.mcmc(result, n_walkers=24, n_steps=800, seed=0, progress=False)
+        chain = fitting.mcmc(result, n_walkers=24, n_steps=800, max_steps=800, seed=0, progress=False)
     assert 0.2 < chain.acceptance_fraction < 0.7
     for key in ("sigma_a", "sigma_s"):
         ratio = np.asarray(chain.summary[key]["std"]) / result.stderr[key]
@@ -321,7 +321,7 @@ def test_mcmc_outputs(cube, tmp_path):
     _, prepared, clean = cube
     result = _quiet(clean, prepared)
     with pytest.warns(fitting.ChainTooShortWarning):
-        chain = fitting.mcmc(result, n_walkers=16, n_steps=40, progress=False)
+        chain = fitting.mcmc(result, n_walkers=16, n_steps=40, max_steps=40, progress=False)
     assert chain.likelihood == "compressed"
     # g free: a model without a table (the default tabulated model fixes g, and says so)
     with pytest.raises(ValueError, match="fit g with model='pbd'"):

@@ -40,6 +40,17 @@ def readme_commands() -> list[str]:
     return commands
 
 
+def test_readme_is_short_and_quotes_no_commit_or_issue():
+    """A newcomer's page: at most 120 lines, no commit hash and no issue number (their
+    provenance is docs/benchmarks.md's)."""
+    text = README.read_text()
+    assert len(text.splitlines()) <= 120
+    hashes = re.findall(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*[0-9])[0-9a-f]{7,40}\b", text)
+    assert not hashes, hashes
+    issues = re.findall(r"(?i)\bissues? \d+|#\d+\b", text)
+    assert not issues, issues
+
+
 def test_readme_shows_the_main_commands():
     commands = readme_commands()
     shown = {shlex.split(c)[1] for c in commands if c.startswith("bssrdf ")}

@@ -272,7 +272,11 @@ def radial_histogram(
     edges2 = np.append(edges2[:-1], np.inf)  # the last bin is open
     soa = np.ascontiguousarray(np.concatenate([samples, power], 1).T.astype(np.float32))
     # pixels walked in Z order: neighbours touch the same leaves, which then stay in cache
-    order = np.argsort(_morton(pixels, pixels.min(0), pixels.max(0)), kind="stable") if len(pixels) else np.arange(0)
+    order = (
+        np.argsort(_morton(pixels, pixels.min(0), pixels.max(0)), kind="stable")
+        if len(pixels)
+        else np.arange(0)
+    )
     pixels = pixels[order]
     out = np.zeros((len(pixels), bins.n_bins, 3))
     disk_count = np.zeros(len(pixels), np.int64)

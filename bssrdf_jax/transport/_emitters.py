@@ -8,15 +8,16 @@ sphere lamps, the rectangle lamps (unit radiance), then the environment: one slo
 
 How a path reaches each light (pbrt-v4's volumetric path tracer, in the walkers' terms):
 
-- delta lights (directional, point): next-event connections at every scattering vertex, only with
-  an index-matched boundary (a delta light cannot be reached through a smooth dielectric);
-- area lamps: where the path, outside the object, hits one (a lamp is black: it absorbs); with an
-  index-matched boundary also by next-event connections at every scattering vertex (a sphere by
-  its visible cone, a rectangle by area), the two combined by multiple importance sampling with
-  the power heuristic (Veach 1997), the phase function's density against the lamp's;
-- the environment: where the path escapes; a map with an index-matched boundary also by
-  next-event connections importance-sampled from the map (piecewise constant over the cells of
-  its bilinear grid, by luminance), again with MIS.  A constant environment is only picked up on
+- delta lights (directional, point): next-event connections at every scattering vertex: straight
+  shadow rays through an index-matched boundary, refracted connections through a smooth
+  dielectric (:mod:`._connect`);
+- area lamps: where the path, outside the object, hits one (a lamp is black: it absorbs); also by
+  next-event connections at every scattering vertex (index-matched: a sphere by its visible cone,
+  a rectangle by area; through a dielectric: a point uniform on the lamp's area, refracted), the
+  two combined by multiple importance sampling with the power heuristic (Veach 1997);
+- the environment: where the path escapes; a map also by next-event connections
+  importance-sampled from the map (piecewise constant over the cells of its bilinear grid, by
+  luminance), straight or refracted, again with MIS.  A constant environment is only picked up on
   escape (its next-event estimate would add noise for nothing).
 
 Lamps block the environment and one another.  Units: mm; densities in 1/sr.

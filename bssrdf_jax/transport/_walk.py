@@ -8,9 +8,10 @@ Fresnel reflectance's probability (total internal reflection included) or refrac
 weight 1 either way.  How each kind of light is reached is in :mod:`._emitters`: at eta = 1 by
 next-event connections at every scattering vertex (the transmittance along the shadow ray counts
 every in-mesh segment; lamps and an environment map combined with the path's own hits by MIS);
-through a smooth dielectric only by the paths that leave and hit a lamp or escape to the
-environment (the eta^2 radiance factors of entering and leaving cancel), so there a delta light
-cannot be reached at all.  A path of n scatterings that a medium of albedo
+through a smooth dielectric by the paths that leave and hit a lamp or escape to the environment
+(the eta^2 radiance factors of entering and leaving cancel: the walk's weights are in radiance /
+eta^2) and by refracted next-event connections through the boundary (:mod:`._connect`; delta
+lights by them alone, lamps and maps under MIS with the escapes).  A path of n scatterings that a medium of albedo
 alpha would weight alpha^n is drawn with probability alpha0^(n-1) (or alpha0^n for an escape), so
 its contribution at alpha is exactly (alpha / alpha0)^n times the tallied one: the walk keeps
 w_k = (alpha_k / alpha0)^n for every albedo node k and adds each contribution to all of them at
