@@ -10,6 +10,8 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 TIERS = ("smoke", "quick", "full")
@@ -85,3 +87,17 @@ def stamp(record: dict) -> str:
         f"*`python -m benchmarks.{record['benchmark']} --{record['tier']}` at commit {record['commit']}, "
         f"{record['date']}, {m['cores']} cores ({m['cpu']}), {record['wall_seconds']} s wall.*"
     )
+
+
+def coefficient_rows(result, truth) -> dict:
+    """Per coefficient of a fit of known ``truth``: relative errors, interval kinds and whether
+    each 95% interval (or bound) holds the truth (R, G, B)."""
+    row = {}
+    for key in ("sigma_a", "sigma_s"):
+        fitted = np.asarray(getattr(result.material, key), np.float64)
+        true = np.asarray(getattr(truth, key), np.float64)
+        row[f"{key}_error"] = (fitted / true - 1).tolist()
+        intervals = [result.intervals[f"{key}[{c}]"] for c in "RGB"]
+        row[f"{key}_kinds"] = [iv.kind for iv in intervals]
+        row[f"{key}_in_95"] = [bool(iv.contains(float(t))) for iv, t in zip(intervals, true, strict=True)]
+    return row

@@ -26,7 +26,7 @@ import bssrdf_jax as bj
 import data_synth
 import fitting
 
-from ._record import parse, write
+from ._record import coefficient_rows, parse, write
 
 SETTINGS = {
     "smoke": {
@@ -132,13 +132,7 @@ def fits(s) -> dict:
             warnings.simplefilter("ignore")
             result = fitting.fit(target, scene, eta=float(truth.eta))
         row = {"seconds": time.perf_counter() - t0, "target_seconds": target_seconds, "rung": result.rung}
-        for key in ("sigma_a", "sigma_s"):
-            fitted = np.asarray(getattr(result.material, key), np.float64)
-            true = np.asarray(getattr(truth, key), np.float64)
-            row[f"{key}_error"] = (fitted / true - 1).tolist()
-            intervals = [result.intervals[f"{key}[{c}]"] for c in "RGB"]
-            row[f"{key}_kinds"] = [iv.kind for iv in intervals]
-            row[f"{key}_in_95"] = [bool(iv.contains(float(t))) for iv, t in zip(intervals, true, strict=True)]
+        row.update(coefficient_rows(result, truth))
         out[name] = row
         print("fit", name, row, flush=True)
     return out

@@ -21,7 +21,7 @@ import bssrdf_jax as bj
 import data_synth
 import fitting
 
-from ._record import parse, write
+from ._record import coefficient_rows, parse, write
 
 SETTINGS = {
     "smoke": {"size": 12, "spp": 32, "mitsuba_spp": 32, "passes": 4, "fit_size": 0, "paths": 16},
@@ -104,13 +104,7 @@ def inverse(s) -> dict:
                 target, scene, model="own-shape", eta=1.5, tables=fitting.Tables(spp=s["paths"])
             )
         row = {"seconds": time.perf_counter() - t0}
-        for key in ("sigma_a", "sigma_s"):
-            fitted = np.asarray(getattr(result.material, key), np.float64)
-            true = np.asarray(getattr(truth, key), np.float64)
-            row[f"{key}_error"] = (fitted / true - 1).tolist()
-            intervals = [result.intervals[f"{key}[{c}]"] for c in "RGB"]
-            row[f"{key}_kinds"] = [iv.kind for iv in intervals]
-            row[f"{key}_in_95"] = [bool(iv.contains(float(t))) for iv, t in zip(intervals, true, strict=True)]
+        row.update(coefficient_rows(result, truth))
         out[light_name] = row
         print("inverse", light_name, row, flush=True)
     return out

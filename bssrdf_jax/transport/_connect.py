@@ -229,18 +229,24 @@ def _survives(row, sigma_t, u):
 
 
 @numba.njit(cache=True)
+def _toward(x, y, z, kind, qx, qy, qz):
+    """The unit direction from (x, y, z) toward the point q (kind 0), or q itself (kind 1: a
+    direction)."""
+    if kind == 1:
+        return qx, qy, qz
+    dx, dy, dz = qx - x, qy - y, qz - z
+    norm = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+    return dx * norm, dy * norm, dz * norm
+
+
+@numba.njit(cache=True)
 def _outside_clear(
     row, kind, qx, qy, qz, target_lamp, spheres, rects, eps, lower, upper, first, count, v0, e1, e2
 ):
     """Whether the ray from the exit point on toward the light meets neither the mesh nor a lamp
     other than ``target_lamp`` (-1: none) before it."""
     px, py, pz, d_out = row[9], row[10], row[11], row[4]
-    if kind == 0:
-        ox, oy, oz = qx - px, qy - py, qz - pz
-        norm = 1.0 / np.sqrt(ox * ox + oy * oy + oz * oz)
-        ox, oy, oz = ox * norm, oy * norm, oz * norm
-    else:
-        ox, oy, oz = qx, qy, qz
+    ox, oy, oz = _toward(px, py, pz, kind, qx, qy, qz)
     sx, sy, sz = px + eps * ox, py + eps * oy, pz + eps * oz
     t_mesh, _ = closest_hit(sx, sy, sz, ox, oy, oz, lower, upper, first, count, v0, e1, e2)
     if t_mesh < d_out * (1.0 - 1e-7):
@@ -298,12 +304,7 @@ def connect(
             m += 1
     if not walk or m >= out.shape[0]:
         return m
-    if kind == 0:
-        sx, sy, sz = qx - x, qy - y, qz - z
-        norm = 1.0 / np.sqrt(sx * sx + sy * sy + sz * sz)
-        sx, sy, sz = sx * norm, sy * norm, sz * norm
-    else:
-        sx, sy, sz = qx, qy, qz
+    sx, sy, sz = _toward(x, y, z, kind, qx, qy, qz)
     _, face = closest_hit(x, y, z, sx, sy, sz, lower, upper, first, count, v0, e1, e2)
     if face < 0:
         return m
