@@ -174,6 +174,17 @@ def _shadow(
 
 
 @numba.njit(cache=True)
+def _sample_map(cdf_rows, cdf_cells, state):
+    """A direction from the map's distribution (four uniforms): (dx, dy, dz, density 1/sr, state)."""
+    u1, state = _uniform(state)
+    u2, state = _uniform(state)
+    u3, state = _uniform(state)
+    u4, state = _uniform(state)
+    dx, dy, dz, pdf = env_sample(cdf_rows, cdf_cells, u1, u2, u3, u4)
+    return dx, dy, dz, pdf, state
+
+
+@numba.njit(cache=True)
 def _point_irradiance(row, eta):
     """Irradiance at the vertex, normal to the ray, of a unit-intensity point through the row's
     connection (:mod:`._connect`): 1 / ((d_out + d_in / eta) (d_out cos_t / cos_o + d_in cos_o /
@@ -299,11 +310,7 @@ def _refracted_next_events(
                 acc[j, k] += c * w[k]
     if env_kind == 2:
         u, state = _uniform(state)
-        u1, state = _uniform(state)
-        u2, state = _uniform(state)
-        u3, state = _uniform(state)
-        u4, state = _uniform(state)
-        lx, ly, lz, p_env = env_sample(env_cdf_rows, env_cdf_cells, u1, u2, u3, u4)
+        lx, ly, lz, p_env, state = _sample_map(env_cdf_rows, env_cdf_cells, state)
         if p_env > 0.0:
             c = alpha0 * _connected(
                 x, y, z, dx, dy, dz, 1, lx, ly, lz, -1, 0.0, 0.0, 0.0, p_env, sigma_t, g, eta, u, *geometry
@@ -576,11 +583,7 @@ def walk_pixels(
                             for k in range(n_nodes):
                                 acc[lamp_slot + j, k] += c * w[k]
                     if env_kind == 2:
-                        u1, state = _uniform(state)
-                        u2, state = _uniform(state)
-                        u3, state = _uniform(state)
-                        u4, state = _uniform(state)
-                        lx, ly, lz, p_env = env_sample(env_cdf_rows, env_cdf_cells, u1, u2, u3, u4)
+                        lx, ly, lz, p_env, state = _sample_map(env_cdf_rows, env_cdf_cells, state)
                         if p_env > 0.0:
                             transmit = _shadow(
                                 x, y, z, lx, ly, lz, np.inf, sigma_t, eps, spheres, rects,
