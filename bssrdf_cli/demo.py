@@ -24,24 +24,27 @@ def report_figure(path, target, fitted, exposure, corner_png):
     z = np.sum(fitted - target.image, axis=-1) / np.sqrt(np.where(variance > 0, variance, np.nan))
     z = np.where(mask, z, np.nan)
     limit = max(3.0, float(np.nanpercentile(np.abs(z), 99))) if np.any(mask) else 3.0
-    fig = plt.figure(figsize=(19, 5.6))
-    grid = fig.add_gridspec(1, 4, width_ratios=[1, 1, 1.2, 1.45], wspace=0.08)
+    # the images in a row, the corner plot below at full width (readable labels and ticks)
+    corner = plt.imread(corner_png)
+    corner_height = 13.5 * corner.shape[0] / corner.shape[1]
+    fig = plt.figure(figsize=(13.5, 4.6 + corner_height))
+    grid = fig.add_gridspec(2, 3, height_ratios=[4.6, corner_height], wspace=0.08, hspace=0.06)
     for k, (image, title) in enumerate(((target.image, "target"), (fitted, "least-squares fit"))):
-        ax = fig.add_subplot(grid[k])
+        ax = fig.add_subplot(grid[0, k])
         ax.imshow(io.srgb_encode(image * 2.0**exposure), interpolation="nearest")
-        ax.set_title(title, fontsize=13)
+        ax.set_title(title, fontsize=14)
         ax.set_axis_off()
-    ax = fig.add_subplot(grid[2])
+    ax = fig.add_subplot(grid[0, 2])
     shown = ax.imshow(z, cmap="RdBu_r", vmin=-limit, vmax=limit, interpolation="nearest")
-    ax.set_title("(fit - target) / noise std", fontsize=13)
+    ax.set_title("(fit - target) / noise std", fontsize=14)
     ax.set_axis_off()
     fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.02, label="z-score")
-    ax = fig.add_subplot(grid[3])
-    ax.imshow(plt.imread(corner_png))
-    ax.set_title("posterior (MCMC), truth marked", fontsize=13)
+    ax = fig.add_subplot(grid[1, :])
+    ax.imshow(corner, interpolation="lanczos")
+    ax.set_title("posterior (MCMC, mm^-1): 16/50/84% dashed, truth in blue", fontsize=14)
     ax.set_axis_off()
     with io.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        fig.savefig(tmp, dpi=100, bbox_inches="tight", format="png")
     plt.close(fig)
     return Path(path)
 
@@ -49,8 +52,8 @@ def report_figure(path, target, fitted, exposure, corner_png):
 def run_demo(
     out: Path,
     size: int = 64,
-    steps: int = 2000,
-    walkers: int = 32,
+    steps: int = 500,
+    walkers: int = 16,
     fit_samples: int = 65536,
     target_samples: int = 262144,
     model=None,
@@ -109,26 +112,25 @@ def run_demo(
     figure = report_figure(out / "report.png", target, fitted, exposure, out / "corner.png")
 
     rows = []
-    for key in ("sigma_a", "sigma_s"):
-        for c, channel in enumerate("RGB"):
-            true = float(np.asarray(getattr(truth, key))[c])
-            ls = float(np.asarray(getattr(result.material, key))[c])
-            se = float(result.stderr[key][c])
-            q16, q50, q84 = (chain.summary[key][q][c] for q in ("q16", "q50", "q84"))
-            rows.append(
-                {
-                    "coefficient": f"{key}[{channel}]",
-                    "true": true,
-                    "least_squares": ls,
-                    "stderr": se,
-                    "mcmc_median": q50,
-                    "mcmc_q16": q16,
-                    "mcmc_q84": q84,
-                    "mcmc_std": chain.summary[key]["std"][c],
-                    "relative_error": ls / true - 1.0,
-                    "covered_68": bool(q16 <= true <= q84),
-                }
-            )
+    for answer in fitting.answers(result, chain):
+        key, c = answer.name[:-3], "RGB".index(answer.name[-2])
+        true = float(np.asarray(getattr(truth, key))[c])
+        rows.append(
+            {
+                **answer.to_dict(),
+                "true": true,
+                "stderr": float(result.stderr[key][c]),
+                "relative_error": answer.estimate / true - 1.0,
+                "in_95": answer.contains(true),
+                "in_chain_95": answer.chain_contains(true),
+            }
+        )
+    checks = {
+        "the model explains the image (goodness of fit)": result.adequacy.verdict == "consistent",
+        "the chain is long enough (>= 50 autocorrelation times)": not chain.warnings,
+        "the chain and the profile intervals agree on every coefficient": all(r["agree"] for r in rows),
+        "the fit converged": bool(result.converged),
+    }
     report = {
         "truth": TRUTH,
         "size": size,
@@ -145,38 +147,49 @@ def run_demo(
             "warnings": chain.warnings,
         },
         "table": rows,
+        "checks": checks,
         "stages_seconds": {**stages, "report": time.perf_counter() - t0},
         "total_seconds": time.perf_counter() - t_start,
     }
     io.write_json(out / "report.json", report)
+    failed = [name for name, ok in checks.items() if not ok]
     lines = [
         f"# bssrdf demo: {TRUTH} cube, {size}x{size}",
         "",
-        f"Target: this renderer with independent surface samples ({target_samples}) and shot noise (2e4 photons",
-        f"per unit radiance); fit: {fit_samples} samples. Units mm^-1. Total {report['total_seconds']:.0f} s.",
+        "All checks passed." if not failed else f"{len(failed)} check(s) failed: " + "; ".join(failed) + ".",
         "",
-        "| coefficient | true | least squares ± stderr | MCMC median [16%, 84%] | rel. error | in 68% |",
-        "|---|---|---|---|---|---|",
+        "| coefficient (mm^-1) | true | estimate | 95% interval | truth inside | MCMC median [95%] | agree |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        low = "-inf" if r["low95"] is None else f"{r['low95']:.4g}"
+        high = "inf" if r["high95"] is None else f"{r['high95']:.4g}"
+        kind = "" if r["kind"] == "interval" else f" ({r['kind']})"
         lines.append(
-            f"| {r['coefficient']} | {r['true']:.4g} | {r['least_squares']:.4g} ± {r['stderr']:.2g} | "
-            f"{r['mcmc_median']:.4g} [{r['mcmc_q16']:.4g}, {r['mcmc_q84']:.4g}] | {100 * r['relative_error']:+.2f}% | "
-            f"{'yes' if r['covered_68'] else 'no'} |"
+            f"| {r['name']} | {r['true']:.4g} | {r['estimate']:.4g} | [{low}, {high}]{kind} | "
+            f"{'yes' if r['in_95'] else 'no'} | {r['chain_median']:.4g} [{r['chain_low95']:.4g}, {r['chain_high95']:.4g}] | "
+            f"{'yes' if r['agree'] else 'no: ' + r['why']} |"
         )
+    inside = sum(r["in_95"] for r in rows)
     lines += [
         "",
-        f"MCMC acceptance {chain.acceptance_fraction:.2f}, autocorrelation time "
-        f"{np.max(chain.autocorr_time):.0f} steps, burn-in {chain.burn_in}, thin {chain.thin}.",
-        f"{sum(r['covered_68'] for r in rows)} of {len(rows)} 68% intervals contain the truth (about 4 of 6 is "
-        "what calibrated intervals give; 2 to 6 are all common). The intervals carry the target's shot noise "
-        + (
-            "and the fit renderer's own error from its finite surface samples (estimated from re-preparations)."
-            if result.renderer_error is not None
-            else "(the fit renderer's own error from its finite surface samples was too small to matter here)."
-        ),
+        f"{inside} of {len(rows)} 95% intervals hold the truth (calibrated intervals miss about one in twenty).",
+        "",
+        "Checks:",
+        *[f"- [{'x' if ok else ' '}] {name}" for name, ok in checks.items()],
         "",
         f"Goodness of fit ({result.model.name}): {result.adequacy.message}.",
+        f"Target: this renderer with independent surface samples ({target_samples}) and shot noise (2e4 photons "
+        f"per unit radiance); fit: {fit_samples} samples"
+        + (
+            ", its own sampling error in the likelihood (from re-preparations)."
+            if result.renderer_error is not None
+            else " (its own sampling error too small to matter here)."
+        ),
+        f"MCMC: {walkers} walkers x {chain.chain.shape[0]} steps, acceptance {chain.acceptance_fraction:.2f}, "
+        f"autocorrelation time {np.max(chain.autocorr_time):.0f} steps, burn-in {chain.burn_in}, thin {chain.thin}.",
+        f"Total {report['total_seconds']:.0f} s (fit {fit_seconds:.0f} s incl. preparation and compile, MCMC "
+        f"{stages['mcmc_incl_compile']:.0f} s).",
         *[f"- warning: {w}" for w in result.warnings + chain.warnings],
         "",
         f"![target, fit, residual z-score and posterior]({figure.name})",

@@ -736,7 +736,7 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             p.add_argument("--walkers", type=_positive_int(2), default=32)
             p.add_argument(
-                "--steps", type=_positive_int(10), default=2000,
+                "--steps", type=_positive_int(10), default=1000,
                 help="the chain's first run; it goes on until 50 autocorrelation times long, at most 10x",
             )  # fmt: skip
         p.set_defaults(run=runner)
@@ -747,7 +747,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo_out")
     demo.add_argument("--size", type=_positive_int(16, 1024), default=64)
     demo.add_argument(
-        "--steps", type=_positive_int(10), default=2000,
+        "--steps", type=_positive_int(10), default=500,
         help="MCMC's first run; it goes on until 50 autocorrelation times long, at most 10x",
     )  # fmt: skip
     demo.add_argument("--model", default=None, help=model_help)

@@ -5,7 +5,8 @@ transport in the object's own shape, the regions of a layered object) and return
 :class:`FitResult`: the coefficients, Laplace errors, intervals from the profile likelihood (a
 bound, or "unconstrained", where the image does not tell), the adequacy verdict, the
 identifiability report, and what each rung cost and scored.  ``mcmc(result)`` samples its posterior
-with emcee (:class:`MCMCResult`, with diagnostics).  Options travel in groups: :class:`Solver`,
+with emcee (:class:`MCMCResult`, with diagnostics); ``answers(result, chain)`` puts the two side
+by side per coefficient and says where they disagree.  Options travel in groups: :class:`Solver`,
 :class:`Render` (the profile rungs), :class:`Tables` (the exact rungs).
 
 Helpers: ``renderer_error(result, scenes)`` and ``model_discrepancy(result)`` (low-rank terms for
@@ -15,6 +16,7 @@ with any ``concurrent.futures.Executor`` (a ``dask.distributed.Client``'s for a 
 """
 
 from ._adequacy import Adequacy
+from ._answers import Answer, answers
 from ._discrepancy import ModelDiscrepancy, model_discrepancy
 from ._fit import EXACT, MODEL_CHOICES, fit
 from ._intervals import Interval
@@ -39,6 +41,7 @@ __all__ = [
     "SOLVERS",
     "TABLE_RELATIVE_STD",
     "Adequacy",
+    "Answer",
     "ChainTooShortWarning",
     "FitResult",
     "IdentifiabilityWarning",
@@ -52,6 +55,7 @@ __all__ = [
     "RendererError",
     "Solver",
     "Tables",
+    "answers",
     "fit",
     "log_posterior",
     "mcmc",

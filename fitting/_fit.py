@@ -366,7 +366,7 @@ class _Outcome:
     drawn: tuple | None = None  # per target the N independent tables pooled (the tables' error)
 
 
-def _assess(problem, theta, targets):
+def _assess(problem, theta, targets, expected=None):
     lap = laplace(problem, theta)
     data = np.concatenate(
         [
@@ -381,6 +381,7 @@ def _assess(problem, theta, targets):
         problem.noise_known,
         relative_rms,
         [floored_mask(t) for t in targets],
+        expected,
     )
     return lap, verdict
 
@@ -437,12 +438,13 @@ def _profile_rung(targets, scenes, model, coefficients, scale, start, solver, re
     if not np.all(np.isfinite(theta)):
         raise FloatingPointError(f"the {solver.name} solver produced non-finite parameters; try solver='lm'")
     notes = []
-    error = low_rank[0]
+    error = expected = low_rank[0]
     if render.renderer_error == "auto" and problem.noise_known:
         if all(isinstance(s, bj.Scene) for s in scenes):
             estimated = estimate_renderer_error(
                 problem, theta, scenes, render.error_preparations, progress=progress
             )
+            expected = estimated  # in the residuals whether or not it moves the intervals
             if estimated.matters:
                 error = estimated
                 problem = build_problem(
@@ -453,7 +455,7 @@ def _profile_rung(targets, scenes, model, coefficients, scale, start, solver, re
                 "the intervals omit the binned renderer's own sampling error (it needs re-preparations: "
                 "pass the Scene, or Render(renderer_error=fitting.renderer_error(...)))"
             )
-    lap, verdict = _assess(problem, theta, targets)
+    lap, verdict = _assess(problem, theta, targets, expected)
     return _Outcome(
         bound.name, problem, theta, lap, verdict, notes, renderables, converged, steps, time.perf_counter() - t0,
         model=bound, renderer_error=error, discrepancy=render.discrepancy,

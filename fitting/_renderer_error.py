@@ -40,6 +40,13 @@ class RendererError:
         spread_sigma: (p,) sqrt(diag C) over the noise's posterior standard deviation.
         names: parameter names; n_preparations: the preparations C was estimated from;
         seconds: the time they and their renders took.
+        chi2_excess, chi2_excess_std: what the error's part outside the Jacobian's span (which
+            moves no estimate, so C leaves it out) adds to chi^2 of the weighted residuals in
+            expectation, and its spread for one renderer (the fit's own preparation is one draw;
+            with the estimate's own noise): the adequacy verdict expects it.  (Not seen: the
+            renderer's bias at few samples, about half its variance again at 1,024 samples.)
+        pair_excess: the same for the sum of products of neighbouring residuals (the verdict's
+            structure test; the error is correlated across pixels).
     """
 
     factors: tuple
@@ -48,6 +55,9 @@ class RendererError:
     names: list
     n_preparations: int
     seconds: float
+    chi2_excess: float = 0.0
+    chi2_excess_std: float = 0.0
+    pair_excess: float = 0.0
 
     @property
     def matters(self) -> bool:
@@ -56,9 +66,10 @@ class RendererError:
         return bool(np.max(self.spread_sigma, initial=0.0) > 0.2)
 
 
-def error_from_covariance(problem, jac, covariance, n, seconds) -> RendererError:
+def error_from_covariance(problem, jac, covariance, n, seconds, deviations=None) -> RendererError:
     """The :class:`RendererError` of parameter covariance C for ``problem`` (weighted Jacobian
-    ``jac``): the factors U of its residual covariance, V = J L with L L^T = C."""
+    ``jac``): the factors U of its residual covariance, V = J L with L L^T = C.  ``deviations``:
+    (m, n_residuals) the weighted renders' deviations from their mean, for the verdict's excess."""
     v = jac @ psd_root(covariance)
     factors, row = [], 0
     for renderable, select, weight in zip(problem.renderables, problem.select, problem.weight, strict=True):
@@ -70,10 +81,30 @@ def error_from_covariance(problem, jac, covariance, n, seconds) -> RendererError
         image[pixel_rows(renderable)[np.asarray(select)]] = block
         factors.append(image.reshape(height, width, 3, -1))
     noise_sigma = np.sqrt(np.diag(np.linalg.pinv(jac.T @ jac)))
+    excess = (0.0, 0.0, 0.0) if deviations is None else _verdict_excess(problem, jac, deviations)
     return RendererError(
         tuple(factors), covariance, np.sqrt(np.diag(covariance)) / np.maximum(noise_sigma, 1e-300),
-        list(problem.names), int(n), float(seconds),
+        list(problem.names), int(n), float(seconds), *excess,
     )  # fmt: skip
+
+
+def _verdict_excess(problem, jac, deviations):
+    """(chi2 excess, its spread for one draw, neighbour-pair excess) of the renderer's error outside
+    J's span, from m >= 3 weighted deviations about their mean (unbiased: / (m - 1))."""
+    m = deviations.shape[0]
+    outside = deviations - (jac @ (np.linalg.pinv(jac) @ deviations.T)).T
+    per_draw = np.sum(outside**2, axis=1) * m / (m - 1)  # each unbiased (deviations about their mean)
+    pairs = []
+    for draw in outside:
+        total = 0.0
+        for image in problem.residual_images(draw):
+            for a, b in ((image[:, :-1], image[:, 1:]), (image[:-1], image[1:])):
+                both = np.isfinite(a) & np.isfinite(b)
+                total += float(np.sum(a[both] * b[both]))
+        pairs.append(total)
+    # the fit's own preparation is one more draw: its excess spreads as one draw's, plus the mean's
+    spread = float(np.std(per_draw, ddof=1) * np.sqrt(1.0 + 1.0 / m))
+    return float(per_draw.mean()), spread, float(np.sum(pairs) / (m - 1))
 
 
 def estimate_renderer_error(problem, theta, scenes, n_preparations: int = 8, seed: int = 1_000_003,
@@ -116,7 +147,9 @@ def estimate_renderer_error(problem, theta, scenes, n_preparations: int = 8, see
     deviations -= deviations.mean(axis=0)
     shifts = (np.linalg.pinv(jac) @ deviations.T).T
     covariance, _ = shift_covariance(jac, shifts)
-    return error_from_covariance(problem, jac, covariance, n_preparations, time.perf_counter() - start)
+    return error_from_covariance(
+        problem, jac, covariance, n_preparations, time.perf_counter() - start, deviations=deviations
+    )
 
 
 def renderer_error(

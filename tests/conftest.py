@@ -21,7 +21,44 @@ import pytest
 SLOW_REPORT_SECONDS = 20.0
 
 
+_NUMBA_KERNELS = {  # warm-up group -> (package folder, a kernel whose cache index says it is compiled)
+    "walk": ("transport", "_walk.walk_pixels-*.nbi"),
+    "layered": ("transport", "_layered_walk.walk_layered_pixels-*.nbi"),
+    "prepare": ("scene", "_histogram._walk-*.nbi"),
+}
+
+
+def _warm_numba_kernels(config):
+    """On the xdist controller, before the workers start: compile the numba kernels not yet in
+    their on-disk cache, the groups side by side (tests/_warm_numba.py), so that each compiles
+    once rather than in both workers at once (a cold run's walk compiled for 26 s per worker)."""
+    workers = getattr(config.option, "numprocesses", None)
+    if hasattr(config, "workerinput") or not workers or workers in (0, 1, "0", "1"):
+        return
+    package = Path(config.rootpath) / "bssrdf_jax"
+    cold = [
+        group
+        for group, (folder, pattern) in _NUMBA_KERNELS.items()
+        if not any((package / folder / "__pycache__").glob(pattern))
+    ]
+    script = Path(__file__).with_name("_warm_numba.py")
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(config.rootpath), os.environ.get("PYTHONPATH", "")]),
+    }
+    # two processes for two cores: the walk (the longest compile) beside the others
+    batches = [[g for g in cold if g == "walk"], [g for g in cold if g != "walk"]]
+    running = [
+        subprocess.Popen([sys.executable, str(script), *batch], cwd=config.rootpath, env=env)
+        for batch in batches
+        if batch
+    ]
+    for process in running:
+        process.wait()  # a failure here shows again, with its traceback, in the tests that walk
+
+
 def pytest_configure(config):
+    _warm_numba_kernels(config)
     setting = os.environ.get("BSSRDF_JAX_COMPILATION_CACHE")
     if setting is None or setting.lower() not in ("0", "off", "false", "no", ""):
         folder = Path(setting) if setting else Path(config.rootpath) / ".pytest_cache" / "jax-compilation"

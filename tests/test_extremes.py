@@ -133,9 +133,11 @@ def test_profile_quantities_on_the_grid(x64, name):
 
 
 # the tabulated model's x64 Jacobian program takes ~40 s to trace and compile: its derivatives are
-# checked in the default tier by test_tabulated.py (g = 0.9), at these spots in the slow tier
+# checked in the default tier through its rendered pixels at the spots (test_render_and_fit_residual_on_the_grid),
+# its quantities here in the slow tier (pbd's too, ~20 s)
 @pytest.mark.parametrize(
-    "name", [pytest.param(n, marks=pytest.mark.slow) if n == "tabulated" else n for n in bj.models.MODELS]
+    "name",
+    [pytest.param(n, marks=pytest.mark.slow) if n in ("tabulated", "pbd") else n for n in bj.models.MODELS],
 )
 def test_profile_quantities_at_the_extremes(x64, name):
     for model, grid in _media(name, SPOTS):

@@ -72,6 +72,7 @@ def test_other_solvers(cube, solver):
     assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.01
 
 
+@pytest.mark.slow
 def test_diverging_solver_raises_clearly(cube):
     _, prepared, clean = cube
     init = bj.Material(np.asarray(TRUTH.sigma_a) * 20, np.asarray(TRUTH.sigma_s) / 4, 0.0, 1.3)
@@ -83,6 +84,7 @@ def test_diverging_solver_raises_clearly(cube):
         assert np.max(np.abs(_rel(result.material, TRUTH))) < 0.01
 
 
+@pytest.mark.slow
 def test_several_views_share_one_material():
     preps = [
         bj.prepare(
@@ -233,6 +235,7 @@ def test_low_rank_covariance_whitening_and_compression_equal_the_dense_algebra(x
     assert np.min(np.array(unweighted) - np.array(dense)) > 0.1
 
 
+@pytest.mark.slow
 def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
     """With V = J L in the span of the Jacobian the optimum stays and the Laplace covariance is
     (J^T J)^-1 + C exactly (Woodbury); C from 4 re-preparations."""
@@ -259,6 +262,24 @@ def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
     auto = _quiet(target, scene, model="tabulated", init=TRUTH, render=fitting.Render(n_samples=1024))
     assert auto.renderer_error is not None and auto.renderer_error.n_preparations == 4
     assert np.all(np.diag(auto.covariance) > np.diag(plain.covariance))
+
+
+def test_verdict_expects_the_renderers_own_error_that_an_independent_preparation_shows():
+    """A coarse renderer (8,192 samples) fitting a fine target (262,144): the renderer's error
+    outside the Jacobian's span, estimated from 4 re-preparations, is what chi^2 of the
+    weighted residuals of the fit's own (independent) preparation exceeds its dof by (the excess
+    measured on the fit itself, an independent draw); the verdict expects it.  (At 1,024 samples
+    the renderer is biased as well, by half its variance again, which re-preparations cannot see:
+    measured against 1,048,576 samples, docs/validation.md.)"""
+    scene = data_synth.scenes.cube(size=20)
+    target = data_synth.make_target(scene, TRUTH, noise="shot:1e5", seed=3, n_samples=262144, progress=False)
+    result = _quiet(target, scene, model="tabulated", init=TRUTH, render=fitting.Render(n_samples=8192))
+    error, verdict = result.renderer_error, result.adequacy
+    assert error is not None and error.chi2_excess_std < 0.5 * error.chi2_excess
+    assert verdict.reduced_chi2 > 1.5  # the renderer's error dominates chi^2 here (noise alone: 1 +- 0.07)
+    # chi^2 - dof against the excess predicted, within 3 of its spread (one draw's, the estimate's, chi^2's)
+    assert abs(verdict.chi2_z) < 3, verdict.message
+    assert verdict.verdict == "consistent" and "with the renderer's own error" in verdict.message
 
 
 def test_noise_correction_rule_compares_squared_bias_with_added_variance():
@@ -323,13 +344,26 @@ def test_mcmc_outputs(cube, tmp_path):
     with pytest.warns(fitting.ChainTooShortWarning):
         chain = fitting.mcmc(result, n_walkers=16, n_steps=40, max_steps=40, progress=False)
     assert chain.likelihood == "compressed"
+    assert chain.chain.shape == (40, 16, 6)
+    assert chain.samples["sigma_a"].shape[1] == 3
+    path = chain.save(tmp_path / "chain.npz")
+    assert np.load(path)["chain"].shape == (40, 16, 6)
+    png = chain.corner_plot(tmp_path / "corner.png", truth=TRUTH)
+    assert png.stat().st_size > 1000
     # g free: a model without a table (the default tabulated model fixes g, and says so)
     with pytest.raises(ValueError, match="fit g with model='pbd'"):
         fitting.fit(clean, prepared, free=("sigma_a", "sigma_s", "g"), model="tabulated")
-    # auto picks pbd for a free g; a closed-form model fits it here (pbd's program is costlier to compile)
+    # auto picks pbd for a free g
     from fitting._fit import _plan
 
     assert _plan("auto", prepared, ("sigma_a", "sigma_s", "g"))[0][1].name == "pbd"
+
+
+@pytest.mark.slow
+def test_free_g_fits_and_its_chain_is_not_compressed(cube):
+    """A closed-form model fits g (pbd's program is costlier to compile); its chain cannot use the
+    compressed likelihood, and says so."""
+    _, prepared, clean = cube
     with_g = _quiet(
         clean,
         prepared,
@@ -340,12 +374,6 @@ def test_mcmc_outputs(cube, tmp_path):
     assert with_g.rung == "better_dipole" and with_g.names[-1] == "atanh_g"
     with pytest.raises(ValueError, match="compress=True needs"):
         fitting.mcmc(with_g, compress=True, progress=False)
-    assert chain.chain.shape == (40, 16, 6)
-    assert chain.samples["sigma_a"].shape[1] == 3
-    path = chain.save(tmp_path / "chain.npz")
-    assert np.load(path)["chain"].shape == (40, 16, 6)
-    png = chain.corner_plot(tmp_path / "corner.png", truth=TRUTH)
-    assert png.stat().st_size > 1000
 
 
 def test_albedo_near_one_is_a_bound_and_low_albedo_an_interval():
@@ -369,6 +397,7 @@ def test_albedo_near_one_is_a_bound_and_low_albedo_an_interval():
             assert any("sigma_a[R] <" in note for note in result.identifiability)
 
 
+@pytest.mark.slow
 def test_uniform_lighting_warns_about_the_mean_free_path():
     """A thick sphere under a constant environment: the image fixes the albedo, hardly the scale,
     and the fit says so (a poorly constrained combination); its profile intervals hold the truth."""
@@ -419,6 +448,7 @@ def test_direct_and_tabulated_single_scattering_fit_alike(cube):
         fitting.Render(single_intervals=1)
 
 
+@pytest.mark.slow
 def test_the_natural_jit_code_works_with_every_model(cube):
     """``jax.jit(lambda p: render(prepared, Material(exp p, exp p, 0.0, 1.3)))``: g and eta
     given as constants stay constants under jit, so the tabulated model (the default) binds to

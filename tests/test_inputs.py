@@ -57,6 +57,7 @@ def test_traced_eta_mismatch_is_a_runtime_error(sphere):
             jax.block_until_ready(render(bj.Material(truth.sigma_a, truth.sigma_s, 0.0, 1.5)))
 
 
+@pytest.mark.slow
 def test_linear_form_refuses_other_materials(sphere):
     _, prepared, truth, _ = sphere
     table = bj.tabulate_single_scattering(prepared, 0.0, 16)
@@ -100,6 +101,7 @@ def test_fit_refuses_what_it_cannot_use(sphere):
         fitting.fit(nan_std, prepared)
 
 
+@pytest.mark.slow
 def test_mcmc_samples_the_problem_that_was_fitted(sphere):
     _, prepared, truth, clean = sphere
     only_s = fitting.fit(clean, prepared, init=truth, free=("sigma_s",))

@@ -140,32 +140,40 @@ def test_cli_models_are_the_library_models(capsys):
     assert "--model must be one of jensen2001, better_dipole, pbd" in capsys.readouterr().err
 
 
-def test_cli_own_shape_render_and_fit(tmp_path, capsys):
-    """--model own-shape: render traces path tables; fit recovers skin1 from a Mitsuba target."""
-    pytest.importorskip("mitsuba")
+def test_cli_own_shape_render_and_its_options(tmp_path, capsys):
+    """--model own-shape: render traces path tables (index-matched, and behind eta 1.4 under the
+    default directional light by refracted connections); fit's exact-rung options are checked
+    before any work."""
     image = tmp_path / "own.exr"
     args = ["render", "--model", "own-shape", "--material", "skin1", "--eta", "1", "--size", "12"]
     assert main([*args, "--paths", "16", "--out", str(image)]) == 0
     assert image.exists()
     assert main([*args, "--terms", "single", "--out", str(image)]) == 2
     assert "apply to profile models" in capsys.readouterr().err
-    # behind eta 1.4 under the default directional light: reached by refracted connections
     dielectric = tmp_path / "dielectric.exr"
-    args = [
-        "render",
-        "--model",
-        "own-shape",
-        "--material",
-        "skin1",
-        "--eta",
-        "1.4",
-        "--size",
-        "12",
-        "--paths",
-        "16",
-    ]
-    assert main([*args, "--out", str(dielectric)]) == 0
+    args = ["render", "--model", "own-shape", "--material", "skin1", "--eta", "1.4", "--size", "12"]
+    assert main([*args, "--paths", "16", "--out", str(dielectric)]) == 0
     assert io.read_image(dielectric).max() > 0
+    target = tmp_path / "skin"
+    synth = ["synth", "--scene", "cube", "--material", "skin1", "--eta", "1", "--size", "12"]
+    assert main([*synth, "--samples", "1024", "--noise", "shot:1e5", "--out", str(target)]) == 0
+    out = tmp_path / "fit.json"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", str(target), "--model", "own-shape", "--table-error", "2", "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert main(["fit", str(target), "--model", "pbd", "--table-error", "3", "--out", str(out)]) == 2
+    assert "applies to the exact rungs" in capsys.readouterr().err
+    args = ["fit", str(target), "--model", "own-shape", "--paths", "32", "--max-paths", "16"]
+    assert main([*args, "--out", str(out)]) == 2  # fewer than --paths 32
+    assert "Tables.max_spp must be None or an integer >= spp (32), got 16" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_cli_own_shape_fit(tmp_path):
+    """fit --model own-shape from a Mitsuba target: the exact rung, its six intervals, and
+    --table-error 0 (no table error in the likelihood)."""
+    pytest.importorskip("mitsuba")
     target = tmp_path / "skin"
     synth = ["synth", "--backend", "mitsuba", "--scene", "cube", "--material", "skin1", "--eta", "1"]
     synth += ["--size", "12", "--spp", "64", "--passes", "4", "--noise", "shot:1e5", "--out", str(target)]
@@ -176,13 +184,6 @@ def test_cli_own_shape_render_and_fit(tmp_path, capsys):
     summary = json.loads(out.read_text())
     assert summary["rung"] == "own-shape" and summary["rungs"][-1]["name"] == "own-shape"
     assert summary["table_error"] is None and len(summary["intervals"]) == 6
-    with pytest.raises(SystemExit) as exit_info:
-        main(["fit", str(target), "--model", "own-shape", "--table-error", "2", "--out", str(out)])
-    assert exit_info.value.code == 2
-    assert main(["fit", str(target), "--model", "pbd", "--table-error", "3", "--out", str(out)]) == 2
-    assert "applies to the exact rungs" in capsys.readouterr().err
-    assert main([*args, "--max-paths", "16", "--out", str(out)]) == 2  # fewer than --paths 32
-    assert "Tables.max_spp must be None or an integer >= spp (32), got 16" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -247,6 +248,7 @@ def test_cli_own_shape_recovery_and_pooled_tables(tmp_path):
     np.testing.assert_allclose(reported, te["pooled"][te["pooled"]["chosen"]], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_cli_layered_render_synth_fit(tmp_path, capsys):
     """--layers: a built-in layered object rendered (exact walk), synthesised with the paths
     backend, and one region fitted with the others known; bad usage in one line."""
@@ -308,6 +310,7 @@ def test_cli_layered_render_synth_fit(tmp_path, capsys):
     assert "regions[0].material needs sigma_s" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_planar_layer_render_and_fit(tmp_path, capsys):
     """--layer MATERIAL:THICKNESS_MM: the two-layer diffusion model renders (darker than the base
     alone in blue, where skin1 absorbs more) and fits the medium under the layer; bad usage in
@@ -341,6 +344,7 @@ def test_cli_planar_layer_render_and_fit(tmp_path, capsys):
     assert "--layers/--free are exact regions" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_synth_and_render_with_the_incidence_model(tmp_path):
     """--model tabulated_incidence: synth and render prepare its incidence split themselves
     (shipped tables, g = 0, eta 1.3), and the render records the model."""

@@ -191,7 +191,7 @@ def _small_sphere_prepared():
     return bj.prepare(scene, eta=1.3, n_samples=1024, n_bins=24, n_single_nodes=6, chunk=16, progress=False)
 
 
-@pytest.mark.parametrize("mode", ["binned", "exact"])
+@pytest.mark.parametrize("mode", ["binned", pytest.param("exact", marks=pytest.mark.slow)])
 def test_pixel_gradients_match_finite_differences(mode, x64):
     prep = _small_sphere_prepared()
     sigma_a = np.array([0.05, 0.2, 0.6])
@@ -206,6 +206,7 @@ def test_pixel_gradients_match_finite_differences(mode, x64):
     assert_coefficient_gradients(pixel_sum, sigma_a, sigma_s)
 
 
+@pytest.mark.slow
 def test_jacfwd_and_vmap_over_materials(marble_cube):
     m, prep = marble_cube
 

@@ -97,7 +97,13 @@ def test_table_refuses_what_it_was_not_made_for(scenes):
         bj.tabulate_single_scattering(no_single, 0.0)
 
 
-@pytest.mark.parametrize("model", bj.profiles.MODELS)
+@pytest.mark.parametrize(
+    "model",
+    [
+        m if m == bj.models.DEFAULT_MODEL else pytest.param(m, marks=pytest.mark.slow)
+        for m in bj.profiles.MODELS
+    ],
+)
 def test_linear_form_reproduces_the_binned_render(scenes, model):
     prep = scenes["environment"]  # its mirror reflection is the constant term
     # (g = 0.5 at eta 1.3: a shipped half-space table; another g would tabulate one, ~80 s)

@@ -140,6 +140,7 @@ def test_gradients_match_finite_differences(x64):
             )
 
 
+@pytest.mark.slow
 def test_forward_scattering_table_and_gradients(x64):
     """g = 0.9 (a small walk: its derivatives, not its accuracy)."""
     settings = dataclasses.replace(tab.TableSettings(), n_photons=20_000)
@@ -161,6 +162,7 @@ def test_forward_scattering_table_and_gradients(x64):
         model.disk(1.0, bj.Material(0.02, 2.0, 0.0, 1.3))
 
 
+@pytest.mark.slow
 def test_bad_table_files_are_refused_and_regenerated(tmp_path, monkeypatch):
     monkeypatch.setenv("BSSRDF_JAX_CACHE", str(tmp_path))
     settings = dataclasses.replace(tab.TableSettings(), n_photons=5_000, n_albedos=8, n_radius=24)

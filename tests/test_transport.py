@@ -86,7 +86,7 @@ def _chandrasekhar_h(albedo, mu):
     return 1 / inverse(mu, h)
 
 
-@pytest.mark.parametrize("view_deg", [0.0, 30.0, 60.0])
+@pytest.mark.parametrize("view_deg", [0.0, pytest.param(30.0, marks=pytest.mark.slow), 60.0])
 def test_half_space_reflection_against_chandrasekhar(view_deg):
     """The centre of the lit face of a 400 mfp cube (the diffusion length is 5.8 mfp) under a
     normal beam: L(mu) = E albedo H(mu) H(1) / (4 pi (mu + 1)) (Chandrasekhar 1960, isotropic

@@ -131,6 +131,7 @@ def test_frequency_solution_matches_a_finite_volume_solve(thickness_mm, base_eta
             np.testing.assert_allclose(got[channel, j], expected, rtol=2e-3)
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences(x64):
     layer, base = _skin("Skin1"), _skin("Skin2")
     radii = jnp.asarray([0.05, 0.5, 2.0, 6.0])

@@ -53,6 +53,9 @@ _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 _INV53 = 1.0 / 9007199254740992.0
+# connection kinds as typed scalars, not literals: numba compiles a literal argument's callee once
+# per value (three copies of connect() and its helpers, a third of the walk's cold compile)
+_POINT, _DIRECTION, _NO_LAMP = np.int64(0), np.int64(1), np.int64(-1)
 
 
 @numba.njit(cache=True)
@@ -253,11 +256,11 @@ def _connected(
             cos_lamp = -(ox * nx + oy * ny + oz * nz) / np.sqrt(ox * ox + oy * oy + oz * oz)
             if cos_lamp <= 0.0:
                 continue
-            jacobian = _jacobian(rows[i], 0, eta, cos_lamp)
+            jacobian = _jacobian(rows[i], kind, eta, cos_lamp)
         elif kind == 0:
             jacobian = _point_irradiance(rows[i], eta) / (eta * eta)
         else:
-            jacobian = _jacobian(rows[i], 1, eta, 1.0)
+            jacobian = _jacobian(rows[i], kind, eta, 1.0)
         f = _hg(dx * rows[i, 0] + dy * rows[i, 1] + dz * rows[i, 2], g)
         transmit = rows[i, 7]
         value = f * transmit * np.exp(-depth) * jacobian * rows[i, 12]
@@ -452,7 +455,7 @@ def walk_pixels(
                                     hx, hy, hz = x + t_lamp * dx, y + t_lamp * dy, z + t_lamp * dz
                                     p_area = lamp_area_pdf(spheres, rects, lamp)
                                     jacobian, transmit = _matching_connection(
-                                        vx, vy, vz, 0, hx, hy, hz, eta, lamp, face_plane[exit_face],
+                                        vx, vy, vz, _POINT, hx, hy, hz, eta, lamp, face_plane[exit_face],
                                         lamp_cosine(spheres, rects, lamp, hx, hy, hz, dx, dy, dz),
                                         face_plane, plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large,
                                         walk_planes, spheres, rects, eps, lower, upper, first, count, v0, e1,
@@ -476,7 +479,7 @@ def walk_pixels(
                                 )
                             elif refract and n > 0 and bounces == 1:
                                 jacobian, transmit = _matching_connection(
-                                    vx, vy, vz, 1, dx, dy, dz, eta, -1, face_plane[exit_face], 1.0,
+                                    vx, vy, vz, _DIRECTION, dx, dy, dz, eta, _NO_LAMP, face_plane[exit_face], 1.0,
                                     face_plane, plane_normals, plane_offsets, plane_lower, plane_upper, large_planes, is_large,
                                     walk_planes, spheres, rects, eps, lower, upper, first, count, v0, e1,
                                     e2, match,
