@@ -57,6 +57,20 @@ def _warm_numba_kernels(config):
         process.wait()  # a failure here shows again, with its traceback, in the tests that walk
 
 
+# the files with the longest cold runs first, the rest in their order: xdist hands out files in
+# collection order, so the workers finish together (longest first) instead of one running the
+# longest file last (measured: a 24 s tail on a 290 s cold run)
+_LONGEST_FIRST = (
+    "test_fitting.py", "test_transport.py", "test_extremes.py", "test_profiles.py", "test_render.py",
+    "test_mitsuba.py", "test_physics.py", "test_io_cli.py",
+)  # fmt: skip
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: k for k, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
+
 def pytest_configure(config):
     _warm_numba_kernels(config)
     setting = os.environ.get("BSSRDF_JAX_COMPILATION_CACHE")

@@ -264,24 +264,6 @@ def test_renderer_error_adds_its_covariance_and_keeps_the_optimum(x64):
     assert np.all(np.diag(auto.covariance) > np.diag(plain.covariance))
 
 
-def test_verdict_expects_the_renderers_own_error_that_an_independent_preparation_shows():
-    """A coarse renderer (8,192 samples) fitting a fine target (262,144): the renderer's error
-    outside the Jacobian's span, estimated from 4 re-preparations, is what chi^2 of the
-    weighted residuals of the fit's own (independent) preparation exceeds its dof by (the excess
-    measured on the fit itself, an independent draw); the verdict expects it.  (At 1,024 samples
-    the renderer is biased as well, by half its variance again, which re-preparations cannot see:
-    measured against 1,048,576 samples, docs/validation.md.)"""
-    scene = data_synth.scenes.cube(size=20)
-    target = data_synth.make_target(scene, TRUTH, noise="shot:1e5", seed=3, n_samples=262144, progress=False)
-    result = _quiet(target, scene, model="tabulated", init=TRUTH, render=fitting.Render(n_samples=8192))
-    error, verdict = result.renderer_error, result.adequacy
-    assert error is not None and error.chi2_excess_std < 0.5 * error.chi2_excess
-    assert verdict.reduced_chi2 > 1.5  # the renderer's error dominates chi^2 here (noise alone: 1 +- 0.07)
-    # chi^2 - dof against the excess predicted, within 3 of its spread (one draw's, the estimate's, chi^2's)
-    assert abs(verdict.chi2_z) < 3, verdict.message
-    assert verdict.verdict == "consistent" and "with the renderer's own error" in verdict.message
-
-
 def test_noise_correction_rule_compares_squared_bias_with_added_variance():
     """The "auto" rule of the pooled tables against hand algebra: with S = diag(1, 4),
     b^T S^-1 b = b1^2 + b2^2 / 4 and tr(S^-1 A) = A11 + A22 / 4."""

@@ -80,6 +80,11 @@ def test_cli_errors(capsys):
 
 
 def test_cli_synth_then_fit(tmp_path):
+    """A fine target (262,144 samples) fitted by a coarse renderer (8,192): the coefficients within
+    10%, and the verdict expects the renderer's own error, estimated from 4 re-preparations, in
+    chi^2 of the fit's own (independent) preparation: within 3 of its spread where it dominates
+    chi^2 (noise alone: 1 +- 0.05).  (At 1,024 samples the renderer is biased too, by about half
+    its variance again, which re-preparations cannot see: docs/validation.md.)"""
     target = tmp_path / "skin"
     assert (
         main(
@@ -92,7 +97,7 @@ def test_cli_synth_then_fit(tmp_path):
                 "--size",
                 "24",
                 "--samples",
-                "8192",
+                "262144",
                 "--noise",
                 "shot:1e5",
                 "--out",
@@ -111,6 +116,9 @@ def test_cli_synth_then_fit(tmp_path):
     np.testing.assert_allclose(fitted["sigma_a"], [0.032, 0.17, 0.48], rtol=0.1)
     np.testing.assert_allclose(fitted["sigma_s"], [0.74, 0.88, 1.01], rtol=0.1)
     assert summary["rung"] == "tabulated" and set(summary["intervals"]) >= {"sigma_a[R]", "sigma_s[B]"}
+    verdict = summary["adequacy"]
+    assert verdict["reduced_chi2"] > 1.5 and abs(verdict["chi2_z"]) < 3, verdict["message"]
+    assert verdict["verdict"] == "consistent" and "the renderer's own error" in verdict["message"]
 
 
 def test_cli_synth_mitsuba_refuses_delta_light_through_dielectric(tmp_path, capsys):

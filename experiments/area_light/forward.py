@@ -12,7 +12,7 @@ import bssrdf_jax as bj
 import data_synth
 
 size, spp, mitsuba_spp, passes = (int(a) for a in sys.argv[1:5])
-which, light = (sys.argv[5:7] + ["cube", "softbox"][len(sys.argv[5:7]):])[:2]
+which, light = (sys.argv[5:7] + ["cube", "softbox"][len(sys.argv[5:7]) :])[:2]
 name, eta = ("skin1", 1.4) if which == "cube" else ("marble", 1.5)
 m = bj.materials.get(name)
 material = bj.Material(m.sigma_a, m.sigma_s, 0.0, eta)
@@ -39,5 +39,5 @@ print("mean ratio", np.round(ratio, 4), "+-", np.round(ratio_std, 4))
 print("z mean", np.round(z.mean(0), 3), "z std", np.round(z.std(0), 3), "pixels", int(noisy.sum()))
 # the heavy tail: the share of each render's sum in its 1% brightest pixels
 for name, img in (("walk", values), ("mitsuba", ref)):
-    top = np.sort(img, axis=0)[-max(1, len(img) // 100):]
+    top = np.sort(img, axis=0)[-max(1, len(img) // 100) :]
     print(name, "share of the 1% brightest pixels", np.round(top.sum(0) / img.sum(0), 3))

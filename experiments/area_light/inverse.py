@@ -28,7 +28,9 @@ lamp = {
     "uniform": lambda: bj.EnvironmentLight(1.0),
 }[light]()
 scene = data_synth.scenes.relit(base, [lamp])
-commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+commit = subprocess.run(
+    ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+).stdout.strip()
 print(f"commit {commit}: {which} ({name}, eta {eta}), {light}, {size} px, {paths} paths, "
       f"Mitsuba {mitsuba_spp} spp x {passes}, max_spp {max_spp}", flush=True)  # fmt: skip
 t0 = time.perf_counter()
@@ -38,7 +40,9 @@ print("target", round(time.perf_counter() - t0, 1), "s", flush=True)
 t0 = time.perf_counter()
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
-    result = fitting.fit(target, scene, model="own-shape", eta=eta, tables=fitting.Tables(spp=paths, max_spp=max_spp))
+    result = fitting.fit(
+        target, scene, model="own-shape", eta=eta, tables=fitting.Tables(spp=paths, max_spp=max_spp)
+    )
 print("fit", round(time.perf_counter() - t0, 1), "s; rung", result.rung, flush=True)
 for key in ("sigma_a", "sigma_s"):
     true = np.asarray(getattr(truth, key), np.float64)

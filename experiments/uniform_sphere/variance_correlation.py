@@ -32,6 +32,15 @@ for window in (1, 3):
     z = error / np.sqrt(p + walk_var)
     print(f"window {window}: mean relative error {np.round(relative.mean(0), 5)} +- "
           f"{np.round(relative.std(0, ddof=1) / np.sqrt(len(v)), 5)}")  # fmt: skip
-    print("  estimated / across-seed variance (median)", np.round(np.median(p.mean(0) / v.var(0, ddof=1), axis=0), 3))
-    print("  corr(error, estimated std)", [round(float(np.corrcoef(error[..., c].ravel(), np.sqrt(p[..., c]).ravel())[0, 1]), 3) for c in range(3)])
+    print(
+        "  estimated / across-seed variance (median)",
+        np.round(np.median(p.mean(0) / v.var(0, ddof=1), axis=0), 3),
+    )
+    print(
+        "  corr(error, estimated std)",
+        [
+            round(float(np.corrcoef(error[..., c].ravel(), np.sqrt(p[..., c]).ravel())[0, 1]), 3)
+            for c in range(3)
+        ],
+    )
     print("  z mean", np.round(z.mean(axis=(0, 1)), 3), "mean z^2", np.round((z**2).mean(axis=(0, 1)), 3))

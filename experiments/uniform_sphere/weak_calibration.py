@@ -19,7 +19,9 @@ import data_synth
 import fitting
 
 size, paths = int(sys.argv[1]), int(sys.argv[2])
-commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+commit = subprocess.run(
+    ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+).stdout.strip()
 print(f"commit {commit}, {size} px, Tables(spp={paths})", flush=True)
 uniform = [bj.EnvironmentLight(1.0)]
 
@@ -78,7 +80,9 @@ for k, (name, scene, truth) in enumerate(cases):
                     zz = 1.96 * np.log(iv.estimate / true[c]) / np.log(iv.estimate / iv.low95)
                 worst = max(worst, abs(zz))
                 z = f" z {zz:+.1f}"
-            line.append(f"{key}[{channel}] {iv.estimate / true[c] - 1:+.0%} {iv.kind}{'' if ok else ' MISSES'}{z}")
+            line.append(
+                f"{key}[{channel}] {iv.estimate / true[c] - 1:+.0%} {iv.kind}{'' if ok else ' MISSES'}{z}"
+            )
     print(f"{name}: {time.perf_counter() - t0:.0f} s; " + "; ".join(line), flush=True)
 print(f"95% intervals or bounds holding the truth: {held} of {total} ({held / total:.0%}); largest |z| of the "
       f"intervals {worst:.1f}")  # fmt: skip
