@@ -139,6 +139,7 @@ def run_demo(
         "mcmc": {
             "walkers": walkers,
             "steps": steps,
+            "steps_run": int(chain.chain.shape[0]),
             "seconds": chain.seconds,
             "acceptance_fraction": chain.acceptance_fraction,
             "autocorr_time": chain.autocorr_time.tolist(),

@@ -134,10 +134,11 @@ def test_profile_quantities_on_the_grid(x64, name):
 
 # the tabulated model's x64 Jacobian program takes ~40 s to trace and compile: its derivatives are
 # checked in the default tier through its rendered pixels at the spots (test_render_and_fit_residual_on_the_grid),
-# its quantities here in the slow tier (pbd's too, ~20 s)
+# its quantities here in the slow tier (pbd's and better_dipole's too, 15-22 s each; the seed's
+# jensen2001 in the default tier)
 @pytest.mark.parametrize(
     "name",
-    [pytest.param(n, marks=pytest.mark.slow) if n in ("tabulated", "pbd") else n for n in bj.models.MODELS],
+    [n if n == "jensen2001" else pytest.param(n, marks=pytest.mark.slow) for n in bj.models.MODELS],
 )
 def test_profile_quantities_at_the_extremes(x64, name):
     for model, grid in _media(name, SPOTS):

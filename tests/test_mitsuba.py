@@ -81,7 +81,9 @@ def test_path_table_behind_a_dielectric_matches_mitsuba():
     assert abs(z.mean()) < 0.25 and 0.6 < z.std() < 1.5, (z.mean(), z.std())
 
 
-@pytest.mark.parametrize("name", ["glass_of_milk", pytest.param("two_layer_sphere", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) for n in ("glass_of_milk", "two_layer_sphere")]
+)
 def test_layered_objects_match_mitsuba(name):
     """Nested media against Mitsuba's own (a dielectric per interface with interior and exterior
     media) under a uniform environment: the glass of milk (clear eta 1.5 glass around eta 1.33
@@ -123,11 +125,12 @@ def test_neighbouring_seeds_give_independent_renders():
     assert 0.75 < np.std(z) < 1.4
 
 
-# the default tier keeps one lamp through the dielectric and one matched; the others in the slow tier
+# the default tier keeps one lamp, index-matched (a dielectric against Mitsuba: the path table test
+# above); the others in the slow tier
 @pytest.mark.parametrize(
     "case",
     [
-        "softbox_dielectric",
+        pytest.param("softbox_dielectric", marks=pytest.mark.slow),
         "sphere_lamp_matched",
         pytest.param("window_map_dielectric", marks=pytest.mark.slow),
         pytest.param("window_map_matched", marks=pytest.mark.slow),

@@ -210,8 +210,8 @@ def test_pbd_bins_and_disk_agree_with_total():
 
 
 # each model's x64 Jacobian compiles for ~15 s: the slow tier (the default tier checks the profile
-# quantities' derivatives of jensen2001 and better_dipole against differences at the extremes,
-# test_extremes.py, and the default model's pixels')
+# quantities' derivatives of jensen2001 against differences at the extremes, test_extremes.py,
+# and the default model's pixels')
 @pytest.mark.parametrize("model", [pytest.param(m, marks=pytest.mark.slow) for m in ("better_dipole", "pbd")])
 def test_model_gradients_match_finite_differences(model):
     """d/d(sigma_a, sigma_s, g, eta) of profile and disk integrals vs central differences (float64)."""
