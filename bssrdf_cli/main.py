@@ -550,10 +550,12 @@ def _mcmc(args) -> int:
     with io.atomic_path(out / "chain.nc") as tmp:
         chain.to_inference_data().to_netcdf(tmp)
     chain.corner_plot(out / "corner.png")
+    answers = fitting.answers(result, chain)
     io.write_json(
         out / "summary.json",
         {
             "fit": result.summary(),
+            "answers": [a.to_dict() for a in answers],
             "summary": chain.summary,
             "acceptance_fraction": chain.acceptance_fraction,
             "autocorr_time": chain.autocorr_time.tolist(),
@@ -565,7 +567,16 @@ def _mcmc(args) -> int:
             "adequacy": result.adequacy.to_dict(),
         },
     )
-    print(json.dumps(chain.summary))
+    for a in answers:  # one answer per coefficient: the profile's 95% and the chain's, and whether they agree
+        low = "-inf" if a.low95 is None else f"{a.low95:.4g}"
+        high = "inf" if a.high95 is None else f"{a.high95:.4g}"
+        chain_band = (
+            ""
+            if a.chain_median is None
+            else f"; chain {a.chain_median:.4g} [{a.chain_low95:.4g}, {a.chain_high95:.4g}]"
+        )
+        agreement = "" if a.agree is None else ("; they agree" if a.agree else f"; they DISAGREE: {a.why}")
+        print(f"{a.name} = {a.estimate:.4g} ({a.kind}, 95% [{low}, {high}]){chain_band}{agreement}")
     print(f"rung {result.rung}: {result.adequacy.message}")
     return 0
 
