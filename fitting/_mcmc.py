@@ -330,7 +330,7 @@ def sample(
     ``moves``: emcee's moves (default :func:`default_moves`: differential evolution with 20%
     snooker updates, emcee's own recommended mix; measured on the demo's 6-coefficient posterior:
     autocorrelation time 18-24 steps against 57-66 with emcee's stretch move, the same 16/84%
-    quantiles, the chain long enough in 2.0x less time; ``emcee.moves.StretchMove()`` for emcee's
+    quantiles, the chain long enough in 2.0-2.4x less time at 16-32 walkers; ``emcee.moves.StretchMove()`` for emcee's
     default).
     """
     start = np.asarray(start, np.float64)
