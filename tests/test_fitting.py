@@ -566,3 +566,41 @@ def test_tables_whose_lit_pixels_all_fail_the_screen_report_every_coefficient_un
     (note,) = [w for w in result.warnings if "no lit pixel" in w]
     assert f"over its {lit.sum()} lit pixels the median is {relative:.0%} at 8 paths" in note
     assert f"Tables(max_spp={needed})" in note
+
+
+def test_answers_put_the_chain_beside_the_profile_and_flag_disagreement():
+    """fitting.answers against hand-made intervals and chains: a N(1, 0.1^2) chain's 95% band
+    (0.804 .. 1.196) agrees with the interval 0.8 .. 1.2, not with 0.95 .. 1.05 (a quarter as
+    wide); an upper bound profiled down to 1e-4 needs the chain to reach below 10^-2 (half way in
+    log from the estimate 1), and a band stopping at 0.5 does not."""
+    import types
+
+    from fitting import Interval
+
+    def interval(name, kind, low, high, reach=(0.5, 2.0)):
+        return Interval(name, 1.0, kind, None, None, low, high, 0.1, reach)
+
+    rng = np.random.default_rng(0)
+    normal = 1.0 + 0.1 * rng.standard_normal((200_000, 3))
+    spread = np.exp(rng.uniform(np.log(1e-4), 0.0, (200_000, 3)))  # reaches the bound's far side
+    narrow = rng.uniform(0.5, 1.0, (200_000, 3))
+    result = types.SimpleNamespace(
+        intervals={
+            "sigma_a[R]": interval("sigma_a[R]", "interval", 0.8, 1.2),
+            "sigma_a[G]": interval("sigma_a[G]", "interval", 0.95, 1.05),
+            "sigma_s[R]": interval("sigma_s[R]", "upper bound", None, 1.0, reach=(1e-4, 1.0)),
+            "sigma_s[G]": interval("sigma_s[G]", "upper bound", None, 1.0, reach=(1e-4, 1.0)),
+        }
+    )
+    chain = types.SimpleNamespace(
+        samples={"sigma_a": normal, "sigma_s": np.stack([spread[:, 0], narrow[:, 1], narrow[:, 2]], 1)}
+    )
+    answers = {a.name: a for a in fitting.answers(result, chain)}
+    assert answers["sigma_a[R]"].agree and answers["sigma_a[R]"].chain_low95 == pytest.approx(
+        1 - 0.196, abs=2e-3
+    )
+    assert not answers["sigma_a[G]"].agree and "as wide" in answers["sigma_a[G]"].why
+    assert answers["sigma_s[R]"].agree and answers["sigma_s[R]"].chain_low95 < 1e-2
+    assert not answers["sigma_s[G]"].agree and "open low side" in answers["sigma_s[G]"].why
+    assert answers["sigma_a[R]"].contains(1.1) and not answers["sigma_a[R]"].contains(1.3)
+    assert [a.agree for a in fitting.answers(result)] == [None] * 4  # without a chain
