@@ -20,6 +20,7 @@ import numpy as np
 
 import bssrdf_jax as bj
 
+from ._adequacy import _neighbour_sums
 from ._problem import without_low_rank
 from ._renderable import ProfileRenderable, pixel_rows
 from ._solve import laplace
@@ -94,14 +95,7 @@ def _verdict_excess(problem, jac, deviations):
     m = deviations.shape[0]
     outside = deviations - (jac @ (np.linalg.pinv(jac) @ deviations.T)).T
     per_draw = np.sum(outside**2, axis=1) * m / (m - 1)  # each unbiased (deviations about their mean)
-    pairs = []
-    for draw in outside:
-        total = 0.0
-        for image in problem.residual_images(draw):
-            for a, b in ((image[:, :-1], image[:, 1:]), (image[:-1], image[1:])):
-                both = np.isfinite(a) & np.isfinite(b)
-                total += float(np.sum(a[both] * b[both]))
-        pairs.append(total)
+    pairs = [_neighbour_sums(problem.residual_images(draw))[0] for draw in outside]
     # the fit's own preparation is one more draw: its excess spreads as one draw's, plus the mean's
     spread = float(np.std(per_draw, ddof=1) * np.sqrt(1.0 + 1.0 / m))
     return float(per_draw.mean()), spread, float(np.sum(pairs) / (m - 1))
