@@ -18,8 +18,9 @@ own-model skin1 targets, 64 px at 2e4 photons, they pulled the median reduced ch
 flagged all 50 of 50 fits).  Where the likelihood carries the renderer's own error
 (:class:`fitting.RendererError`), both tests expect what its part outside the Jacobian's span adds
 (it moves no estimate, so the intervals rightly leave it out, but it is in the residuals): the
-verdict judges the residuals against the covariance the intervals use.  Without a noise model (unit weights, the residual
-variance standing in for the noise) chi^2 is 1 by construction and only the structure is tested.
+verdict judges the residuals against the covariance the intervals use.  Without a noise model
+(unit weights, the residual variance standing in for the noise) chi^2 is 1 by construction and
+only the structure is tested.
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ they agree.
 The two summarise one likelihood in two ways (the profile's rise against the posterior's mass), so
 where both report a 95% range their widths should be within a factor 1.5, and where the profile
 reports a bound or "unconstrained" the chain's band should run to the same limit rather than sit in
-a narrow band inside a flat likelihood.  The rule is the one of the project's calibration
-(docs/benchmarks.md); a disagreement is reported, never hidden.
+a narrow band inside a flat likelihood (issue 58's agreement rule; docs/guide.md states it).  A
+disagreement is reported, never hidden.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ class Answer:
     why: str = ""
 
     def contains(self, value: float) -> bool:
-        """Whether the fit's 95% range holds ``value``."""
+        """Whether the fit's 95% range holds ``value`` (as :meth:`fitting.Interval.contains`)."""
         return (self.low95 is None or value >= self.low95) and (self.high95 is None or value <= self.high95)
 
     def chain_contains(self, value: float) -> bool | None:
