@@ -523,6 +523,8 @@ def _print_fit(result) -> None:
     for rung in chosen:
         print(f"rung {rung['name']}: not enough ({rung.get('why')})")
     print(f"rung {result.rung}: {result.adequacy.message}")
+    if result.efficiency is not None:
+        print(f"efficiency: {result.efficiency.describe()}")
     for note in result.warnings:
         print(f"note: {note}")
 
@@ -730,8 +732,8 @@ def build_parser() -> argparse.ArgumentParser:
             type=_table_error_count,
             default=None,
             metavar="N",
-            help="exact rungs: auto (the default: 4 tables where their noise matters), 0 (off), or N >= 3 tables "
-            "for the tables' own error (the fit then repeats on the N pooled)",
+            help="exact rungs: auto (the default: the tables traced in 4 splits of their paths, their own error "
+            "estimated from the splits where their noise matters), 0 (off), or N >= 3 splits, always estimated",
         )
         p.add_argument(
             "--scale", action="store_true", help="fit an unknown image scale per channel (exposure)"

@@ -18,6 +18,7 @@ with any ``concurrent.futures.Executor`` (a ``dask.distributed.Client``'s for a 
 from ._adequacy import Adequacy
 from ._answers import Answer, answers
 from ._discrepancy import ModelDiscrepancy, model_discrepancy
+from ._efficiency import Efficiency
 from ._fit import EXACT, MODEL_CHOICES, fit
 from ._intervals import Interval
 from ._mcmc import (
@@ -43,6 +44,7 @@ __all__ = [
     "Adequacy",
     "Answer",
     "ChainTooShortWarning",
+    "Efficiency",
     "FitResult",
     "IdentifiabilityWarning",
     "InadequateModelWarning",

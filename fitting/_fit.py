@@ -9,8 +9,8 @@ scene requires it:
    own error on this scene at the fitted material, from a cheap exact walk of a few pixels, in units
    of the target's noise: where both pass, it is the answer;
 3. else exact transport in the object's own shape (path tables traced around the profile fit, a
-   new table wherever the fit walks out; the tables' correlated error from re-traces where their
-   noise matters);
+   new table wherever the fit walks out; the tables' correlated error from the spread of fits on
+   splits of their paths where their noise matters);
 4. a :class:`bssrdf_jax.LayeredScene` goes to the layered rung (tables of its free regions).
 
 Every fit then checks its intervals along flat directions (:mod:`._intervals`): a coefficient the
@@ -30,6 +30,7 @@ import bssrdf_jax as bj
 from bssrdf_jax.transport import JointPathTable, PathTable
 
 from ._adequacy import adequacy
+from ._efficiency import efficiency
 from ._guess import brightness_guess, model_error
 from ._intervals import Interval, inside_95, profile_intervals
 from ._options import Render, Tables
@@ -158,6 +159,10 @@ def fit(
                                   tables, progress)  # fmt: skip
         report = {"name": outcome.name, "seconds": time.perf_counter() - t0, "adequacy": outcome.verdict.verdict,
                   "reduced_chi2": outcome.verdict.reduced_chi2, "model_error": None, "chosen": True}  # fmt: skip
+        if outcome.tracer is not None:  # where an exact rung's time went (the intervals' traces join later)
+            report["traces"] = outcome.tracer.log
+            report["trace_seconds"] = outcome.tracer.seconds
+            report["table_error_seconds"] = outcome.table_error_seconds
         unreachable = _exact_unreachable(scene_list, float(np.asarray(start.materials[0].eta)))
         if step + 1 < len(plan) and unreachable:  # the top rung cannot render this scene
             report.update({"enough": True, "why": unreachable})
@@ -364,6 +369,8 @@ class _Outcome:
     tracer: object = None
     variance_share: float | None = None
     drawn: tuple | None = None  # per target the N independent tables pooled (the tables' error)
+    at: tuple | None = None  # the materials a fit on tables weighed its tables' variance at
+    table_error_seconds: float = 0.0  # the fits on the tables' splits (their error), tracing excluded
 
 
 def _assess(problem, theta, targets, expected=None):
@@ -547,7 +554,7 @@ def _table_rung(
             steps += more
         lap, verdict = _assess(problem, theta, targets)
         return _Outcome("layered" if layered else EXACT, problem, theta, lap, verdict, notes, renderables,
-                        converged, steps, time.perf_counter() - t0)  # fmt: skip
+                        converged, steps, time.perf_counter() - t0, at=at)  # fmt: skip
     if layered:
         base = start.materials
     else:
@@ -563,16 +570,19 @@ def _table_rung(
         n_tables = 4 if state.problem.noise_known and _tables_matter(state) else 0
         if n_tables:
             notes.append("the tables' own noise is a sizeable part of the likelihood: their correlated error "
-                         "was estimated from 4 tables and the fit repeated on them pooled")  # fmt: skip
+                         "was estimated from fits on 4 splits of their paths")  # fmt: skip
     table_info = None
+    error_seconds = 0.0
     if n_tables:
-        state = table_error(targets, tracer, parameters, state, int(n_tables), solver, screen, options.seed,
+        t_error, traced_before = time.perf_counter(), tracer.seconds
+        state = table_error(targets, tracer, parameters, state, int(n_tables), solver, screen,
                             options.noise_correction, progress)  # fmt: skip
         beyond = (state.pooled or {}).get("corrected_outside")
         if beyond is not None:
             state = _reach_corrected(targets, tracer, parameters, state, beyond, int(n_tables), solver, screen,
                                      options, progress, notes)  # fmt: skip
         notes = list(dict.fromkeys([*notes, *state.notes]))
+        error_seconds = time.perf_counter() - t_error - (tracer.seconds - traced_before)
         table_info = {
             "tables": int(n_tables),
             "covariance": state.extra,
@@ -586,7 +596,7 @@ def _table_rung(
     return _Outcome(
         "layered" if layered else EXACT, state.problem, state.theta, lap, verdict, notes, state.renderables,
         state.converged, state.steps, seconds, tracer.seconds, extra=state.extra, table_error=table_info, tracer=tracer,
-        variance_share=share, drawn=state.drawn,
+        variance_share=share, drawn=state.drawn, at=state.at, table_error_seconds=error_seconds,
     )  # fmt: skip
 
 
@@ -613,7 +623,8 @@ def _reach_corrected(targets, tracer, parameters, state, beyond, n_tables, solve
             "fit: the noise-corrected minimum lies beyond the tables: tracing a ladder that spans it",
             flush=True,
         )
-    renderables = tracer.trace(around, options.seed + 29, ranges=ranges)
+    renderables = tracer.trace(around, options.seed + 29, ranges=ranges,
+                               why="a ladder that spans the noise-corrected minimum beyond the tables")  # fmt: skip
     try:
         theta, converged, steps, problem, at = irls(
             targets, renderables, parameters, state.theta, screen, solver
@@ -621,9 +632,10 @@ def _reach_corrected(targets, tracer, parameters, state, beyond, n_tables, solve
     except (FloatingPointError, ValueError) as error:
         notes.append(f"the wider ladder for the noise-corrected minimum could not be fitted ({error})")
         return state
-    wider = TableFit(theta, problem, renderables, at, converged, state.steps + steps, state.rounds + 1, [])
-    again = table_error(targets, tracer, parameters, wider, n_tables, solver, screen, options.seed + 29,
-                        options.noise_correction, progress)  # fmt: skip
+    wider = TableFit(theta, problem, renderables, at, converged, state.steps + steps, state.rounds + 1, [],
+                     splits=tracer.drawn)  # fmt: skip
+    again = table_error(targets, tracer, parameters, wider, n_tables, solver, screen, options.noise_correction,
+                        progress)  # fmt: skip
     notes.append(
         "the noise-corrected minimum lay beyond the first tables' ladder: the tables were traced again over "
         f"sigma_t {', '.join(f'{lo:.3g}-{hi:.3g}' for lo, hi in ranges)} mm^-1 and their error estimated there"
@@ -722,6 +734,10 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
             )
         intervals.update(_noisier_tables(outcome, labels, intervals, solver.condition_threshold, notes))
     interval_seconds = time.perf_counter() - t0
+    kept = None
+    if outcome.renderables[0].is_table and problem.noise_known and outcome.at is not None:
+        spp = int(outcome.renderables[0].table.stats_dict()["spp"])
+        kept = efficiency(problem, theta, covariance, outcome.at, labels, spp)
     for interval in intervals.values():
         if interval.kind != "interval":
             # where the tables, not the likelihood, stopped the profile the image may well constrain it
@@ -768,6 +784,7 @@ def _finish(outcome, rungs, targets, scenes, solver, tables, progress) -> FitRes
         table_error=outcome.table_error,
         renderer_error=outcome.renderer_error,
         discrepancy=outcome.discrepancy,
+        efficiency=kept,
     )
 
 
@@ -865,8 +882,8 @@ def _stderr(parameters, theta, covariance) -> dict:
 def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, progress) -> dict:
     """Profiles of the coefficients whose interval ran off the tables' ladder, on tables traced
     over a ladder wide enough to see the valley (a factor 8 beyond the last either way).  Where the
-    fit measured its tables' error on N tables, the wide ladder is N tables of 1 / N the paths
-    each (the cost of one), pooled: their spread is the profile's own noise."""
+    fit measured its tables' error on N splits, the wide ladder is traced in N splits too (the cost
+    of one table), pooled: their spread is the profile's own noise."""
     problem, theta = outcome.problem, outcome.theta
     parameters = problem.parameters
     materials = parameters.concrete_materials(theta)
@@ -877,15 +894,9 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
         ranges.append((float(sigma_t.min()) / factor, float(sigma_t.max()) * factor))
     if progress:
         print(f"fit: {', '.join(names)} ran off the tables' ladder: tracing a wider one", flush=True)
-    n_draws = len(outcome.drawn[0]) if outcome.drawn else 1
-    spp = max(2, int(tables.spp) // n_draws) if n_draws >= 3 else None
-    if spp is None:
-        wide_draws = None
-        wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges)
-    else:
-        wide_draws = [outcome.tracer.trace(materials, tables.seed + 17 + j, ranges=ranges, spp=spp)
-                      for j in range(n_draws)]  # fmt: skip
-        wide = outcome.tracer.pool(wide_draws)
+    wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges,
+                                why=f"a wider ladder for the intervals of {', '.join(names)}")  # fmt: skip
+    wide_draws = outcome.tracer.drawn if outcome.drawn else None
     screen = tables.screen_for(outcome.name == "layered")
     at = tuple(materials)
     try:
@@ -899,7 +910,7 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
     def domain(t):
         return outside(parameters.concrete_materials(t), wide)
 
-    drawn = None if wide_draws is None else [tuple(d[k] for d in wide_draws) for k in range(len(wide))]
+    drawn = wide_draws
     indices = [labels.index(name) for name in names]
     options = dict(labels=labels, domain=domain, scale=scale, bounds=table_bounds(parameters, wide),
                    draws=None if drawn is None else on_draws(wide_problem, drawn))  # fmt: skip

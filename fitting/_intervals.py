@@ -15,8 +15,8 @@ edge of what the renderer can evaluate) has no limit there: the coefficient is r
 On path tables the rise itself is uncertain: the tables' noise at a profile point a factor of a few
 away is not the noise at the estimate, and its cross term with the image's noise moves the rise by
 about 2 sqrt(n share) (n residuals, share the tables' variance over the image's: tens at 64 px
-for a share of 0.1, against a 95% level of 3.84).  Given N independent tables (the fit's
-re-traces for the tables' own error) each profile point's rise is also taken on each table alone;
+for a share of 0.1, against a 95% level of 3.84).  Given N independent tables (the splits of the
+fit's tables' paths behind their own error) each profile point's rise is also taken on each table alone;
 their spread over sqrt(N) is the pooled rise's std s, and a point lies outside the 68% (95%) region
 only where the rise exceeds 1 + s (3.84 + 2 s).  The rise itself is corrected for the pooled tables'
 variance term: |r|^2 on them is the exact |r|^2 plus sum_j |r_j - mean r|^2 / (N (N - 1)) in

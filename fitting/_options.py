@@ -81,10 +81,11 @@ class Tables:
         max_rounds: tables traced at most while the optimum lies outside a table or near a
             ladder's end.
         seed: the tables' seed.
-        table_error: ``"auto"`` (the default: the tables' correlated error from 4 tables where the
-            tables' noise matters against the image's), 0 (each table's per-pixel variance only) or N >= 3:
-            the table is re-traced N - 1 times and the fit repeats on the N pooled, with their
-            correlated error in the likelihood.
+        table_error: ``"auto"`` (the default: each table is traced as 4 splits of its paths, pooled,
+            and where the tables' noise matters against the image's their correlated error is
+            estimated from fits on the splits), 0 (each table's per-pixel variance only) or N >= 3
+            (N splits, the error always estimated).  The splits cost nothing: ``spp`` is rounded
+            up to a multiple of N (>= 2 paths each), and no path is traced twice.
         noise_correction: with pooled tables, ``"auto"`` (the estimate of smaller estimated mean
             square error), ``"always"`` (noise-corrected) or ``"never"`` (pooled least squares).
         screen: leave out pixels whose table estimate has a larger relative std (one object;

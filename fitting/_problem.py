@@ -223,7 +223,14 @@ def on_draws(problem: Problem, drawn) -> list[Problem]:
 
 
 def build_problem(
-    targets, renderables, parameters: Parameters, weigh_at=None, screen=None, low_rank=(), draws=None
+    targets,
+    renderables,
+    parameters: Parameters,
+    weigh_at=None,
+    screen=None,
+    low_rank=(),
+    draws=None,
+    keep=None,
 ) -> Problem:
     """Validate and assemble the fixed data (before any tracing).
 
@@ -238,6 +245,9 @@ def build_problem(
         low_rank: covariance terms beside the noise, each with ``factors`` (one (H, W, 3, rank)
             image per target, radiance): :class:`fitting.RendererError`, :class:`fitting.ModelDiscrepancy`.
         draws: per target, the N tables pooled into its table (the noise correction), or None.
+        keep: per target the pixels to fit (another problem's ``select``: indices into the
+            object's rows) in place of the mask and the screen: the same pixels, so the same
+            compiled programs.
     """
     targets, renderables = list(targets), list(renderables)
     if len(targets) != len(renderables):
@@ -257,7 +267,10 @@ def build_problem(
             )
         rows = pixel_rows(renderable)
         use = np.ones(len(rows), bool)
-        if mask is not None:
+        if keep is not None:
+            use = np.zeros(len(rows), bool)
+            use[np.asarray(keep[k])] = True
+        elif mask is not None:
             use &= mask.reshape(-1)[rows]
         if not np.any(use):
             raise ValueError(f"target {k}: no pixel is both in its mask and covered by the object")
@@ -265,7 +278,7 @@ def build_problem(
         if weigh_at is not None and renderable.is_table:
             at = tuple(weigh_at)
             table_var = np.asarray(renderable.pixel_variance(at), np.float64)[: len(rows)]
-            if screen:
+            if screen and keep is None:
                 value = np.asarray(renderable.render_pixels(at), np.float64)[: len(rows)]
                 reliable = _passes(np.sqrt(table_var), value, screen)
                 if not np.any(use & reliable):

@@ -63,6 +63,9 @@ class FitResult:
             ``covariance`` (p, p) in ``params``, ``tables``, ``bias``, ``pooled``; else None.
         renderer_error: the binned renderer's own error (:class:`fitting.RendererError`) in the
             likelihood, or None.
+        efficiency: an exact fit with a noise model: per coefficient its standard error against
+            the image's own (the tables' noise left out), and the paths per pixel and node that
+            would bring every one within 1.2x (:class:`fitting.Efficiency`); else None.
     """
 
     materials: dict
@@ -93,6 +96,7 @@ class FitResult:
     table_error: dict | None = None
     renderer_error: object = None
     discrepancy: object = None
+    efficiency: object = None
 
     @property
     def material(self) -> bj.Material:
@@ -137,6 +141,7 @@ class FitResult:
             "trace_seconds": self.trace_seconds,
             "condition_number": self.condition_number,
             "table_error": None if self.table_error is None else _json(self.table_error),
+            "efficiency": None if self.efficiency is None else self.efficiency.to_dict(),
             "warnings": list(self.warnings),
         }
 

@@ -1,13 +1,15 @@
 """The exact rungs' loop, shared by one-object and layered fits: trace path tables around a guess,
 fit on them, trace again where the fit walks out, and (optionally) estimate the tables' own
-correlated error from re-traces, pool them and correct the objective for their noise.
+correlated error from splits of their paths and correct the objective for their noise.
 
 A table's Monte Carlo variance depends on the material (long paths weigh more as sigma_a falls, and
 so does which pixels are reliable), so each fit on fixed tables is reweighted at its optimum until
 it settles (IRLS).  Its per-pixel variance cannot describe an error the same paths share across
-pixels, nodes and channels: re-traced tables (other seeds) refitted from the optimum measure it
-(their spread C joins the likelihood as a low-rank covariance, Woodbury), and N pooled tables hold N
-times the paths, which divides by N the bias a table's noise gives a weakly constrained fit.  The
+pixels, nodes and channels.  A table is traced as N splits of its paths (independent draws at the
+cost of one table), the fit runs on their pool, and fits from its optimum on each split measure the
+error: their spread C, over N, joins the likelihood as a low-rank covariance (Woodbury), and the
+splits' mean offset from the pool's fit, over N - 1, estimates the bias a table's noise gives a
+weakly constrained fit (it falls as 1 / paths).  The
 noise-corrected objective |r|^2 - (the draws' spread) removes that bias at the cost of its own noise
 (a leave-one-draw-out jackknife measures it); ``"auto"`` keeps the estimate of the smaller estimated
 mean square error (b^T S^-1 b against tr(S^-1 A)).
@@ -31,20 +33,20 @@ from ._problem import ScreenedOut, build_problem, whitening_of
 from ._renderable import JointTableRenderable, Renderable, TableRenderable
 from ._solve import laplace, solve, solve_corrected
 
-__all__ = ["TableFit", "Tracer", "fit_on_tables", "retrace_seed", "table_error"]
+__all__ = ["TableFit", "Tracer", "fit_on_tables", "table_error"]
 
 _REWEIGHTS = 4
 _EDGE_STEPS = 2  # an optimum within this many node steps of a ladder's end gets a new table
 
 
-def retrace_seed(seed: int) -> int:
-    """The first seed of the tables a fit of ``seed`` re-traces for its tables' own error, from
-    ``numpy.random.SeedSequence`` (fits of consecutive seeds share no re-traced table)."""
-    return int(np.random.SeedSequence([int(seed), 1_000_003]).generate_state(1, np.uint32)[0] >> 1)
-
-
 class Tracer:
-    """Traces the tables of a fit: one per distinct scene, around the free regions' materials."""
+    """Traces the tables of a fit: one per distinct scene, around the free regions' materials.
+
+    Where the fit may estimate its tables' correlated error (``Tables.table_error`` ``"auto"`` or
+    N >= 3), each table is traced as N splits of its paths (:func:`bssrdf_jax.trace_paths`'
+    ``splits``) and pooled: the fit uses the pool, the error the splits' spread (no path is traced
+    twice).  The last trace's splits are in ``drawn`` (per target, N renderables); ``log`` lists
+    every trace (why, seed, paths, splits, pixels, seconds)."""
 
     def __init__(self, scenes, regions, options, progress: bool):
         self.scenes = list(scenes)
@@ -54,11 +56,16 @@ class Tracer:
         self.options = options
         self.progress = progress
         self.seconds = 0.0
+        n = options.table_error
+        self.splits = 4 if n == "auto" else int(n) if int(n) >= 3 else 1
+        self.drawn = None
+        self.log = []
 
-    def trace(self, around, seed: int, ranges=None, progress=None, spp=None) -> list[Renderable]:
+    def trace(self, around, seed: int, ranges=None, progress=None, spp=None, why="") -> list[Renderable]:
         """Per target, the table around ``around`` (one material per region); ``ranges``: per
         region the (low, high) sigma_t ladder (default: the materials' extinctions / spread ..
-        x spread); ``spp``: paths per pixel and node (default the options')."""
+        x spread); ``spp``: paths per pixel and node (default the options'; with splits, rounded
+        up to a multiple of them, >= 2 paths each); ``why``: what the log records it was for."""
         spread = self.options.spread
         if ranges is None:
             ranges = []
@@ -67,23 +74,42 @@ class Tracer:
                 ranges.append((float(sigma_t.min()) / spread, float(sigma_t.max()) * spread))
         progress = self.progress if progress is None else progress
         self.last = (list(around), ranges)  # what a re-trace repeats (the same ladder, albedo grid)
+        spp = int(spp or self.options.spp)
+        splits = self.splits
+        if splits > 1:
+            spp = splits * max(2, -(-spp // splits))
+        max_spp = self.options.max_spp
+        if max_spp is not None and splits > 1:
+            max_spp = max(spp, max_spp - max_spp % splits)
         t0 = time.perf_counter()
-        traced = {}
+        traced, drawn = {}, {}
         for key, scene in self.unique.items():
             if len(self.regions) == 2:
-                table = bj.trace_joint_paths(
-                    scene, self.regions, list(around), sigma_t_ranges=ranges, spp=spp or self.options.spp, seed=seed,
+                tables = bj.trace_joint_paths(
+                    scene, self.regions, list(around), sigma_t_ranges=ranges, spp=spp, seed=seed,
                     progress=progress, n_albedos=self.options.joint_albedos, executor=self.options.executor,
+                    splits=splits,
                 )  # fmt: skip
-                traced[key] = JointTableRenderable(table)
+                kind, pool = JointTableRenderable, pool_joint_tables
             else:
-                table = bj.trace_paths(
-                    scene, around[0], sigma_t_range=ranges[0], spp=spp or self.options.spp, seed=seed, progress=progress,
-                    max_spp=self.options.max_spp, region=self.regions[0] if self.layered else None,
-                    executor=self.options.executor,
+                tables = bj.trace_paths(
+                    scene, around[0], sigma_t_range=ranges[0], spp=spp, seed=seed, progress=progress,
+                    max_spp=max_spp, region=self.regions[0] if self.layered else None,
+                    executor=self.options.executor, splits=splits,
                 )  # fmt: skip
-                traced[key] = TableRenderable(table)
-        self.seconds += time.perf_counter() - t0
+                kind, pool = TableRenderable, pool_tables
+            if splits > 1:
+                drawn[key] = tuple(kind(t) for t in tables)
+                traced[key] = kind(pool(tables))
+            else:
+                traced[key] = kind(tables)
+        seconds = time.perf_counter() - t0
+        self.seconds += seconds
+        self.drawn = [drawn[id(s)] for s in self.scenes] if drawn else None
+        self.log.append({
+            "why": why, "seed": int(seed), "spp": spp, "splits": splits, "seconds": seconds,
+            "pixels": [int(r.table.n_pixels) for r in traced.values()],
+        })  # fmt: skip
         return [traced[id(s)] for s in self.scenes]
 
     def pool(self, draws) -> list[Renderable]:
@@ -145,6 +171,8 @@ class TableFit:
     # per target the N independent tables pooled (whichever estimate was chosen): the intervals
     # measure from their spread how uncertain the profile's rise is
     drawn: tuple | None = None
+    # per target the N splits the tables were traced in (Tracer), or None
+    splits: tuple | None = None
 
 
 def table_bounds(parameters, renderables):
@@ -170,10 +198,10 @@ def table_bounds(parameters, renderables):
     return np.array(lower + [-10.0] * n_scale), np.array(upper + [10.0] * n_scale)
 
 
-def irls(targets, renderables, parameters, theta, screen, solver, low_rank=(), bar=None):
+def irls(targets, renderables, parameters, theta, screen, solver, low_rank=(), bar=None, keep=None):
     """Least squares on fixed tables (inside :func:`table_bounds`), reweighted by their variance
     (and screen) at the current optimum until it settles: (theta, converged, steps, problem,
-    materials weighed at)."""
+    materials weighed at).  ``keep``: fit these pixels per target (:func:`build_problem`), unscreened."""
     steps, converged = 0, False
     problem = at = None
     bounds = table_bounds(parameters, renderables)
@@ -182,7 +210,7 @@ def irls(targets, renderables, parameters, theta, screen, solver, low_rank=(), b
         weigh = tuple(parameters.concrete_materials(theta))
         try:
             problem = build_problem(
-                targets, renderables, parameters, weigh_at=weigh, screen=screen, low_rank=low_rank
+                targets, renderables, parameters, weigh_at=weigh, screen=screen, low_rank=low_rank, keep=keep
             )
         except ScreenedOut:
             if problem is not None:  # the optimum moved where no pixel is reliable: keep the last weights
@@ -219,8 +247,9 @@ def fit_on_tables(
     theta = parameters.theta_of(around)
     notes = []
     max_rounds = int(tracer.options.max_rounds)
+    why = "the fit's table around its start"
     for round_ in range(1, max_rounds + 1):
-        renderables = tracer.trace(around, seed)
+        renderables = tracer.trace(around, seed, why=why)
         with tqdm(
             total=_REWEIGHTS + 1, desc=f"fit: solve on table {round_}", unit="round", disable=not progress
         ) as bar:
@@ -246,9 +275,10 @@ def fit_on_tables(
                 notes.append(f"after {round_} tables, {reason}")
             break
         around = optimum
+        why = f"table {round_ + 1}: {reason}"
         if progress:
             print(f"fit: {reason}; tracing table {round_ + 1} around it", file=sys.stderr)
-    return TableFit(theta, problem, renderables, at, converged, steps, round_, notes)
+    return TableFit(theta, problem, renderables, at, converged, steps, round_, notes, splits=tracer.drawn)
 
 
 def _scale_of(parameters, theta):
@@ -282,53 +312,45 @@ def project(parameters, theta, renderables) -> np.ndarray:
 
 
 def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: int, solver, screen,
-                seed: int, noise_correction: str, progress: bool) -> TableFit:  # fmt: skip
-    """Re-trace ``n_tables - 1`` tables around the last ones' guess, refit on each from the
-    optimum (their spread: the tables' correlated error C), pool the N and fit again on them (C / N
-    + b b^T, or the noise-corrected estimate), the error in the likelihood (module docstring)."""
-    lap = laplace(state.problem, state.theta)
-    estimates = [np.asarray(state.theta, np.float64)]
-    first = retrace_seed(seed)
-    around, ranges = tracer.last  # the last tables' own settings: re-traces pool with them
-    retraced, failed = [], []
-    for j in tqdm(range(1, n_tables), desc="fit: tables for the tables' error", disable=not progress):
-        again = tracer.trace(around, first + j, ranges=ranges, progress=False)
-        retraced.append(again)
+                noise_correction: str, progress: bool) -> TableFit:  # fmt: skip
+    """Refit from the optimum on each of the N splits of the fit's tables (their spread: the
+    splits' correlated error C, so C / N the pooled tables'), and correct the fit on the pool for
+    it (C / N + b b^T, or the noise-corrected estimate): the error in the likelihood (module
+    docstring).  No path is traced: the splits are the paths the fit already used."""
+    draws = state.splits
+    if draws is None or len(draws[0]) != n_tables:
+        raise ValueError(f"the tables' error needs the fit's tables traced in {n_tables} splits")
+    n = n_tables
+    # every split fitted on the pool's pixels, weighed by the pool's per-pixel variance times N
+    # (a split's, estimated from all the paths): the same weights, pixels and compiled programs
+    weighed = [tuple(_with_variance(r, state.renderables[k], n) for r in d) for k, d in enumerate(draws)]
+    keep = tuple(np.asarray(s) for s in state.problem.select)
+    estimates, failed, split_problem = [], [], None
+    for j in tqdm(range(n), desc="fit: the tables' error from their splits", disable=not progress):
+        split = [d[j] for d in weighed]
         try:
-            theta_j, *_ = irls(targets, again, parameters, state.theta, screen, solver)
-        except (FloatingPointError, ValueError) as error:  # a noisier draw: its pixels screened out
+            theta_j, *_ = irls(targets, split, parameters, state.theta, None, solver, keep=keep)
+        except (FloatingPointError, ValueError) as error:  # a noisier split: its pixels screened out
             failed.append(str(error))
             continue
         estimates.append(theta_j)
+        if split_problem is None:  # the splits' common weights and pixels, at the fit's weights
+            split_problem = build_problem(targets, split, parameters, weigh_at=state.at, keep=keep)
     if len(estimates) < 3:
-        note = (f"the tables' error needs fits on >= 3 tables; {len(failed)} of {n_tables - 1} re-traced "
-                f"tables could not be fitted ({failed[0] if failed else ''}): kept the single table's fit")  # fmt: skip
+        note = (f"the tables' error needs fits on >= 3 splits of the tables; {len(failed)} of {n} could not be "
+                f"fitted ({failed[0] if failed else ''}): kept the fit on their pool without it")  # fmt: skip
         warnings.warn(note, stacklevel=3)
         return dataclasses.replace(state, notes=[*state.notes, note])
     if failed:
-        notes_failed = [f"{len(failed)} of {n_tables - 1} re-traced tables could not be fitted ({failed[0]}); "
+        notes_failed = [f"{len(failed)} of {n} splits of the tables could not be fitted ({failed[0]}); "
                         f"the tables' error is estimated from the other {len(estimates)}"]  # fmt: skip
     else:
         notes_failed = []
     estimates = np.array(estimates)
-    diagonal = _table_diagonal(state.problem, state.at)
-    covariance, _ = shift_covariance(lap.jacobian, estimates, diagonal)
-    # pooled: N times the paths
-    draws = [tuple([state.renderables[k]] + [again[k] for again in retraced]) for k in range(len(targets))]
-    pooled = _pool_all(draws)
-    n = n_tables
-    try:
-        theta_p, converged, steps, problem, at = irls(
-            targets, pooled, parameters, state.theta, screen, solver
-        )
-    except (FloatingPointError, ValueError) as error:
-        note = f"the fit on the pooled tables failed ({error}); kept the single table's with its error"
-        warnings.warn(note, stacklevel=3)
-        whiten = whitening_of(lap.jacobian @ psd_root(covariance), len(parameters.names))
-        problem = eqx.tree_at(lambda p: p.whiten, state.problem, whiten, is_leaf=lambda x: x is None)
-        return dataclasses.replace(
-            state, problem=problem, extra=covariance, single=covariance, notes=[*state.notes, note]
-        )
+    split_jacobian = laplace(split_problem, state.theta).jacobian
+    covariance, _ = shift_covariance(split_jacobian, estimates, _table_diagonal(split_problem, state.at))
+    pooled = state.renderables
+    theta_p, converged, steps, problem, at = state.theta, state.converged, 0, state.problem, state.at
     if outside(parameters.concrete_materials(theta_p), pooled):
         theta_p = project(parameters, theta_p, pooled)
     bias = (estimates.mean(axis=0) - theta_p) / (n - 1)
@@ -343,7 +365,7 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
         problem = eqx.tree_at(lambda p: p.whiten, base_problem, whiten, is_leaf=lambda x: x is None)
         return TableFit(
             theta, problem, pooled, at, converged, state.steps + steps, state.rounds, notes, root @ root.T, bias,
-            info, chosen_draws, covariance, tuple(draws),
+            info, chosen_draws, covariance, tuple(draws), state.splits,
         )  # fmt: skip
 
     uncorrected_error = scaled + np.outer(bias, bias)
@@ -402,6 +424,12 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
         steps += more
         return finish(np.asarray(theta_c, np.float64), carrier, scaled + added, tuple(draws), info)
     return finish(theta_p, problem, scaled + np.outer(bias, bias), None, info)
+
+
+def _with_variance(split, pool, n: int):
+    """``split`` (a renderable) with ``n`` x ``pool``'s per-entry variance in place of its own."""
+    table = dataclasses.replace(split.table, variance=pool.table.variance * n)
+    return type(split)(table)
 
 
 def _pool_all(draws) -> list:

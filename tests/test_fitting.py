@@ -477,20 +477,6 @@ def test_bad_inputs(cube):
         fitting.fit(clean, data_synth.scenes.cube(size=20))
 
 
-def test_fits_of_nearby_seeds_retrace_disjoint_tables():
-    """A fit of seed s re-traces its table error's tables at retrace_seed(s) + j, j = 1..N-1:
-    fits of consecutive seeds (a calibration's targets) share none of them (they shared N - 2
-    when the re-traces were offset from s), and none is another fit's own seed."""
-    from fitting._tables import retrace_seed
-
-    n_tables, seeds = 16, range(200)
-    used = [set(retrace_seed(s) + j for j in range(1, n_tables)) for s in seeds]
-    everything = set().union(*used)
-    assert len(everything) == sum(len(u) for u in used)  # pairwise disjoint
-    assert everything.isdisjoint(seeds)
-    assert all(0 <= retrace_seed(s) < 2**31 - n_tables for s in seeds)
-
-
 def test_a_point_inside_found_along_another_profile_reaches_the_limit_beyond_it():
     """Every profile point bounds every coefficient's profile from above at its own value, so a
     point that another coefficient's profile found inside the 95% level, beyond this coefficient's

@@ -12,7 +12,6 @@ import trimesh
 import bssrdf_jax as bj
 import data_synth
 from bssrdf_jax.transport import walk_direct
-from fitting._tables import retrace_seed
 
 
 def _sphere(radius):
@@ -231,6 +230,13 @@ def test_joint_table_matches_its_walks_and_finite_differences(sphere_pair, x64):
     other = bj.trace_joint_paths(scene, ("outer", "core"), spp=4, n_albedos=6, progress=False)
     with pytest.raises(ValueError, match="differs from table 0"):
         bj.transport.pool_joint_tables([table, other])
+    # traced in two splits (samples 0..7 and 8..15 of every pixel): pooled, they are the table
+    halves = bj.trace_joint_paths(scene, ("outer", "core"), spp=16, n_albedos=8, progress=False, splits=2)
+    assert [h.stats_dict()["spp"] for h in halves] == [8, 8]
+    np.testing.assert_allclose(
+        np.asarray(bj.transport.pool_joint_tables(halves).render_pixels((outer, core)), np.float64),
+        image, rtol=0, atol=1e-5 * np.abs(image).max(),
+    )  # fmt: skip
 
 
 def test_layered_fits_refuse_bad_arguments_before_tracing(sphere_pair):
@@ -266,7 +272,7 @@ def _three_regions():
 @pytest.mark.slow
 def test_layered_fit_recovers_the_core_with_the_outer_layer_known():
     """A core fitted behind a known outer layer, from an independent walk's image (other random
-    numbers, 4x the table's paths) with shot noise, on three tables pooled, by the noise-corrected
+    numbers, 4x the paths of each of the table's three splits) with shot noise, on the splits pooled, by the noise-corrected
     objective: every coefficient within 4 of its standard errors, and those informative.  Grey
     layers: one table serves the three channels (a third of the walks); benchmarks measure
     coloured layers and fewer paths, where the table's noise pulls the fit further than its error
@@ -287,7 +293,7 @@ def test_layered_fit_recovers_the_core_with_the_outer_layer_known():
         warnings.simplefilter("ignore")
         out = fitting.fit(
             target, scene, free="core", init={"core": start},
-            tables=fitting.Tables(spp=512, table_error=3, noise_correction="always"),
+            tables=fitting.Tables(spp=1536, table_error=3, noise_correction="always"),
         )  # fmt: skip
     assert out.rung == "layered"
     # the whole object is fitted by default (every pixel of the target's mask), the dim pixels
@@ -310,9 +316,8 @@ def test_layered_fit_recovers_the_core_with_the_outer_layer_known():
     np.testing.assert_allclose(
         out.covariance, plain_cov + out.table_error["covariance"], rtol=0.05, atol=1e-7
     )
-    # fitted on the three tables pooled, by the noise-corrected objective; both estimates kept
-    first = retrace_seed(0)  # the re-traces' seeds, unrelated to nearby fit seeds' (test_fitting)
-    assert out.tables[0].stats_dict()["pooled_seeds"] == (0, first + 1, first + 2)
+    # fitted on the table's three splits pooled, by the noise-corrected objective; both estimates kept
+    assert out.tables[0].stats_dict()["pooled_seeds"] == (0, 0, 0)
     pooled = out.table_error["pooled"]
     assert pooled["chosen"] == "corrected"
     np.testing.assert_array_equal(pooled["corrected"], out.params)
@@ -371,7 +376,7 @@ def test_layered_fit_records_its_fallback_when_the_corrected_objective_fails(mon
         scene, None, backend="paths", noise="shot:1e5", spp=1024, seed=12, progress=False
     )
     with pytest.warns(UserWarning, match="no minimum inside the tables"):
-        out = fitting.fit(target, scene, free="core", tables=fitting.Tables(spp=256, table_error=3))
+        out = fitting.fit(target, scene, free="core", tables=fitting.Tables(spp=768, table_error=3))
     recorded = [w for w in out.warnings if "noise-corrected objective has no minimum" in w]
     assert len(recorded) == 1 and "forced by the test" in recorded[0], out.warnings
     pooled = out.table_error["pooled"]

@@ -405,7 +405,9 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
               for s in range(100, 106)]  # fmt: skip
     spread = np.array(fitted).var(axis=0, ddof=1)
     options = dict(
-        model="own-shape", init=truth, tables=fitting.Tables(spp=64, table_error=6, noise_correction="always")
+        model="own-shape",
+        init=truth,
+        tables=fitting.Tables(spp=6 * 64, table_error=6, noise_correction="always"),
     )
     pooled_fit = fitting.fit(target, scene, **options)
     error = pooled_fit.table_error
@@ -461,7 +463,7 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     assert np.max(np.abs(up - down)) < 0.2, up - down
     # the pooled least squares ("never"): no draws carried, its error C / 6 + b b^T
     least = fitting.fit(target, scene, model="own-shape", init=truth,
-                        tables=fitting.Tables(spp=64, table_error=6, noise_correction="never"))  # fmt: skip
+                        tables=fitting.Tables(spp=6 * 64, table_error=6, noise_correction="never"))  # fmt: skip
     assert least.problem.draws is None and least.table_error["pooled"]["chosen"] == "uncorrected"
     b = np.asarray(least.table_error["bias"])
     np.testing.assert_allclose(
@@ -470,6 +472,71 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     )  # fmt: skip
     with pytest.raises(ValueError, match="noise_correction must be one of"):
         fitting.Tables(noise_correction="sometimes")
+
+
+def test_splits_of_a_table_are_independent_draws_whose_pool_is_the_table():
+    """trace_paths(splits=4): four tables of a quarter of each pixel's samples.  Pooled, they are
+    the one table of the same seed (its mean to rounding, its variance to the estimate's noise);
+    their scatter about their pool, pixel by pixel, is what each split's own variance estimate
+    says (independent draws: nothing shared between them); bad splits are refused by name."""
+    from bssrdf_jax.transport import pool_tables
+
+    scene = data_synth.scenes.cube(size=16)
+    skin = bj.materials.get("skin1")
+    one = bj.trace_paths(scene, skin, spp=32, seed=3, progress=False)
+    splits = bj.trace_paths(scene, skin, spp=32, seed=3, progress=False, splits=4)
+    assert len(splits) == 4 and [t.stats_dict()["split"] for t in splits] == [(k, 4) for k in range(4)]
+    assert all(t.stats_dict()["spp"] == 8 for t in splits)
+    pool = pool_tables(splits)
+    whole, pooled = np.asarray(one.image.f, np.float64), np.asarray(pool.image.f, np.float64)
+    np.testing.assert_allclose(pooled, whole, rtol=0, atol=1e-5 * np.abs(whole).max())
+    assert pool.stats_dict()["spp"] == 32 and pool.stats_dict()["paths"] == one.stats_dict()["paths"]
+    lit = np.asarray(one.variance) > 0
+    ratio = np.asarray(pool.variance)[lit] / np.asarray(one.variance)[lit]
+    assert 0.8 < np.median(ratio) < 1.25, np.median(ratio)
+    # the splits' scatter about their pool against a split's variance (N x the pool's), at the
+    # skin's own albedos, pixel by pixel (5 seeds gave 0.88-1.25 at this size; a split's own
+    # estimate from 8 paths is noisier still)
+    values = np.stack([np.asarray(t.render_pixels(skin), np.float64) for t in splits])  # (4, pixels, 3)
+    expected = 4 * np.asarray(pool.pixel_variance(skin), np.float64)
+    bright = np.all(values.mean(0) > 0.05 * values.mean(0).max(axis=0), axis=1)
+    ratio = values.var(axis=0, ddof=1)[bright] / expected[bright]
+    assert ratio.size > 100 and 0.7 < ratio.mean() < 1.4, (ratio.size, ratio.mean())
+    for bad in (3, 0, 32):
+        with pytest.raises(ValueError, match="splits must be an integer >= 1 that divides spp"):
+            bj.trace_paths(scene, skin, spp=32, progress=False, splits=bad)
+
+
+def test_efficiency_is_the_image_own_width_and_its_paths_reach_the_target():
+    """FitResult.efficiency: the image's own variance of each coefficient is the Laplace covariance
+    of the same pixels weighed by the target's noise alone (a problem built without the tables'
+    variance); the ratio is the fit's standard error over it; and a refit at the paths it names
+    brings the widest within about 1.2x (the tables' per-pixel variance falls as 1 / paths)."""
+    from fitting._problem import build_problem
+    from fitting._solve import laplace
+
+    scene = data_synth.scenes.cube(size=12)
+    truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
+    target = data_synth.make_target(scene, truth, backend="paths", spp=2048, noise="shot:1e4", seed=8,
+                                    progress=False)  # fmt: skip
+    options = dict(model="own-shape", init=truth, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        coarse = fitting.fit(target, scene, tables=fitting.Tables(spp=16, table_error=0), **options)
+    e = coarse.efficiency
+    assert e.spp == 16 and e.worst > 1.5 and e.spp_for_target is not None, e
+    keep = tuple(np.asarray(s) for s in coarse.problem.select)
+    alone = build_problem([target], coarse.renderables, coarse.problem.parameters, keep=keep)
+    image_var = np.diag(laplace(alone, coarse.params).covariance)
+    expected = np.sqrt(np.diag(coarse.covariance) / image_var)
+    np.testing.assert_allclose([e.ratio[k] for k in e.ratio], expected, rtol=0.02)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fine = fitting.fit(
+            target, scene, tables=fitting.Tables(spp=e.spp_for_target, table_error=0), **options
+        )
+    assert fine.efficiency.worst < 1.35, (e.spp_for_target, fine.efficiency)  # measured 1.25 at 1024
+    assert "efficiency" in fine.summary() and fine.summary()["efficiency"]["spp"] == e.spp_for_target
 
 
 def test_a_table_does_not_depend_on_its_executor():

@@ -229,7 +229,8 @@ def trace_joint_paths(
     progress: bool = True,
     executor=None,
     variance_window: int = DEFAULT_VARIANCE_WINDOW,
-) -> JointPathTable:
+    splits: int = 1,
+) -> JointPathTable | tuple[JointPathTable, ...]:
     """Trace the joint path table of two free regions of ``scene`` around a guess.
 
     Args:
@@ -245,6 +246,9 @@ def trace_joint_paths(
         spp: camera paths per pixel and node pair.
         executor: where the walks run (:func:`bssrdf_jax.trace_paths`).
         variance_window: the pixels per side an entry's variance shares (:func:`bssrdf_jax.trace_paths`).
+        splits: N >= 2 returns N tables, each of spp / N of every pixel's samples: independent
+            draws traced at the cost of one, whose pool has this table's mean
+            (:func:`bssrdf_jax.trace_paths`).
     The walks number J1 x J2 (x 3 when the fixed regions are coloured).
     """
     if not isinstance(scene, LayeredScene):
@@ -278,6 +282,12 @@ def trace_joint_paths(
             raise ValueError(f"{name} must be an integer >= {low}, got {value}")
     if not sigma_t_ratio > 1:
         raise ValueError(f"sigma_t_ratio must be > 1, got {sigma_t_ratio}")
+    if int(splits) != splits or splits < 1 or spp % splits or spp // splits < 2:
+        raise ValueError(
+            f"splits must be an integer >= 1 that divides spp ({spp}) into >= 2 paths each, got {splits}"
+        )
+    splits = int(splits)
+    per = int(spp) // splits
     if not s_margin > 0:
         raise ValueError(f"s_margin must be > 0, got {s_margin}")
     if sigma_t_ranges is None:
@@ -310,70 +320,82 @@ def trace_joint_paths(
         len(rows),
         n_slots,
     )
-    sums = np.zeros(shape)
-    squares = np.zeros(shape)
+    sums = np.zeros((splits, *shape))
+    squares = np.zeros((splits, *shape))
     tally = {"events": 0, "cut": 0, "lost": 0}
-    chunks = pixel_chunks(len(rows), len(ladders[0]) * len(ladders[1]) * n_channels, executor)
+    chunks = pixel_chunks(len(rows), len(ladders[0]) * len(ladders[1]) * n_channels * splits, executor)
     from tqdm.auto import tqdm
 
     tasks, where = [], []
-    for i, sigma_t1 in enumerate(ladders[0]):
-        for j, sigma_t2 in enumerate(ladders[1]):
-            for c in range(n_channels):
-                for chunk in chunks:
-                    tasks.append(
-                        (rows[chunk], spp, seed, (sigma_t1, sigma_t2), alpha0, g, ratios, max_scatter, 0, c)
-                    )
-                    where.append((i, j, c, chunk))
+    for k in range(splits):  # split k: samples k per .. (k + 1) per - 1 of every pixel
+        for i, sigma_t1 in enumerate(ladders[0]):
+            for j, sigma_t2 in enumerate(ladders[1]):
+                for c in range(n_channels):
+                    for chunk in chunks:
+                        tasks.append(
+                            (rows[chunk], per, seed, (sigma_t1, sigma_t2), alpha0, g, ratios, max_scatter,
+                             k * per, c)
+                        )  # fmt: skip
+                        where.append((k, i, j, c, chunk))
     start = time.perf_counter()
     with tqdm(total=len(tasks), desc="tracing joint paths", disable=not progress, leave=False) as bar:
         for k, (part, part_sq, ev, cut, lost) in run_tasks(
             walker.walk_joint, tasks, executor, stop=walker.stop
         ):
-            i, j, c, chunk = where[k]
+            split, i, j, c, chunk = where[k]
             # (pixels, slots, K1, K2) -> (K1, K2, pixels, slots)
-            sums[i, j, :, :, c, chunk] = part.transpose(0, 2, 3, 1)
-            squares[i, j, :, :, c, chunk] = part_sq.transpose(0, 2, 3, 1)
+            sums[split, i, j, :, :, c, chunk] = part.transpose(0, 2, 3, 1)
+            squares[split, i, j, :, :, c, chunk] = part_sq.transpose(0, 2, 3, 1)
             tally["events"] += int(ev.sum())
             tally["cut"] += int(cut.sum())
             tally["lost"] += int(lost.sum())
             bar.update()
     seconds = time.perf_counter() - start
-    mean = sums / spp
-    var = np.maximum(squares / spp - mean * mean, 0.0) / (spp - 1)
-    var = neighbourhood_variance(mean, var, rows, scene.camera.height, scene.camera.width, variance_window)
     dtype = jnp.result_type(float)
     flat_shape = shape[:4] + (-1,)
-    stats = (
-        ("spp", int(spp)),
-        ("seed", int(seed)),
-        ("sigma_t_nodes", tuple(tuple(float(v) for v in ladder) for ladder in ladders)),
-        ("s_nodes", tuple(tuple(float(v) for v in nodes) for nodes in s_grids)),
-        ("paths", int(spp) * len(rows) * len(ladders[0]) * len(ladders[1]) * n_channels),
-        ("scattering_events", tally["events"]),
-        ("cut_paths", tally["cut"]),
-        ("leaked_paths", tally["lost"]),
-        ("trace_seconds", seconds),
-        ("variance_window", int(variance_window)),
-    )
-    return JointPathTable(
-        jnp.asarray(mean.reshape(flat_shape), dtype),
-        jnp.asarray(var.reshape(flat_shape), dtype),
-        jnp.asarray(colors, dtype),
-        jnp.asarray(rows, jnp.int32),
-        jnp.asarray(walker.background(scene.camera, seed), dtype),
-        regions,
-        tuple(tuple(float(v) for v in np.log(ladder)) for ladder in ladders),
-        tuple(tuple(float(v) for v in nodes) for nodes in s_grids),
-        int(scene.camera.height),
-        int(scene.camera.width),
-        len(rows),
-        n_channels,
-        tuple(alpha0),
-        tuple(g),
-        tuple(eta),
-        stats,
-    )
+    background = jnp.asarray(walker.background(scene.camera, seed), dtype)
+
+    def table(k: int) -> JointPathTable:
+        mean = sums[k] / per
+        var = np.maximum(squares[k] / per - mean * mean, 0.0) / (per - 1)
+        var = neighbourhood_variance(
+            mean, var, rows, scene.camera.height, scene.camera.width, variance_window
+        )
+        stats = (
+            ("spp", per),
+            ("seed", int(seed)),
+            ("sigma_t_nodes", tuple(tuple(float(v) for v in ladder) for ladder in ladders)),
+            ("s_nodes", tuple(tuple(float(v) for v in nodes) for nodes in s_grids)),
+            ("paths", per * len(rows) * len(ladders[0]) * len(ladders[1]) * n_channels),
+            # a split's share of the walk's tallies and time: a pool of the splits holds the walk's
+            ("scattering_events", tally["events"] // splits),
+            ("cut_paths", tally["cut"] // splits),
+            ("leaked_paths", tally["lost"] // splits),
+            ("trace_seconds", seconds / splits),
+            ("variance_window", int(variance_window)),
+        ) + ((("split", (k, splits)),) if splits > 1 else ())
+        return JointPathTable(
+            jnp.asarray(mean.reshape(flat_shape), dtype),
+            jnp.asarray(var.reshape(flat_shape), dtype),
+            jnp.asarray(colors, dtype),
+            jnp.asarray(rows, jnp.int32),
+            background,
+            regions,
+            tuple(tuple(float(v) for v in np.log(ladder)) for ladder in ladders),
+            tuple(tuple(float(v) for v in nodes) for nodes in s_grids),
+            int(scene.camera.height),
+            int(scene.camera.width),
+            len(rows),
+            n_channels,
+            tuple(alpha0),
+            tuple(g),
+            tuple(eta),
+            stats,
+        )
+
+    if splits == 1:
+        return table(0)
+    return tuple(table(k) for k in range(splits))
 
 
 def pool_joint_tables(tables) -> JointPathTable:

@@ -639,7 +639,8 @@ def trace_paths(
     smooth_sigma_t: bool = True,
     executor=None,
     variance_window: int = DEFAULT_VARIANCE_WINDOW,
-) -> PathTable:
+    splits: int = 1,
+) -> PathTable | tuple[PathTable, ...]:
     """Trace the path table of ``scene`` for materials near ``around``.
 
     Args:
@@ -680,6 +681,12 @@ def trace_paths(
             chunks x extinction nodes); None: a thread pool over this machine's cores.  A
             ``dask.distributed`` client's ``get_executor()`` spreads them over a cluster.  The
             table does not depend on it: the same seed gives the same table bit for bit.
+        splits: N >= 2 returns N tables (a tuple) instead of one: table k holds samples
+            k spp / N .. (k + 1) spp / N - 1 of every pixel (and of its extra paths), so the N are
+            independent draws of one table's Monte Carlo error, traced at the cost of one, and
+            :func:`pool_tables` of them has exactly the mean of the table ``splits=1`` traces
+            (their spread measures the table's correlated error: :func:`fitting.fit`).  ``spp``
+            (and with ``max_spp`` its levels) must be a multiple of N, with >= 2 paths per split.
     Raises:
         ValueError: naming the argument, for delta lights behind a layered object's dielectric, a non-uniform g, or
             values out of range.
@@ -697,6 +704,11 @@ def trace_paths(
         raise ValueError(f"relative_std must be > 0, got {relative_std}")
     if int(variance_window) != variance_window or variance_window < 1 or variance_window % 2 == 0:
         raise ValueError(f"variance_window must be an odd integer >= 1, got {variance_window}")
+    if int(splits) != splits or splits < 1 or spp % splits or spp // splits < 2:
+        raise ValueError(
+            f"splits must be an integer >= 1 that divides spp ({spp}) into >= 2 paths each, got {splits}"
+        )
+    splits = int(splits)
     sigma_t = np.asarray(around.sigma_t, np.float64)
     albedo = np.asarray(around.albedo, np.float64)
     if sigma_t_range is None:
@@ -722,38 +734,32 @@ def trace_paths(
     from tqdm.auto import tqdm
 
     n_slots = len(colors)
-    sums = np.zeros((len(nodes), len(s_nodes), n_channels, len(rows), n_slots))
+    sums = np.zeros((splits, len(nodes), len(s_nodes), n_channels, len(rows), n_slots))
     squares = np.zeros_like(sums)
     counts = np.full(len(rows), int(spp))
     tally = {"events": 0, "cut": 0, "lost": 0}
 
     def walk(select, n, first, bar):
-        chunks = pixel_chunks(len(select), len(nodes) * n_channels, executor)
+        """Samples ``first .. first + n - 1`` of the pixels ``select``, split k taking the k-th
+        n / splits of them."""
+        chunks = pixel_chunks(len(select), len(nodes) * n_channels * splits, executor)
+        per = n // splits
         tasks, where = [], []
-        for j, sigma_t_node in enumerate(nodes):
-            for c in range(n_channels):
-                for chunk in chunks:
-                    tasks.append(
-                        (
-                            rows[select[chunk]],
-                            n,
-                            seed,
-                            sigma_t_node,
-                            alpha0,
-                            g[0],
-                            ratios,
-                            max_scatter,
-                            first,
-                            c,
-                        )
-                    )
-                    where.append((j, c, select[chunk]))
+        for k in range(splits):
+            for j, sigma_t_node in enumerate(nodes):
+                for c in range(n_channels):
+                    for chunk in chunks:
+                        tasks.append(
+                            (rows[select[chunk]], per, seed, sigma_t_node, alpha0, g[0], ratios, max_scatter,
+                             first + k * per, c)
+                        )  # fmt: skip
+                        where.append((k, j, c, select[chunk]))
         bar.total += len(tasks)
         bar.refresh()
         for i, (part, part_sq, ev, cut, lost) in run_tasks(walker.walk, tasks, executor, stop=walker.stop):
-            j, c, chunk = where[i]
-            sums[j, :, c, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
-            squares[j, :, c, chunk] += part_sq.transpose(0, 2, 1)
+            k, j, c, chunk = where[i]
+            sums[k, j, :, c, chunk] += part.transpose(0, 2, 1)  # (pixels, nodes, slots)
+            squares[k, j, :, c, chunk] += part_sq.transpose(0, 2, 1)
             tally["events"] += int(ev.sum())
             tally["cut"] += int(cut.sum())
             tally["lost"] += int(lost.sum())
@@ -765,8 +771,8 @@ def trace_paths(
     refined = {}
     if max_spp is not None and max_spp > spp:
         # each pixel's relative std at the guess's albedos (median over nodes, worst channel)
-        m = sums / spp
-        v = np.maximum(squares / spp - m * m, 0.0) / (spp - 1)
+        m = sums.sum(0) / spp
+        v = np.maximum(squares.sum(0) / spp - m * m, 0.0) / (spp - 1)
         k = np.clip(np.searchsorted(s_nodes, -np.log1p(-np.minimum(albedo, alpha0))), 0, len(s_nodes) - 1)
         table_of = np.arange(3) if n_channels == 3 else np.zeros(3, int)
         value = np.abs(m[:, k, table_of].sum(-1))  # (nodes, channels, pixels)
@@ -776,6 +782,7 @@ def trace_paths(
         wanted = np.minimum(spp * (rel / relative_std) ** 2, max_spp)
         level = np.where(wanted > spp, 2 ** np.ceil(np.log2(np.maximum(wanted, spp) / spp)), 1)
         level = np.minimum(level * spp, max_spp).astype(np.int64)
+        level -= level % splits  # a max_spp that is no multiple of the splits
         groups = [(int(n), np.flatnonzero(level == n)) for n in np.unique(level) if n > spp]
         with tqdm(total=0, desc="more paths", disable=not progress, leave=False) as bar:
             for n, select in groups:
@@ -783,67 +790,79 @@ def trace_paths(
                 counts[select] = n
                 refined[n] = len(select)
     seconds = time.perf_counter() - start
-    n = counts[None, None, None, :, None]
-    mean = sums / n
-    var = np.maximum(squares / n - mean * mean, 0.0) / (n - 1)
-    var = neighbourhood_variance(
-        mean, var, rows, scene.camera.height, scene.camera.width, variance_window, counts
-    )
     events, truncated, leaks = tally["events"], tally["cut"], tally["lost"]
     dtype = jnp.result_type(float)
     x = jnp.asarray(np.log(nodes), dtype)
     y = jnp.asarray(s_nodes, dtype)
-    flat = mean.reshape(len(nodes), len(s_nodes), -1)
-    flat_var = var.reshape(flat.shape)
-    if smooth_sigma_t:
-        smoothing = sigma_t_smoothing(np.log(nodes))
-        flat = np.tensordot(smoothing, flat, axes=1)
-        # a smoothed entry's variance: at least its node's own (the nodes' errors are mostly
-        # shared), and at least what independent nodes would give (an outlier path at one node
-        # spreads to its neighbours)
-        flat_var = np.maximum(flat_var, np.tensordot(smoothing**2, flat_var, axes=1))
-    stats = (
-        ("spp", int(spp)),
-        ("seed", int(seed)),
-        ("sigma_t_nodes", [float(v) for v in nodes]),
-        ("n_albedos", int(n_albedos)),
-        ("alpha0", float(alpha0)),
-        ("paths", int(counts.sum()) * len(nodes) * n_channels),
-        ("max_spp", None if max_spp is None else int(max_spp)),
-        ("relative_std", float(relative_std)),
-        ("pixels_with_more_paths", tuple((int(k), int(v)) for k, v in sorted(refined.items()))),
-        ("scattering_events", events),
-        ("cut_paths", truncated),
-        ("leaked_paths", leaks),
-        ("trace_seconds", seconds),
-        # what retrace_paths needs to walk the same table with other random numbers
-        (
-            "around",
-            (tuple(map(float, np.asarray(around.sigma_a))), tuple(map(float, np.asarray(around.sigma_s)))),
-        ),
-        ("sigma_t_ratio", float(sigma_t_ratio)),
-        ("max_scatter", int(max_scatter)),
-        ("smooth_sigma_t", bool(smooth_sigma_t)),
-        ("variance_window", int(variance_window)),
-    )
-    return PathTable(
-        interpax.Interpolator2D(x, y, jnp.asarray(flat, dtype), method="cubic2", extrap=True),
-        jnp.asarray(flat_var, dtype),
-        jnp.asarray(colors, dtype),
-        jnp.asarray(rows, jnp.int32),
-        jnp.asarray(walker.background(scene.camera, seed), dtype),
-        tuple(float(v) for v in np.log(nodes)),
-        tuple(float(v) for v in s_nodes),
-        int(scene.camera.height),
-        int(scene.camera.width),
-        len(rows),
-        float(alpha0),
-        float(g[0]),
-        eta,
-        stats,
-        n_channels,
-        region,
-    )
+    smoothing = sigma_t_smoothing(np.log(nodes)) if smooth_sigma_t else None
+    background = jnp.asarray(walker.background(scene.camera, seed), dtype)
+
+    def table(k: int) -> PathTable:
+        split_counts = counts // splits
+        n = split_counts[None, None, None, :, None]
+        mean = sums[k] / n
+        var = np.maximum(squares[k] / n - mean * mean, 0.0) / (n - 1)
+        var = neighbourhood_variance(
+            mean, var, rows, scene.camera.height, scene.camera.width, variance_window, split_counts
+        )
+        flat = mean.reshape(len(nodes), len(s_nodes), -1)
+        flat_var = var.reshape(flat.shape)
+        if smoothing is not None:
+            flat = np.tensordot(smoothing, flat, axes=1)
+            # a smoothed entry's variance: at least its node's own (the nodes' errors are mostly
+            # shared), and at least what independent nodes would give (an outlier path at one node
+            # spreads to its neighbours)
+            flat_var = np.maximum(flat_var, np.tensordot(smoothing**2, flat_var, axes=1))
+        stats = (
+            ("spp", int(spp) // splits),
+            ("seed", int(seed)),
+            ("sigma_t_nodes", [float(v) for v in nodes]),
+            ("n_albedos", int(n_albedos)),
+            ("alpha0", float(alpha0)),
+            ("paths", int(split_counts.sum()) * len(nodes) * n_channels),
+            ("max_spp", None if max_spp is None else int(max_spp) // splits),
+            ("relative_std", float(relative_std)),
+            ("pixels_with_more_paths", tuple((int(m) // splits, int(v)) for m, v in sorted(refined.items()))),
+            # a split's share of the walk's tallies and time: a pool of the splits holds the walk's
+            ("scattering_events", events // splits),
+            ("cut_paths", truncated // splits),
+            ("leaked_paths", leaks // splits),
+            ("trace_seconds", seconds / splits),
+            # what retrace_paths needs to walk the same table with other random numbers
+            (
+                "around",
+                (
+                    tuple(map(float, np.asarray(around.sigma_a))),
+                    tuple(map(float, np.asarray(around.sigma_s))),
+                ),
+            ),
+            ("sigma_t_ratio", float(sigma_t_ratio)),
+            ("max_scatter", int(max_scatter)),
+            ("smooth_sigma_t", bool(smooth_sigma_t)),
+            ("variance_window", int(variance_window)),
+        ) + ((("split", (k, splits)),) if splits > 1 else ())
+        return PathTable(
+            interpax.Interpolator2D(x, y, jnp.asarray(flat, dtype), method="cubic2", extrap=True),
+            jnp.asarray(flat_var, dtype),
+            jnp.asarray(colors, dtype),
+            jnp.asarray(rows, jnp.int32),
+            background,
+            tuple(float(v) for v in np.log(nodes)),
+            tuple(float(v) for v in s_nodes),
+            int(scene.camera.height),
+            int(scene.camera.width),
+            len(rows),
+            float(alpha0),
+            float(g[0]),
+            eta,
+            stats,
+            n_channels,
+            region,
+        )
+
+    if splits == 1:
+        return table(0)
+    return tuple(table(k) for k in range(splits))
 
 
 def retrace_paths(table: PathTable, scene, seed: int, progress: bool = True, executor=None) -> PathTable:
