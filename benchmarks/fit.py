@@ -156,7 +156,7 @@ def run(tier: str) -> dict:
         name = f"recovery {s['recovery_size']} px, Tables(spp={paths})" + (
             " (default)" if paths == 256 else ""
         )
-        out[name] = {**_row(result, skin, seconds), "forced": True}
+        out[name] = {**_row(result, skin, seconds), "forced": True, "breakdown": _breakdown(result, seconds)}
         print(name, out[name], flush=True)
     if s["scale"]:
         result, seconds = _timed(target, scene, eta=1.0, tables=tables, free=("sigma_a", "sigma_s", "scale"))

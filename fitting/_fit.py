@@ -881,17 +881,22 @@ def _stderr(parameters, theta, covariance) -> dict:
 
 def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, progress) -> dict:
     """Profiles of the coefficients whose interval ran off the tables' ladder, on tables traced
-    over a ladder wide enough to see the valley (a factor 8 beyond the last either way).  Where the
-    fit measured its tables' error on N splits, the wide ladder is traced in N splits too (the cost
-    of one table), pooled: their spread is the profile's own noise."""
+    over a wider ladder on the side(s) they ran off: a factor 8 beyond the last below (paths there
+    are short and cheap), ``spread`` beyond it above (a walk's scattering events grow about as
+    sigma_t^2 there: a factor 8 above took over 20 minutes on a 64 px layered sphere; a profile that
+    still reaches the top is reported as a bound up to it).  Where the fit measured its tables'
+    error on N splits, the wide ladder is traced in N splits too (the cost of one table), pooled:
+    their spread is the profile's own noise."""
     problem, theta = outcome.problem, outcome.theta
     parameters = problem.parameters
     materials = parameters.concrete_materials(theta)
+    sides = set().union(*(intervals[name].edge for name in names))
+    below = (8.0 if "low" in sides else 1.0) * tables.spread
+    above = (2.0 if "high" in sides else 1.0) * tables.spread
     ranges = []
-    factor = 8.0 * tables.spread
     for m in materials:
         sigma_t = np.asarray(m.sigma_t, np.float64)
-        ranges.append((float(sigma_t.min()) / factor, float(sigma_t.max()) * factor))
+        ranges.append((float(sigma_t.min()) / below, float(sigma_t.max()) * above))
     if progress:
         print(f"fit: {', '.join(names)} ran off the tables' ladder: tracing a wider one", flush=True)
     wide = outcome.tracer.trace(materials, tables.seed + 17, ranges=ranges,

@@ -249,6 +249,11 @@ def test_fit_recovers_its_own_transport():
         warnings.simplefilter("ignore")
         out = fitting.fit(target, scene, model="own-shape", init=start, tables=fitting.Tables(spp=128))
     assert out.rung == "own-shape" and out.tables[0].stats_dict()["spp"] == 128
+    # each table traced once, in 4 splits of its 128 paths (FitResult.rungs' record)
+    traces = out.rungs[-1]["traces"]
+    assert [t["splits"] for t in traces] == [4] * len(traces) and traces[0]["spp"] == 128, traces
+    assert out.tables[0].stats_dict()["pooled_seeds"] == (0, 0, 0, 0)
+    assert out.efficiency is not None and out.efficiency.spp == 128 and out.efficiency.worst >= 1.0
     for key in ("sigma_a", "sigma_s"):
         fitted = np.asarray(getattr(out.material, key))
         true = np.asarray(getattr(truth, key))
@@ -422,6 +427,9 @@ def test_table_error_matches_the_spread_of_fits_over_independent_tables():
     assert pooled_fit.tables[0].stats_dict()["spp"] == 6 * 64
     problem = pooled_fit.problem
     assert len(problem.draws) == 1 and len(problem.draws[0]) == 6
+    # the 6 tables are splits of the fitted table's paths: pooled, they are it, entry for entry
+    pooled_table = bj.transport.pool_tables([r.table for r in problem.draws[0]])
+    np.testing.assert_array_equal(np.asarray(pooled_table.image.f), np.asarray(pooled_fit.tables[0].image.f))
     extra = np.asarray(error["covariance"]) - single / 6
     assert np.linalg.eigvalsh(extra).min() > -1e-9  # C / 6, widened where the jackknife says so
     bare = without_low_rank(problem)
