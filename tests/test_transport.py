@@ -515,14 +515,7 @@ def test_splits_of_a_table_are_independent_draws_whose_pool_is_the_table():
             bj.trace_paths(scene, skin, spp=32, progress=False, splits=bad)
 
 
-def test_efficiency_is_the_image_own_width_and_its_paths_reach_the_target():
-    """FitResult.efficiency: the image's own variance of each coefficient is the Laplace covariance
-    of the same pixels weighed by the target's noise alone (a problem built without the tables'
-    variance); the ratio is the fit's standard error over it; and a refit at the paths it names
-    brings the widest within about 1.2x (the tables' per-pixel variance falls as 1 / paths)."""
-    from fitting._problem import build_problem
-    from fitting._solve import laplace
-
+def _efficiency_case():
     scene = data_synth.scenes.cube(size=12)
     truth = bj.Material([0.03, 0.17, 0.48], [0.74, 0.88, 1.01], 0.0, 1.0)
     target = data_synth.make_target(scene, truth, backend="paths", spp=2048, noise="shot:1e4", seed=8,
@@ -531,6 +524,17 @@ def test_efficiency_is_the_image_own_width_and_its_paths_reach_the_target():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         coarse = fitting.fit(target, scene, tables=fitting.Tables(spp=16, table_error=0), **options)
+    return scene, target, options, coarse
+
+
+def test_efficiency_is_the_fit_width_over_the_image_own():
+    """FitResult.efficiency: the image's own variance of each coefficient is the Laplace covariance
+    of the same pixels weighed by the target's noise alone (a problem built without the tables'
+    variance); the ratio is the fit's standard error over it."""
+    from fitting._problem import build_problem
+    from fitting._solve import laplace
+
+    _, target, _, coarse = _efficiency_case()
     e = coarse.efficiency
     assert e.spp == 16 and e.worst > 1.5 and e.spp_for_target is not None, e
     keep = tuple(np.asarray(s) for s in coarse.problem.select)
@@ -538,13 +542,22 @@ def test_efficiency_is_the_image_own_width_and_its_paths_reach_the_target():
     image_var = np.diag(laplace(alone, coarse.params).covariance)
     expected = np.sqrt(np.diag(coarse.covariance) / image_var)
     np.testing.assert_allclose([e.ratio[k] for k in e.ratio], expected, rtol=0.02)
+    assert coarse.summary()["efficiency"]["worst"] == e.worst
+
+
+@pytest.mark.slow
+def test_efficiency_names_the_paths_that_reach_its_target():
+    """A refit at the paths FitResult.efficiency names brings the widest interval within about
+    1.2x of the image's own (the tables' per-pixel variance falls as 1 / paths)."""
+    scene, target, options, coarse = _efficiency_case()
+    e = coarse.efficiency
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fine = fitting.fit(
             target, scene, tables=fitting.Tables(spp=e.spp_for_target, table_error=0), **options
         )
     assert fine.efficiency.worst < 1.35, (e.spp_for_target, fine.efficiency)  # measured 1.25 at 1024
-    assert "efficiency" in fine.summary() and fine.summary()["efficiency"]["spp"] == e.spp_for_target
+    assert fine.summary()["efficiency"]["spp"] == e.spp_for_target
 
 
 def test_a_table_does_not_depend_on_its_executor():
