@@ -73,7 +73,6 @@ class Tracer:
                 sigma_t = np.asarray(m.sigma_t, np.float64)
                 ranges.append((float(sigma_t.min()) / spread, float(sigma_t.max()) * spread))
         progress = self.progress if progress is None else progress
-        self.last = (list(around), ranges)  # what a re-trace repeats (the same ladder, albedo grid)
         spp = int(spp or self.options.spp)
         splits = self.splits
         if splits > 1:
@@ -111,10 +110,6 @@ class Tracer:
             "pixels": [int(r.table.n_pixels) for r in traced.values()],
         })  # fmt: skip
         return [traced[id(s)] for s in self.scenes]
-
-    def pool(self, draws) -> list[Renderable]:
-        """Per target the mean of its tables in ``draws`` (a list of :meth:`trace` results)."""
-        return _pool_all([tuple(d[k] for d in draws) for k in range(len(self.scenes))])
 
 
 def ladders(renderable) -> list[tuple[str, np.ndarray]]:
