@@ -915,10 +915,9 @@ def _widened(outcome, names, labels, intervals, targets, solver, tables, scale, 
     def domain(t):
         return outside(parameters.concrete_materials(t), wide)
 
-    drawn = wide_draws
     indices = [labels.index(name) for name in names]
     options = dict(labels=labels, domain=domain, scale=scale, bounds=table_bounds(parameters, wide),
-                   draws=None if drawn is None else on_draws(wide_problem, drawn))  # fmt: skip
+                   draws=None if wide_draws is None else on_draws(wide_problem, wide_draws))  # fmt: skip
     again, found = profile_intervals(wide_problem, theta, lap.covariance, solver, indices=indices,
                                      return_points=True, **options)  # fmt: skip
     # a coefficient whose own profile stayed within the first ladder may trade along the valley of

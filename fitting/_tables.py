@@ -161,7 +161,6 @@ class TableFit:
     extra: np.ndarray | None = None
     bias: np.ndarray | None = None
     pooled: dict | None = None
-    draws: tuple | None = None
     single: np.ndarray | None = None  # C, the single tables' correlated error
     # per target the N independent tables pooled (whichever estimate was chosen): the intervals
     # measure from their spread how uncertain the profile's rise is
@@ -353,19 +352,19 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
     info = {"uncorrected": theta_p, "chosen": "uncorrected"}
     notes = [*state.notes, *notes_failed]
 
-    def finish(theta, base_problem, error, chosen_draws, info):
+    def finish(theta, base_problem, error, info):
         jac = laplace(base_problem, theta).jacobian
         root = psd_root(error)
         whiten = whitening_of(jac @ root, len(parameters.names))
         problem = eqx.tree_at(lambda p: p.whiten, base_problem, whiten, is_leaf=lambda x: x is None)
         return TableFit(
             theta, problem, pooled, at, converged, state.steps + steps, state.rounds, notes, root @ root.T, bias,
-            info, chosen_draws, covariance, tuple(draws), state.splits,
+            info, covariance, state.splits, state.splits,
         )  # fmt: skip
 
     uncorrected_error = scaled + np.outer(bias, bias)
     if noise_correction == "never":
-        return finish(theta_p, problem, uncorrected_error, None, info)
+        return finish(theta_p, problem, uncorrected_error, info)
     carrier = eqx.tree_at(lambda p: p.draws, problem, tuple(draws), is_leaf=lambda x: x is None)
     try:
         theta_c, _, more = solve_corrected(theta_p, carrier, solver.max_steps)
@@ -393,7 +392,7 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
         )
         warnings.warn(note, stacklevel=3)
         notes.append(note)
-        return finish(theta_p, problem, uncorrected_error, None, info)
+        return finish(theta_p, problem, uncorrected_error, info)
     root = psd_root(jackknife - scaled)  # what C / N does not already hold, its PSD part
     added = root @ root.T
     jac = laplace(carrier, theta_c).jacobian
@@ -417,8 +416,8 @@ def table_error(targets, tracer: Tracer, parameters, state: TableFit, n_tables: 
     }
     if use_corrected:
         steps += more
-        return finish(np.asarray(theta_c, np.float64), carrier, scaled + added, tuple(draws), info)
-    return finish(theta_p, problem, scaled + np.outer(bias, bias), None, info)
+        return finish(np.asarray(theta_c, np.float64), carrier, scaled + added, info)
+    return finish(theta_p, problem, scaled + np.outer(bias, bias), info)
 
 
 def _with_variance(split, pool, n: int):
